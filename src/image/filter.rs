@@ -1,0 +1,169 @@
+//! Separable filtering, derivatives and Gaussian pyramids.
+
+use super::{resize, Image};
+use rayon::prelude::*;
+
+/// A normalised 1-D Gaussian kernel of radius ceil(3σ).
+fn gaussian_kernel(sigma: f32) -> Vec<f32> {
+    let r = (3.0 * sigma).ceil().max(1.0) as i32;
+    let mut k: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let s: f32 = k.iter().sum();
+    k.iter_mut().for_each(|v| *v /= s);
+    k
+}
+
+/// Gaussian blur of every channel (separable, border clamped).
+pub fn gaussian_blur(img: &Image, sigma: f32) -> Image {
+    let mut out = img.clone();
+    gaussian_blur_into(img, sigma, &mut out);
+    out
+}
+
+/// Gaussian blur into a caller-allocated image of the same shape.
+pub fn gaussian_blur_into(img: &Image, sigma: f32, out: &mut Image) {
+    assert_eq!(img.data.len(), out.data.len());
+    if sigma <= 0.0 {
+        out.data.copy_from_slice(&img.data);
+        return;
+    }
+    let k = gaussian_kernel(sigma);
+    let r = (k.len() / 2) as isize;
+    let (w, h) = (img.width, img.height);
+    let mut tmp = vec![0.0f32; img.data.len()];
+    // Horizontal pass.
+    tmp.par_chunks_mut(w)
+        .zip(img.data.par_chunks(w))
+        .for_each(|(dst, src)| {
+            for x in 0..w {
+                let mut s = 0.0;
+                for (i, kv) in k.iter().enumerate() {
+                    let xx = (x as isize + i as isize - r).clamp(0, w as isize - 1) as usize;
+                    s += kv * src[xx];
+                }
+                dst[x] = s;
+            }
+        });
+    // Vertical pass.
+    let n = w * h;
+    out.data
+        .par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(row, dst)| {
+            let c = row / h;
+            let y = row % h;
+            let plane = &tmp[c * n..(c + 1) * n];
+            dst.iter_mut().for_each(|d| *d = 0.0);
+            for (i, kv) in k.iter().enumerate() {
+                let yy = (y as isize + i as isize - r).clamp(0, h as isize - 1) as usize;
+                let srow = &plane[yy * w..(yy + 1) * w];
+                for (d, s) in dst.iter_mut().zip(srow) {
+                    *d += kv * s;
+                }
+            }
+        });
+}
+
+/// x-derivative of one plane with the 5-point stencil (1, −8, 0, 8, −1)/12, border clamped.
+pub fn deriv_x(src: &[f32], w: usize, dst: &mut [f32]) {
+    dst.par_chunks_mut(w)
+        .zip(src.par_chunks(w))
+        .for_each(|(d, s)| {
+            let at = |x: isize| s[x.clamp(0, w as isize - 1) as usize];
+            for x in 0..w {
+                let xi = x as isize;
+                d[x] = (at(xi - 2) - 8.0 * at(xi - 1) + 8.0 * at(xi + 1) - at(xi + 2)) / 12.0;
+            }
+        });
+}
+
+/// y-derivative of one plane with the 5-point stencil, border clamped.
+pub fn deriv_y(src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
+    dst.par_chunks_mut(w).enumerate().for_each(|(y, d)| {
+        let row = |yy: isize| {
+            let yy = yy.clamp(0, h as isize - 1) as usize;
+            &src[yy * w..(yy + 1) * w]
+        };
+        let yi = y as isize;
+        let (a, b, c, e) = (row(yi - 2), row(yi - 1), row(yi + 1), row(yi + 2));
+        for x in 0..w {
+            d[x] = (a[x] - 8.0 * b[x] + 8.0 * c[x] - e[x]) / 12.0;
+        }
+    });
+}
+
+/// A Gaussian pyramid, finest level first.
+#[derive(Clone, Debug)]
+pub struct Pyramid {
+    pub levels: Vec<Image>,
+    /// Scale of each level relative to level 0 (level width / finest width).
+    pub scales: Vec<f32>,
+}
+
+impl Pyramid {
+    /// Builds levels by blurring (σ = 0.6·sqrt(1/η² − 1), the usual anti-alias choice) and
+    /// resampling by `ratio` until the next level would be narrower or lower than `min_size`
+    /// pixels, or `max_levels` is reached.
+    pub fn new(img: &Image, ratio: f32, min_size: usize, max_levels: usize) -> Pyramid {
+        let sigma = 0.6 * (1.0 / (ratio * ratio) - 1.0).sqrt();
+        let mut levels = vec![img.clone()];
+        let mut scales = vec![1.0f32];
+        while levels.len() < max_levels {
+            let prev = levels.last().unwrap();
+            let s = scales.last().unwrap() * ratio;
+            let nw = (img.width as f32 * s).round() as usize;
+            let nh = (img.height as f32 * s).round() as usize;
+            if nw < min_size || nh < min_size {
+                break;
+            }
+            let blurred = gaussian_blur(prev, sigma);
+            levels.push(resize(&blurred, nw, nh));
+            scales.push(nw as f32 / img.width as f32);
+        }
+        Pyramid { levels, scales }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn derivative_of_a_ramp_is_its_slope() {
+        let (w, h) = (12, 9);
+        let mut img = vec![0.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                img[y * w + x] = 0.5 * x as f32 - 0.25 * y as f32;
+            }
+        }
+        let mut dx = vec![0.0; w * h];
+        let mut dy = vec![0.0; w * h];
+        deriv_x(&img, w, &mut dx);
+        deriv_y(&img, w, h, &mut dy);
+        for y in 2..h - 2 {
+            for x in 2..w - 2 {
+                assert!((dx[y * w + x] - 0.5).abs() < 1e-5);
+                assert!((dy[y * w + x] + 0.25).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn blur_keeps_constants_and_mean() {
+        let img = Image::from_planes(7, 5, 1, vec![0.3; 35]);
+        let b = gaussian_blur(&img, 1.5);
+        assert!(b.data.iter().all(|v| (v - 0.3).abs() < 1e-6));
+    }
+
+    #[test]
+    fn pyramid_stops_at_min_size() {
+        let img = Image::new(100, 60, 1);
+        let p = Pyramid::new(&img, 0.75, 20, 100);
+        let last = p.levels.last().unwrap();
+        assert!(last.width >= 20 && last.height >= 20);
+        assert!((last.height as f32 * 0.75).round() < 20.0);
+        assert_eq!(p.levels.len(), p.scales.len());
+    }
+}

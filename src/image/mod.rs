@@ -1,0 +1,94 @@
+//! Planar f32 images: loading, saving, filtering, resampling, derivatives and warping.
+//!
+//! Coordinates are `texel` space: x to the right, y down, the centre of pixel (i, j) at
+//! (i, j). Intensities are scaled to [0, 1].
+
+mod filter;
+mod io;
+mod sample;
+
+pub use filter::{deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, Pyramid};
+pub use io::{load, load_with_limit, save_png, save_rgb8_png, DEFAULT_MAX_PIXELS};
+pub use sample::{resize, sample_bicubic, sample_bilinear, warp, warp_into};
+
+/// A planar f32 image: `channels` planes of `width × height`, row-major within a plane.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image {
+    pub width: usize,
+    pub height: usize,
+    pub channels: usize,
+    /// Plane c, row y, column x is at `data[(c * height + y) * width + x]`.
+    pub data: Vec<f32>,
+}
+
+impl Image {
+    /// A black image.
+    pub fn new(width: usize, height: usize, channels: usize) -> Self {
+        Image {
+            width,
+            height,
+            channels,
+            data: vec![0.0; width * height * channels],
+        }
+    }
+
+    /// An image from planar data; the length must be `width * height * channels`.
+    pub fn from_planes(width: usize, height: usize, channels: usize, data: Vec<f32>) -> Self {
+        assert_eq!(data.len(), width * height * channels, "plane size mismatch");
+        Image {
+            width,
+            height,
+            channels,
+            data,
+        }
+    }
+
+    /// Pixels per plane.
+    pub fn len(&self) -> usize {
+        self.width * self.height
+    }
+
+    /// True for a zero-sized image.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Plane `c`.
+    pub fn plane(&self, c: usize) -> &[f32] {
+        let n = self.len();
+        &self.data[c * n..(c + 1) * n]
+    }
+
+    /// Plane `c`, mutable.
+    pub fn plane_mut(&mut self, c: usize) -> &mut [f32] {
+        let n = self.len();
+        &mut self.data[c * n..(c + 1) * n]
+    }
+
+    /// Value of channel `c` at integer pixel (x, y).
+    #[inline]
+    pub fn get(&self, c: usize, x: usize, y: usize) -> f32 {
+        self.data[(c * self.height + y) * self.width + x]
+    }
+
+    /// The mean of the channels, as a one-channel image.
+    pub fn to_grey(&self) -> Image {
+        if self.channels == 1 {
+            return self.clone();
+        }
+        let n = self.len();
+        let mut out = vec![0.0f32; n];
+        let k = 1.0 / self.channels as f32;
+        for c in 0..self.channels {
+            for (o, &p) in out.iter_mut().zip(self.plane(c)) {
+                *o += p * k;
+            }
+        }
+        Image::from_planes(self.width, self.height, 1, out)
+    }
+
+    /// True when every value is finite.
+    pub fn is_finite(&self) -> bool {
+        self.data.iter().all(|v| v.is_finite())
+    }
+}

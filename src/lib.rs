@@ -1,0 +1,12 @@
+//! uvtrack: dense correspondence for 3D facial capture.
+//!
+//! The pipeline, top to bottom: [`image`] (planar f32 images) → [`flow`] (optical flow with
+//! the Laplacian mesh energy) → [`mesh`] and [`uv`] (textured scans and UV-space geometry)
+//! → registration. The CLI in `main.rs` is a thin layer over these modules.
+
+pub mod error;
+pub mod fsutil;
+pub mod geom;
+pub mod image;
+
+pub use error::{Error, Result};
