@@ -5,6 +5,7 @@
 //! → registration. The CLI in `main.rs` is a thin layer over these modules.
 
 pub mod error;
+pub mod flow;
 pub mod fsutil;
 pub mod geom;
 pub mod image;

@@ -17,7 +17,10 @@ impl TriMesh2 {
         if tris.is_empty() {
             return Err(Error::invalid("2-D mesh has no triangles"));
         }
-        if let Some(i) = verts.iter().position(|p| !p[0].is_finite() || !p[1].is_finite()) {
+        if let Some(i) = verts
+            .iter()
+            .position(|p| !p[0].is_finite() || !p[1].is_finite())
+        {
             return Err(Error::invalid(format!("2-D mesh vertex {i} is not finite")));
         }
         let n = verts.len() as u32;

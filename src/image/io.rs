@@ -104,7 +104,13 @@ pub fn save_png(img: &Image, path: &Path) -> Result<()> {
     match img.channels {
         1 => {
             let raw: Vec<u8> = img.plane(0).iter().map(|&v| to_u8(v)).collect();
-            write_png(path, img.width, img.height, image::ExtendedColorType::L8, &raw)
+            write_png(
+                path,
+                img.width,
+                img.height,
+                image::ExtendedColorType::L8,
+                &raw,
+            )
         }
         3 => {
             let mut raw = vec![0u8; n * 3];

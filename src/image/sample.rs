@@ -168,7 +168,9 @@ mod tests {
     #[test]
     fn interpolators_reproduce_linear_ramps() {
         let (w, h) = (8, 6);
-        let p: Vec<f32> = (0..w * h).map(|i| (i % w) as f32 * 0.5 + (i / w) as f32).collect();
+        let p: Vec<f32> = (0..w * h)
+            .map(|i| (i % w) as f32 * 0.5 + (i / w) as f32)
+            .collect();
         let (x, y) = (3.3, 2.6);
         let want = 0.5 * x + y;
         assert!((sample_bilinear(&p, w, h, x, y) - want).abs() < 1e-5);

@@ -1,0 +1,74 @@
+//! Quick tuning driver: `cargo run --release --example tune -- [key=value ...]`.
+use std::path::Path;
+use std::time::Instant;
+use uvtrack::flow::{flow_error, Flow, Reference, VariationalParams};
+use uvtrack::geom::TriMesh2;
+
+fn main() {
+    let mut p = VariationalParams::laplacian();
+    let mut seqs: Vec<String> = [
+        "Dimetrodon",
+        "Grove2",
+        "Grove3",
+        "Hydrangea",
+        "RubberWhale",
+        "Urban2",
+        "Urban3",
+        "Venus",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let mut spacing = 10.0f32;
+    let mut grey = false;
+    for a in std::env::args().skip(1) {
+        let (k, v) = a.split_once('=').unwrap();
+        match k {
+            "alpha" => p.alpha = v.parse().unwrap(),
+            "gamma" => p.gamma = v.parse().unwrap(),
+            "zeta" => p.zeta = v.parse().unwrap(),
+            "warps" => p.warps = v.parse().unwrap(),
+            "inner" => p.inner = v.parse().unwrap(),
+            "sor" => p.sor_iters = v.parse().unwrap(),
+            "omega" => p.omega = v.parse().unwrap(),
+            "median" => p.median_radius = v.parse().unwrap(),
+            "min" => p.min_size = v.parse().unwrap(),
+            "ratio" => p.ratio = v.parse().unwrap(),
+            "levels" => p.mesh_levels = v.parse().unwrap(),
+            "deformed" => p.deformed_weights = v.parse().unwrap(),
+            "spacing" => spacing = v.parse().unwrap(),
+            "grey" => grey = v.parse().unwrap(),
+            "seqs" => seqs = v.split(',').map(|s| s.to_string()).collect(),
+            _ => panic!("unknown {k}"),
+        }
+    }
+    let root = Path::new("../shared/data/middlebury");
+    let (mut se, mut sa, mut st) = (0.0, 0.0, 0.0);
+    for s in &seqs {
+        let mut i1 = uvtrack::image::load(&root.join(s).join("frame10.png")).unwrap();
+        let mut i2 = uvtrack::image::load(&root.join(s).join("frame11.png")).unwrap();
+        if grey {
+            i1 = i1.to_grey();
+            i2 = i2.to_grey();
+        }
+        let gt = Flow::read_flo(&root.join(s).join("flow10.flo")).unwrap();
+        let t = Instant::now();
+        let mesh = TriMesh2::regular_grid(i1.width, i1.height, spacing);
+        let r = Reference::new(&i1, None, Some(&mesh), &p).unwrap();
+        let f = r.flow_to(&i2, None, &mut |_, _| {}).unwrap();
+        let dt = t.elapsed().as_secs_f64();
+        let e = flow_error(&f, &gt).unwrap();
+        println!("{s:12} epe {:.3} aae {:.2} t {:.2}", e.epe, e.aae, dt);
+        se += e.epe;
+        sa += e.aae;
+        st += dt;
+    }
+    let n = seqs.len() as f64;
+    println!(
+        "MEAN epe {:.4} aae {:.3} t {:.2}  {:?}",
+        se / n,
+        sa / n,
+        st / n,
+        p
+    );
+}

@@ -1,0 +1,293 @@
+//! Flow fields: the Middlebury .flo format, error metrics and the colour coding.
+
+use crate::error::{Error, Result};
+use crate::fsutil;
+use std::io::Write;
+use std::path::Path;
+
+/// The .flo magic number, the bytes `PIEH` read as a little-endian f32.
+pub const FLO_MAGIC: f32 = 202021.25;
+/// Components with a magnitude above this are unknown ground truth.
+pub const UNKNOWN_FLOW_THRESHOLD: f32 = 1e9;
+/// Value written for unknown flow.
+pub const UNKNOWN_FLOW: f32 = 1.666_666_8e9;
+/// Largest width or height accepted from a .flo header.
+pub const MAX_FLO_SIDE: usize = 1 << 16;
+
+/// A dense flow field in texel units: `I1(x) ≈ I2(x + w(x))`, `w = (u, v)`, planar.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Flow {
+    pub width: usize,
+    pub height: usize,
+    pub u: Vec<f32>,
+    pub v: Vec<f32>,
+}
+
+impl Flow {
+    /// The zero flow.
+    pub fn zeros(width: usize, height: usize) -> Self {
+        Flow {
+            width,
+            height,
+            u: vec![0.0; width * height],
+            v: vec![0.0; width * height],
+        }
+    }
+
+    /// True where both components are known (|u|, |v| ≤ 1e9 and finite).
+    #[inline]
+    pub fn is_known(&self, i: usize) -> bool {
+        let (u, v) = (self.u[i], self.v[i]);
+        u.is_finite()
+            && v.is_finite()
+            && u.abs() <= UNKNOWN_FLOW_THRESHOLD
+            && v.abs() <= UNKNOWN_FLOW_THRESHOLD
+    }
+
+    /// Reads a Middlebury .flo file, checking magic, header and size.
+    pub fn read_flo(path: &Path) -> Result<Flow> {
+        let bytes = fsutil::read(path)?;
+        Self::parse_flo(&bytes).map_err(|m| Error::format(path, m))
+    }
+
+    /// Parses .flo bytes.
+    pub fn parse_flo(bytes: &[u8]) -> std::result::Result<Flow, String> {
+        if bytes.len() < 12 {
+            return Err(format!(
+                "not a .flo file: {} bytes, the header alone is 12",
+                bytes.len()
+            ));
+        }
+        let f32_at =
+            |o: usize| f32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
+        let i32_at =
+            |o: usize| i32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
+        if f32_at(0) != FLO_MAGIC {
+            return Err("not a .flo file: wrong magic number (expected PIEH)".into());
+        }
+        let (w, h) = (i32_at(4), i32_at(8));
+        if w <= 0 || h <= 0 || w as usize > MAX_FLO_SIDE || h as usize > MAX_FLO_SIDE {
+            return Err(format!("invalid .flo size {w}×{h}"));
+        }
+        let (w, h) = (w as usize, h as usize);
+        let want = 12 + 8 * w * h;
+        if bytes.len() != want {
+            return Err(format!(
+                ".flo header says {w}×{h}, which needs {want} bytes, but the file has {}",
+                bytes.len()
+            ));
+        }
+        let mut flow = Flow::zeros(w, h);
+        for i in 0..w * h {
+            flow.u[i] = f32_at(12 + 8 * i);
+            flow.v[i] = f32_at(16 + 8 * i);
+        }
+        Ok(flow)
+    }
+
+    /// The .flo bytes of this field.
+    pub fn to_flo_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(12 + 8 * self.u.len());
+        out.extend_from_slice(&FLO_MAGIC.to_le_bytes());
+        out.extend_from_slice(&(self.width as i32).to_le_bytes());
+        out.extend_from_slice(&(self.height as i32).to_le_bytes());
+        for (u, v) in self.u.iter().zip(&self.v) {
+            out.extend_from_slice(&u.to_le_bytes());
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out
+    }
+
+    /// Writes a .flo file atomically.
+    pub fn write_flo(&self, path: &Path) -> Result<()> {
+        let bytes = self.to_flo_bytes();
+        fsutil::write_atomic(path, |w| {
+            w.write_all(&bytes).map_err(|e| Error::io(path, e))
+        })
+    }
+
+    /// Largest flow magnitude over known pixels.
+    pub fn max_magnitude(&self) -> f32 {
+        (0..self.u.len())
+            .filter(|&i| self.is_known(i))
+            .map(|i| self.u[i].hypot(self.v[i]))
+            .fold(0.0, f32::max)
+    }
+
+    /// Middlebury colour coding (hue = direction, saturation = magnitude), normalised by
+    /// `max_mag` (the field's own maximum when `None`). Interleaved RGB8; unknown pixels black.
+    pub fn to_color(&self, max_mag: Option<f32>) -> Vec<u8> {
+        let wheel = color_wheel();
+        let maxr = max_mag.unwrap_or_else(|| self.max_magnitude()).max(1e-6);
+        let mut out = vec![0u8; self.u.len() * 3];
+        for i in 0..self.u.len() {
+            if !self.is_known(i) {
+                continue;
+            }
+            let (fu, fv) = (self.u[i] / maxr, self.v[i] / maxr);
+            let rad = (fu * fu + fv * fv).sqrt();
+            let a = (-fv).atan2(-fu) / std::f32::consts::PI;
+            let ncols = wheel.len();
+            let fk = (a + 1.0) / 2.0 * (ncols - 1) as f32;
+            let k0 = (fk.floor() as usize).min(ncols - 1);
+            let k1 = (k0 + 1) % ncols;
+            let f = fk - k0 as f32;
+            for c in 0..3 {
+                let col0 = wheel[k0][c] / 255.0;
+                let col1 = wheel[k1][c] / 255.0;
+                let mut col = (1.0 - f) * col0 + f * col1;
+                if rad <= 1.0 {
+                    col = 1.0 - rad * (1.0 - col);
+                } else {
+                    col *= 0.75;
+                }
+                out[i * 3 + c] = (255.0 * col).clamp(0.0, 255.0) as u8;
+            }
+        }
+        out
+    }
+
+    /// Writes the colour coding as PNG.
+    pub fn write_color_png(&self, path: &Path, max_mag: Option<f32>) -> Result<()> {
+        crate::image::save_rgb8_png(path, self.width, self.height, &self.to_color(max_mag))
+    }
+}
+
+/// The Middlebury colour wheel (Baker et al.): RY, YG, GC, CB, BM, MR segments.
+fn color_wheel() -> Vec<[f32; 3]> {
+    let (ry, yg, gc, cb, bm, mr) = (15, 6, 4, 11, 13, 6);
+    let mut w = Vec::with_capacity(55);
+    for i in 0..ry {
+        w.push([255.0, (255 * i / ry) as f32, 0.0]);
+    }
+    for i in 0..yg {
+        w.push([(255 - 255 * i / yg) as f32, 255.0, 0.0]);
+    }
+    for i in 0..gc {
+        w.push([0.0, 255.0, (255 * i / gc) as f32]);
+    }
+    for i in 0..cb {
+        w.push([0.0, (255 - 255 * i / cb) as f32, 255.0]);
+    }
+    for i in 0..bm {
+        w.push([(255 * i / bm) as f32, 0.0, 255.0]);
+    }
+    for i in 0..mr {
+        w.push([255.0, 0.0, (255 - 255 * i / mr) as f32]);
+    }
+    w
+}
+
+/// Endpoint and angular error of an estimate against ground truth.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct FlowError {
+    /// Mean endpoint error in pixels.
+    pub epe: f64,
+    /// Mean angular error in degrees (angle between (u, v, 1) and (u_gt, v_gt, 1)).
+    pub aae: f64,
+    /// Pixels with known ground truth that were compared.
+    pub pixels: usize,
+}
+
+/// EPE and AAE over the pixels where the ground truth is known.
+pub fn flow_error(est: &Flow, gt: &Flow) -> Result<FlowError> {
+    if est.width != gt.width || est.height != gt.height {
+        return Err(Error::invalid(format!(
+            "flow sizes differ: estimate {}×{}, ground truth {}×{}",
+            est.width, est.height, gt.width, gt.height
+        )));
+    }
+    let (mut se, mut sa, mut n) = (0.0f64, 0.0f64, 0usize);
+    for i in 0..gt.u.len() {
+        if !gt.is_known(i) {
+            continue;
+        }
+        let (u, v) = (est.u[i] as f64, est.v[i] as f64);
+        let (g, h) = (gt.u[i] as f64, gt.v[i] as f64);
+        if !u.is_finite() || !v.is_finite() {
+            return Err(Error::invalid(format!(
+                "estimate is not finite at pixel {i}"
+            )));
+        }
+        se += ((u - g).powi(2) + (v - h).powi(2)).sqrt();
+        let c = (u * g + v * h + 1.0) / ((u * u + v * v + 1.0) * (g * g + h * h + 1.0)).sqrt();
+        sa += c.clamp(-1.0, 1.0).acos().to_degrees();
+        n += 1;
+    }
+    if n == 0 {
+        return Err(Error::invalid("ground truth has no known pixel"));
+    }
+    Ok(FlowError {
+        epe: se / n as f64,
+        aae: sa / n as f64,
+        pixels: n,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flo_round_trip() {
+        let mut f = Flow::zeros(7, 3);
+        for i in 0..21 {
+            f.u[i] = i as f32 * 0.25 - 2.0;
+            f.v[i] = -(i as f32) * 0.5;
+        }
+        f.u[4] = UNKNOWN_FLOW;
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("f.flo");
+        f.write_flo(&p).unwrap();
+        let g = Flow::read_flo(&p).unwrap();
+        assert_eq!(f, g);
+        assert!(!g.is_known(4));
+    }
+
+    #[test]
+    fn flo_size_mismatch_and_bad_magic_are_errors() {
+        let mut b = Flow::zeros(4, 4).to_flo_bytes();
+        b.pop();
+        assert!(Flow::parse_flo(&b).unwrap_err().contains("needs"));
+        let mut b = Flow::zeros(4, 4).to_flo_bytes();
+        b[0] = 0;
+        assert!(Flow::parse_flo(&b).unwrap_err().contains("magic"));
+        assert!(Flow::parse_flo(&[1, 2, 3]).is_err());
+        let mut b = Flow::zeros(1, 1).to_flo_bytes();
+        b[4..8].copy_from_slice(&(-5i32).to_le_bytes());
+        assert!(Flow::parse_flo(&b).is_err());
+    }
+
+    #[test]
+    fn errors_have_known_values() {
+        let gt = Flow {
+            width: 2,
+            height: 1,
+            u: vec![1.0, UNKNOWN_FLOW],
+            v: vec![0.0, 0.0],
+        };
+        let est = Flow {
+            width: 2,
+            height: 1,
+            u: vec![1.0, 5.0],
+            v: vec![1.0, 5.0],
+        };
+        let e = flow_error(&est, &gt).unwrap();
+        assert_eq!(e.pixels, 1);
+        assert!((e.epe - 1.0).abs() < 1e-9);
+        // angle between (1,1,1) and (1,0,1): acos(2/sqrt(6)) = 35.26°
+        assert!((e.aae - 35.264).abs() < 1e-2);
+    }
+
+    #[test]
+    fn color_coding_of_rightward_flow_is_red_ish() {
+        let f = Flow {
+            width: 1,
+            height: 1,
+            u: vec![1.0],
+            v: vec![0.0],
+        };
+        let c = f.to_color(Some(1.0));
+        assert!(c[0] > 200 && c[2] < 60, "{c:?}");
+    }
+}

@@ -1,0 +1,813 @@
+//! The variational solver: Brox data term (colour + gradient constancy), robust global
+//! smoothness and the Laplacian cotangent mesh term, coarse to fine with warping and
+//! lagged non-linearity (IRLS), each warp's linear system solved by red-black SOR with a
+//! 2×2 block update per pixel.
+//!
+//! Horn-Schunck is the same machinery with quadratic penalties and no gradient term.
+
+use super::field::Flow;
+use super::laplacian::MeshOperator;
+use crate::error::{Error, Result};
+use crate::geom::TriMesh2;
+use crate::image::{deriv_x, deriv_y, resize, warp_into, Image, Pyramid};
+use rayon::prelude::*;
+
+/// Robust penalty ψ(s²).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum Penalty {
+    /// ψ(s²) = sqrt(s² + ε²): robust to outliers (Brox; Ce Liu).
+    Charbonnier,
+    /// ψ(s²) = s² (Horn-Schunck).
+    Quadratic,
+}
+
+/// Parameters of the variational solver. Intensities are in [0, 1], flow in pixels.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct VariationalParams {
+    /// Weight of the global smoothness term (λ in the paper, α in Brox and Liu).
+    pub alpha: f32,
+    /// Weight of the gradient-constancy term relative to colour constancy.
+    pub gamma: f32,
+    /// Weight of the Laplacian mesh term (ζ); 0 disables it (the `brox` method).
+    pub zeta: f32,
+    /// Charbonnier ε.
+    pub epsilon: f32,
+    /// Penalty of the data and smoothness terms.
+    pub penalty: Penalty,
+    /// Pyramid down-sampling factor.
+    pub ratio: f32,
+    /// The coarsest level is the last whose width and height are both at least this.
+    pub min_size: usize,
+    /// Warps (outer iterations) per pyramid level.
+    pub warps: usize,
+    /// Fixed-point (lagged non-linearity) iterations per warp.
+    pub inner: usize,
+    /// SOR sweeps per fixed-point iteration.
+    pub sor_iters: usize,
+    /// SOR relaxation factor.
+    pub omega: f32,
+    /// Radius of the median filter applied to the flow after each warp (0 = none);
+    /// Sun, Roth and Black ("Secrets of optical flow estimation") show 5×5 helps.
+    pub median_radius: usize,
+    /// The mesh term acts on this many of the finest levels.
+    pub mesh_levels: usize,
+    /// Re-evaluate the cotangent weights on the mesh deformed by the current flow at each
+    /// warp (otherwise rest-pose weights).
+    pub deformed_weights: bool,
+}
+
+impl VariationalParams {
+    /// Defaults of the `laplacian` method.
+    pub fn laplacian() -> Self {
+        VariationalParams {
+            alpha: 0.012,
+            gamma: 1.0,
+            zeta: 1.0,
+            epsilon: 0.001,
+            penalty: Penalty::Charbonnier,
+            ratio: 0.75,
+            min_size: 20,
+            warps: 7,
+            inner: 1,
+            sor_iters: 30,
+            omega: 1.8,
+            median_radius: 2,
+            mesh_levels: 2,
+            deformed_weights: false,
+        }
+    }
+
+    /// Defaults of the `brox` method: `laplacian` without the mesh term.
+    pub fn brox() -> Self {
+        VariationalParams {
+            zeta: 0.0,
+            ..Self::laplacian()
+        }
+    }
+
+    /// Defaults of the `hs` method: Horn-Schunck, coarse to fine with warping.
+    pub fn horn_schunck() -> Self {
+        VariationalParams {
+            alpha: 0.002,
+            gamma: 0.0,
+            zeta: 0.0,
+            penalty: Penalty::Quadratic,
+            median_radius: 0,
+            ..Self::laplacian()
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        let ok = self.alpha > 0.0
+            && self.gamma >= 0.0
+            && self.zeta >= 0.0
+            && self.epsilon > 0.0
+            && self.ratio > 0.1
+            && self.ratio < 0.99
+            && self.min_size >= 4
+            && self.warps >= 1
+            && self.inner >= 1
+            && self.omega > 0.0
+            && self.omega < 2.0;
+        if ok
+            && [self.alpha, self.gamma, self.zeta, self.epsilon]
+                .iter()
+                .all(|v| v.is_finite())
+        {
+            Ok(())
+        } else {
+            Err(Error::invalid(format!("invalid flow parameters: {self:?}")))
+        }
+    }
+}
+
+/// One level of the precomputed reference.
+#[derive(Clone, Debug)]
+struct RefLevel {
+    img: Image,
+    /// Data-term weight per pixel (1 everywhere without a mask).
+    mask: Option<Vec<f32>>,
+    /// Mesh in this level's texel coordinates, and its rest-pose operator.
+    mesh: Option<(TriMesh2, MeshOperator)>,
+}
+
+/// The reference frame prepared once (pyramid, mask, mesh operators) and reused for any
+/// number of targets: registration flows one reference to many scans.
+#[derive(Clone, Debug)]
+pub struct Reference {
+    levels: Vec<RefLevel>,
+    params: VariationalParams,
+}
+
+impl Reference {
+    /// Prepares `img` with optional data mask (same size, weight 0..1 per pixel) and mesh
+    /// (texel coordinates of `img`).
+    pub fn new(
+        img: &Image,
+        mask: Option<&[f32]>,
+        mesh: Option<&TriMesh2>,
+        params: &VariationalParams,
+    ) -> Result<Self> {
+        params.validate()?;
+        if img.width < 2 || img.height < 2 {
+            return Err(Error::invalid(format!(
+                "image is {}×{}; flow needs at least 2×2",
+                img.width, img.height
+            )));
+        }
+        if !img.is_finite() {
+            return Err(Error::invalid("reference image has non-finite values"));
+        }
+        if let Some(m) = mask {
+            if m.len() != img.len() {
+                return Err(Error::invalid("mask size differs from the image size"));
+            }
+        }
+        let pyr = Pyramid::new(
+            img,
+            params.ratio,
+            params.min_size.min(img.width.min(img.height)),
+            64,
+        );
+        let nl = pyr.levels.len();
+        let mut levels = Vec::with_capacity(nl);
+        let mask_img = mask.map(|m| Image::from_planes(img.width, img.height, 1, m.to_vec()));
+        for (l, level) in pyr.levels.into_iter().enumerate() {
+            let (w, h) = (level.width, level.height);
+            let lmask = mask_img.as_ref().map(|m| {
+                if l == 0 {
+                    m.data.clone()
+                } else {
+                    resize(m, w, h).data
+                }
+            });
+            let lmesh = match mesh {
+                Some(m) if params.zeta > 0.0 && l < params.mesh_levels => {
+                    let sx = w as f32 / img.width as f32;
+                    let sy = h as f32 / img.height as f32;
+                    let verts = m
+                        .verts
+                        .iter()
+                        .map(|p| [(p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5])
+                        .collect();
+                    let lm = TriMesh2 {
+                        verts,
+                        tris: m.tris.clone(),
+                    };
+                    let op = MeshOperator::new(&lm, &lm.verts, w, h)?;
+                    Some((lm, op))
+                }
+                _ => None,
+            };
+            levels.push(RefLevel {
+                img: level,
+                mask: lmask,
+                mesh: lmesh,
+            });
+        }
+        Ok(Reference {
+            levels,
+            params: params.clone(),
+        })
+    }
+
+    /// Width and height of the finest level.
+    pub fn size(&self) -> (usize, usize) {
+        (self.levels[0].img.width, self.levels[0].img.height)
+    }
+
+    /// Number of pyramid levels.
+    pub fn num_levels(&self) -> usize {
+        self.levels.len()
+    }
+
+    /// The parameters the reference was prepared with.
+    pub fn params(&self) -> &VariationalParams {
+        &self.params
+    }
+
+    /// Flow from the reference to `target` (same size and channels), optionally starting from
+    /// `init` (finest resolution). `progress` is called with (level done, levels).
+    pub fn flow_to(
+        &self,
+        target: &Image,
+        init: Option<&Flow>,
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<Flow> {
+        let (w0, h0) = self.size();
+        let c0 = self.levels[0].img.channels;
+        if target.width != w0 || target.height != h0 {
+            return Err(Error::invalid(format!(
+                "image sizes differ: reference {w0}×{h0}, target {}×{}",
+                target.width, target.height
+            )));
+        }
+        if target.channels != c0 {
+            return Err(Error::invalid(format!(
+                "channel counts differ: reference {c0}, target {}",
+                target.channels
+            )));
+        }
+        if !target.is_finite() {
+            return Err(Error::invalid("target image has non-finite values"));
+        }
+        if let Some(f) = init {
+            if f.width != w0 || f.height != h0 {
+                return Err(Error::invalid(
+                    "initial flow size differs from the image size",
+                ));
+            }
+        }
+        let p = &self.params;
+        let tp = Pyramid::new(
+            target,
+            p.ratio,
+            p.min_size.min(w0.min(h0)),
+            self.levels.len(),
+        );
+        let nl = self.levels.len();
+        let mut u: Vec<f32> = Vec::new();
+        let mut v: Vec<f32> = Vec::new();
+        let (mut pw, mut ph) = (0usize, 0usize);
+        for l in (0..nl).rev() {
+            let rl = &self.levels[l];
+            let (w, h) = (rl.img.width, rl.img.height);
+            if l == nl - 1 {
+                (u, v) = match init {
+                    Some(f) => {
+                        let fu = resize(&Image::from_planes(w0, h0, 1, f.u.clone()), w, h);
+                        let fv = resize(&Image::from_planes(w0, h0, 1, f.v.clone()), w, h);
+                        let (sx, sy) = (w as f32 / w0 as f32, h as f32 / h0 as f32);
+                        (
+                            fu.data.iter().map(|x| x * sx).collect(),
+                            fv.data.iter().map(|x| x * sy).collect(),
+                        )
+                    }
+                    None => (vec![0.0; w * h], vec![0.0; w * h]),
+                };
+            } else {
+                let fu = resize(&Image::from_planes(pw, ph, 1, std::mem::take(&mut u)), w, h);
+                let fv = resize(&Image::from_planes(pw, ph, 1, std::mem::take(&mut v)), w, h);
+                let (sx, sy) = (w as f32 / pw as f32, h as f32 / ph as f32);
+                u = fu.data.into_iter().map(|x| x * sx).collect();
+                v = fv.data.into_iter().map(|x| x * sy).collect();
+            }
+            let mut solver = LevelSolver::new(rl, &tp.levels[l], p);
+            solver.run(&mut u, &mut v);
+            (pw, ph) = (w, h);
+            progress(nl - l, nl);
+        }
+        Ok(Flow {
+            width: w0,
+            height: h0,
+            u,
+            v,
+        })
+    }
+}
+
+/// A raw pointer that may be shared between the rayon workers of one red-black phase, each
+/// writing disjoint pixels.
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f32);
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
+/// Work buffers of one level, allocated once and reused by every warp.
+struct LevelSolver<'a> {
+    rl: &'a RefLevel,
+    i2: &'a Image,
+    p: &'a VariationalParams,
+    w: usize,
+    h: usize,
+    nc: usize,
+    warped: Image,
+    outside: Vec<u8>,
+    // per channel planes: Ix Iy Iz Ixx Ixy Iyy Ixz Iyz
+    d: Vec<f32>,
+    tmp: Vec<f32>,
+    // per pixel system
+    a11: Vec<f32>,
+    a12: Vec<f32>,
+    a22: Vec<f32>,
+    b1: Vec<f32>,
+    b2: Vec<f32>,
+    wx: Vec<f32>,
+    wy: Vec<f32>,
+    du: Vec<f32>,
+    dv: Vec<f32>,
+    // mesh term
+    dm: Vec<f32>,
+    gu: Vec<f32>,
+    gv: Vec<f32>,
+    cm: Vec<f32>,
+}
+
+#[inline]
+fn psi_deriv(s2: f32, eps2: f32, penalty: Penalty) -> f32 {
+    match penalty {
+        Penalty::Charbonnier => 0.5 / (s2 + eps2).sqrt(),
+        Penalty::Quadratic => 1.0,
+    }
+}
+
+impl<'a> LevelSolver<'a> {
+    fn new(rl: &'a RefLevel, i2: &'a Image, p: &'a VariationalParams) -> Self {
+        let (w, h, nc) = (rl.img.width, rl.img.height, rl.img.channels);
+        let n = w * h;
+        let z = || vec![0.0f32; n];
+        LevelSolver {
+            rl,
+            i2,
+            p,
+            w,
+            h,
+            nc,
+            warped: Image::new(w, h, nc),
+            outside: vec![0; n],
+            d: vec![0.0; 8 * n * nc],
+            tmp: z(),
+            a11: z(),
+            a12: z(),
+            a22: z(),
+            b1: z(),
+            b2: z(),
+            wx: z(),
+            wy: z(),
+            du: z(),
+            dv: z(),
+            dm: z(),
+            gu: z(),
+            gv: z(),
+            cm: Vec::new(),
+        }
+    }
+
+    fn run(&mut self, u: &mut [f32], v: &mut [f32]) {
+        let rl = self.rl;
+        for _ in 0..self.p.warps {
+            self.linearise(u, v);
+            let deformed: Option<MeshOperator>;
+            let op: Option<&MeshOperator> = match &rl.mesh {
+                Some((mesh, op)) => {
+                    if self.p.deformed_weights {
+                        let pos: Vec<[f32; 2]> = mesh
+                            .verts
+                            .iter()
+                            .map(|q| {
+                                let st =
+                                    super::laplacian::bilinear_stencil(q[0], q[1], self.w, self.h);
+                                let (mut fu, mut fv) = (0.0, 0.0);
+                                for (i, b) in st {
+                                    fu += b * u[i as usize];
+                                    fv += b * v[i as usize];
+                                }
+                                [q[0] + fu, q[1] + fv]
+                            })
+                            .collect();
+                        // fall back to rest weights if the operator cannot be built
+                        deformed = MeshOperator::new(mesh, &pos, self.w, self.h).ok();
+                        Some(deformed.as_ref().unwrap_or(op))
+                    } else {
+                        Some(op)
+                    }
+                }
+                None => None,
+            };
+            self.du.iter_mut().for_each(|x| *x = 0.0);
+            self.dv.iter_mut().for_each(|x| *x = 0.0);
+            for _ in 0..self.p.inner {
+                self.build_system(u, v, op);
+                for _ in 0..self.p.sor_iters {
+                    if let Some(op) = op {
+                        self.mesh_residual(u, v, op);
+                    }
+                    self.sor_phase(0);
+                    self.sor_phase(1);
+                }
+            }
+            if std::env::var("UVT_DEBUG").is_ok() {
+                let m = self.du.iter().fold(0.0f32, |a, b| a.max(b.abs()));
+                let g = self.gu.iter().fold(0.0f32, |a, b| a.max(b.abs()));
+                let d = self.dm.iter().fold(0.0f32, |a, b| a.max(b.abs()));
+                let c = self.cm.iter().fold(0.0f32, |a, b| a.max(b.abs()));
+                eprintln!(
+                    "level {}x{} max du {m} gu {g} dm {d} cm {c}",
+                    self.w, self.h
+                );
+            }
+            for i in 0..u.len() {
+                u[i] += self.du[i];
+                v[i] += self.dv[i];
+            }
+            if self.p.median_radius > 0 {
+                median_filter(u, self.w, self.h, self.p.median_radius, &mut self.tmp);
+                median_filter(v, self.w, self.h, self.p.median_radius, &mut self.tmp);
+            }
+        }
+    }
+
+    /// Warps the target by the current flow and computes the derivative planes.
+    fn linearise(&mut self, u: &[f32], v: &[f32]) {
+        let (w, h, nc) = (self.w, self.h, self.nc);
+        let n = w * h;
+        warp_into(self.i2, u, v, &mut self.warped, Some(&mut self.outside));
+        for c in 0..nc {
+            let i1 = self.rl.img.plane(c);
+            let i2w = self.warped.plane(c);
+            let base = 8 * n * c;
+            let (head, rest) = self.d[base..base + 8 * n].split_at_mut(3 * n);
+            let (ix, rest0) = head.split_at_mut(n);
+            let (iy, iz) = rest0.split_at_mut(n);
+            let (ixx, rest1) = rest.split_at_mut(n);
+            let (ixy, rest2) = rest1.split_at_mut(n);
+            let (iyy, rest3) = rest2.split_at_mut(n);
+            let (ixz, iyz) = rest3.split_at_mut(n);
+            // blended image for the spatial derivatives, temporal difference
+            self.tmp
+                .par_iter_mut()
+                .zip(iz.par_iter_mut())
+                .enumerate()
+                .for_each(|(i, (b, z))| {
+                    *b = 0.5 * (i1[i] + i2w[i]);
+                    *z = i2w[i] - i1[i];
+                });
+            deriv_x(&self.tmp, w, ix);
+            deriv_y(&self.tmp, w, h, iy);
+            deriv_x(ix, w, ixx);
+            deriv_y(ix, w, h, ixy);
+            deriv_y(iy, w, h, iyy);
+            deriv_x(iz, w, ixz);
+            deriv_y(iz, w, h, iyz);
+        }
+    }
+
+    /// Robust weights from the current iterate and the per-pixel 2×2 systems.
+    fn build_system(&mut self, u: &[f32], v: &[f32], op: Option<&MeshOperator>) {
+        let (w, h, nc) = (self.w, self.h, self.nc);
+        let n = w * h;
+        let p = self.p;
+        let eps2 = p.epsilon * p.epsilon;
+        let d = &self.d;
+        let du = &self.du;
+        let dv = &self.dv;
+        let outside = &self.outside;
+        let mask = self.rl.mask.as_deref();
+        let gamma = p.gamma;
+        let penalty = p.penalty;
+        // data term
+        (
+            self.a11.par_iter_mut(),
+            self.a12.par_iter_mut(),
+            self.a22.par_iter_mut(),
+            self.b1.par_iter_mut(),
+            self.b2.par_iter_mut(),
+        )
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(i, (a11, a12, a22, b1, b2))| {
+                let mw = if outside[i] != 0 {
+                    0.0
+                } else {
+                    mask.map_or(1.0, |m| m[i])
+                };
+                if mw <= 0.0 {
+                    *a11 = 0.0;
+                    *a12 = 0.0;
+                    *a22 = 0.0;
+                    *b1 = 0.0;
+                    *b2 = 0.0;
+                    return;
+                }
+                let (dui, dvi) = (du[i], dv[i]);
+                let (mut s0, mut s1) = (0.0f32, 0.0f32);
+                for c in 0..nc {
+                    let o = 8 * n * c + i;
+                    let (ix, iy, iz) = (d[o], d[o + n], d[o + 2 * n]);
+                    let r = iz + ix * dui + iy * dvi;
+                    s0 += r * r;
+                    if gamma > 0.0 {
+                        let (ixx, ixy, iyy, ixz, iyz) = (
+                            d[o + 3 * n],
+                            d[o + 4 * n],
+                            d[o + 5 * n],
+                            d[o + 6 * n],
+                            d[o + 7 * n],
+                        );
+                        let rx = ixz + ixx * dui + ixy * dvi;
+                        let ry = iyz + ixy * dui + iyy * dvi;
+                        s1 += rx * rx + ry * ry;
+                    }
+                }
+                let pd = mw * psi_deriv(s0, eps2, penalty);
+                let pg = if gamma > 0.0 {
+                    mw * gamma * psi_deriv(s1, eps2, penalty)
+                } else {
+                    0.0
+                };
+                let (mut c11, mut c12, mut c22, mut c1, mut c2) = (0.0f32, 0.0, 0.0, 0.0, 0.0);
+                for c in 0..nc {
+                    let o = 8 * n * c + i;
+                    let (ix, iy, iz) = (d[o], d[o + n], d[o + 2 * n]);
+                    c11 += pd * ix * ix;
+                    c12 += pd * ix * iy;
+                    c22 += pd * iy * iy;
+                    c1 -= pd * ix * iz;
+                    c2 -= pd * iy * iz;
+                    if pg > 0.0 {
+                        let (ixx, ixy, iyy, ixz, iyz) = (
+                            d[o + 3 * n],
+                            d[o + 4 * n],
+                            d[o + 5 * n],
+                            d[o + 6 * n],
+                            d[o + 7 * n],
+                        );
+                        c11 += pg * (ixx * ixx + ixy * ixy);
+                        c12 += pg * (ixx * ixy + ixy * iyy);
+                        c22 += pg * (ixy * ixy + iyy * iyy);
+                        c1 -= pg * (ixx * ixz + ixy * iyz);
+                        c2 -= pg * (ixy * ixz + iyy * iyz);
+                    }
+                }
+                *a11 = c11;
+                *a12 = c12;
+                *a22 = c22;
+                *b1 = c1;
+                *b2 = c2;
+            });
+        // smoothness weights: α ψ'(|∇(u+du)|² + |∇(v+dv)|²) per pixel (forward differences),
+        // averaged onto the edges to the right (wx) and below (wy).
+        let alpha = p.alpha;
+        self.tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            for (x, t) in row.iter_mut().enumerate() {
+                let i = y * w + x;
+                let (ux, vx) = if x + 1 < w {
+                    (
+                        u[i + 1] + du[i + 1] - u[i] - du[i],
+                        v[i + 1] + dv[i + 1] - v[i] - dv[i],
+                    )
+                } else {
+                    (0.0, 0.0)
+                };
+                let (uy, vy) = if y + 1 < h {
+                    (
+                        u[i + w] + du[i + w] - u[i] - du[i],
+                        v[i + w] + dv[i + w] - v[i] - dv[i],
+                    )
+                } else {
+                    (0.0, 0.0)
+                };
+                *t = alpha * psi_deriv(ux * ux + uy * uy + vx * vx + vy * vy, eps2, penalty);
+            }
+        });
+        let phi = &self.tmp;
+        (self.wx.par_chunks_mut(w), self.wy.par_chunks_mut(w))
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(y, (wxr, wyr))| {
+                for x in 0..w {
+                    let i = y * w + x;
+                    wxr[x] = if x + 1 < w {
+                        0.5 * (phi[i] + phi[i + 1])
+                    } else {
+                        0.0
+                    };
+                    wyr[x] = if y + 1 < h {
+                        0.5 * (phi[i] + phi[i + w])
+                    } else {
+                        0.0
+                    };
+                }
+            });
+        // right-hand side: subtract the smoothness gradient of the current flow u
+        let (wx, wy) = (&self.wx, &self.wy);
+        (self.b1.par_chunks_mut(w), self.b2.par_chunks_mut(w))
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(y, (b1r, b2r))| {
+                for x in 0..w {
+                    let i = y * w + x;
+                    let (mut su, mut sv) = (0.0, 0.0);
+                    if x + 1 < w {
+                        su += wx[i] * (u[i + 1] - u[i]);
+                        sv += wx[i] * (v[i + 1] - v[i]);
+                    }
+                    if x > 0 {
+                        su += wx[i - 1] * (u[i - 1] - u[i]);
+                        sv += wx[i - 1] * (v[i - 1] - v[i]);
+                    }
+                    if y + 1 < h {
+                        su += wy[i] * (u[i + w] - u[i]);
+                        sv += wy[i] * (v[i + w] - v[i]);
+                    }
+                    if y > 0 {
+                        su += wy[i - w] * (u[i - w] - u[i]);
+                        sv += wy[i - w] * (v[i - w] - v[i]);
+                    }
+                    b1r[x] += su;
+                    b2r[x] += sv;
+                }
+            });
+        // mesh term: robust weights per vertex row and the diagonal of Mᵀ C M
+        if let Some(op) = op {
+            let rows = op.rows();
+            self.cm.resize(rows, 0.0);
+            for k in 0..rows {
+                self.cm[k] = 0.0;
+                if !op.active[k] {
+                    continue;
+                }
+                let (cols, vals) = op.row(k);
+                let (mut mu, mut mv) = (0.0f32, 0.0f32);
+                for (&c, &x) in cols.iter().zip(vals) {
+                    let c = c as usize;
+                    mu += x * (u[c] + du[c]);
+                    mv += x * (v[c] + dv[c]);
+                }
+                self.cm[k] =
+                    p.zeta * op.areas[k] * psi_deriv(mu * mu + mv * mv, eps2, Penalty::Charbonnier);
+            }
+            for &c in &op.support {
+                self.dm[c as usize] = 0.0;
+            }
+            // Gershgorin bound of Mᵀ C M: dm_i = Σ_k c_k |M_ki| ‖M_k‖₁ ≥ Σ_j |(MᵀCM)_ij|, so
+            // the splitting (rest + diag(dm)) − (diag(dm) − MᵀCM) has a positive
+            // semi-definite explicit part and the iteration converges.
+            for k in 0..rows {
+                let (cols, vals) = op.row(k);
+                let l1: f32 = vals.iter().map(|x| x.abs()).sum();
+                for (&c, &x) in cols.iter().zip(vals) {
+                    self.dm[c as usize] += self.cm[k] * x.abs() * l1;
+                }
+            }
+        }
+    }
+
+    /// gu, gv = Mᵀ C M (u + du) minus the diagonal part, for the current du (Jacobi
+    /// treatment of the mesh coupling inside each SOR sweep).
+    fn mesh_residual(&mut self, u: &[f32], v: &[f32], op: &MeshOperator) {
+        for &c in &op.support {
+            self.gu[c as usize] = 0.0;
+            self.gv[c as usize] = 0.0;
+        }
+        for k in 0..op.rows() {
+            let ck = self.cm[k];
+            if ck == 0.0 {
+                continue;
+            }
+            let (cols, vals) = op.row(k);
+            let (mut mu, mut mv) = (0.0f32, 0.0f32);
+            for (&c, &x) in cols.iter().zip(vals) {
+                let c = c as usize;
+                mu += x * (u[c] + self.du[c]);
+                mv += x * (v[c] + self.dv[c]);
+            }
+            for (&c, &x) in cols.iter().zip(vals) {
+                self.gu[c as usize] += ck * x * mu;
+                self.gv[c as usize] += ck * x * mv;
+            }
+        }
+        for &c in &op.support {
+            let c = c as usize;
+            // remove the diagonal part acting on du (it is treated implicitly)
+            self.gu[c] -= self.dm[c] * self.du[c];
+            self.gv[c] -= self.dm[c] * self.dv[c];
+        }
+    }
+
+    /// One red (colour 0) or black (colour 1) half-sweep of block SOR.
+    fn sor_phase(&mut self, colour: usize) {
+        let (w, h) = (self.w, self.h);
+        let omega = self.p.omega;
+        let du_p = SharedMut(self.du.as_mut_ptr());
+        let dv_p = SharedMut(self.dv.as_mut_ptr());
+        let (a11, a12, a22, b1, b2) = (&self.a11, &self.a12, &self.a22, &self.b1, &self.b2);
+        let (wx, wy) = (&self.wx, &self.wy);
+        let (dm, gu, gv) = (&self.dm, &self.gu, &self.gv);
+        let mesh = self.rl.mesh.is_some();
+        (0..h).into_par_iter().for_each(move |y| {
+            let (du_p, dv_p) = (du_p, dv_p);
+            let du = du_p.0;
+            let dv = dv_p.0;
+            let start = (y + colour) % 2;
+            for x in (start..w).step_by(2) {
+                let i = y * w + x;
+                // SAFETY: in this phase only pixels of one colour are written; each is
+                // written by the one worker that owns its row, and only neighbours of the
+                // other colour (not written in this phase) are read.
+                unsafe {
+                    let (mut s, mut r1, mut r2) = (0.0f32, b1[i], b2[i]);
+                    if x + 1 < w {
+                        let e = wx[i];
+                        s += e;
+                        r1 += e * *du.add(i + 1);
+                        r2 += e * *dv.add(i + 1);
+                    }
+                    if x > 0 {
+                        let e = wx[i - 1];
+                        s += e;
+                        r1 += e * *du.add(i - 1);
+                        r2 += e * *dv.add(i - 1);
+                    }
+                    if y + 1 < h {
+                        let e = wy[i];
+                        s += e;
+                        r1 += e * *du.add(i + w);
+                        r2 += e * *dv.add(i + w);
+                    }
+                    if y > 0 {
+                        let e = wy[i - w];
+                        s += e;
+                        r1 += e * *du.add(i - w);
+                        r2 += e * *dv.add(i - w);
+                    }
+                    let mut d11 = a11[i] + s;
+                    let mut d22 = a22[i] + s;
+                    if mesh {
+                        d11 += dm[i];
+                        d22 += dm[i];
+                        r1 -= gu[i];
+                        r2 -= gv[i];
+                    }
+                    let c = a12[i];
+                    let det = d11 * d22 - c * c;
+                    if det <= 1e-20 {
+                        continue;
+                    }
+                    let nu = (d22 * r1 - c * r2) / det;
+                    let nv = (d11 * r2 - c * r1) / det;
+                    let pu = du.add(i);
+                    let pv = dv.add(i);
+                    *pu += omega * (nu - *pu);
+                    *pv += omega * (nv - *pv);
+                }
+            }
+        });
+    }
+}
+
+/// Median filter of one plane with a (2r+1)² window (border clamped), in place.
+pub fn median_filter(f: &mut [f32], w: usize, h: usize, r: usize, tmp: &mut [f32]) {
+    tmp[..f.len()].copy_from_slice(f);
+    let src = &tmp[..f.len()];
+    let r = r as isize;
+    let side = (2 * r + 1) as usize;
+    f.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let mut win = vec![0.0f32; side * side];
+        for (x, out) in row.iter_mut().enumerate() {
+            let mut k = 0;
+            for dy in -r..=r {
+                let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                let srow = &src[yy * w..(yy + 1) * w];
+                for dx in -r..=r {
+                    let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+                    win[k] = srow[xx];
+                    k += 1;
+                }
+            }
+            let mid = k / 2;
+            let (_, m, _) = win[..k].select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+            *out = *m;
+        }
+    });
+}
