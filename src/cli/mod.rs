@@ -1,7 +1,13 @@
 //! One file per subcommand: flags → typed configuration → library call → summary.
 
 use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::process::ExitCode;
+
+mod flow;
+mod flow_eval;
+mod mesh_arg;
+mod warp;
 
 /// uvtrack: dense correspondence for 3D facial capture via Laplacian-mesh optical flow
 /// between UV texture maps.
@@ -19,7 +25,14 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Dense optical flow between two images, written as Middlebury .flo.
+    Flow(flow::FlowArgs),
+    /// Endpoint and angular error of a .flo against ground truth.
+    FlowEval(flow_eval::FlowEvalArgs),
+    /// Backward-warp an image by a flow: OUT(x) = IMAGE(x + w(x)).
+    Warp(warp::WarpArgs),
+}
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     if let Some(n) = cli.threads {
@@ -28,5 +41,29 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             .build_global()
             .ok();
     }
-    match cli.command {}
+    let quiet = cli.quiet;
+    match cli.command {
+        Command::Flow(a) => flow::run(a, quiet),
+        Command::FlowEval(a) => flow_eval::run(a),
+        Command::Warp(a) => warp::run(a),
+    }
+}
+
+/// A progress bar on stderr (hidden when quiet or when stderr is not a terminal).
+pub fn progress_bar(len: u64, what: &str, quiet: bool) -> ProgressBar {
+    let pb = ProgressBar::with_draw_target(
+        Some(len),
+        if quiet {
+            ProgressDrawTarget::hidden()
+        } else {
+            ProgressDrawTarget::stderr()
+        },
+    );
+    pb.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_prefix(what.to_string());
+    pb
 }

@@ -3,10 +3,146 @@
 //! Methods: `laplacian` (Brox data term, robust smoothness and the Laplacian cotangent mesh
 //! term of Li, Cosker and Brown), `brox` (the same without the mesh term), `hs`
 //! (Horn-Schunck, coarse to fine with warping) and `lk` (pyramidal iterative Lucas-Kanade).
+//!
+//! ```
+//! use uvtrack::flow::{estimate, FlowConfig, Method};
+//! use uvtrack::image::Image;
+//! let a = Image::from_planes(32, 24, 1, (0..32 * 24).map(|i| ((i % 32) as f32 * 0.3).sin() * 0.5 + 0.5).collect());
+//! let out = estimate(&a, &a, &FlowConfig::new(Method::Brox), &mut |_, _| {}).unwrap();
+//! assert!(out.flow.u.iter().all(|u| u.abs() < 1e-3));
+//! ```
 
+pub mod classic;
 pub mod field;
 pub mod laplacian;
+pub mod metrics;
 pub mod variational;
 
+pub use classic::{lucas_kanade, LkParams};
 pub use field::{flow_error, Flow, FlowError};
 pub use variational::{Penalty, Reference, VariationalParams};
+
+use crate::error::Result;
+use crate::geom::TriMesh2;
+use crate::image::Image;
+
+/// The flow methods.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Brox data term + robust smoothness + Laplacian cotangent mesh term (the default).
+    Laplacian,
+    /// Brox et al. 2004: the same without the mesh term.
+    Brox,
+    /// Horn-Schunck, coarse to fine with warping.
+    Hs,
+    /// Pyramidal iterative Lucas-Kanade.
+    Lk,
+}
+
+impl Method {
+    /// Lower-case name as used on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Laplacian => "laplacian",
+            Method::Brox => "brox",
+            Method::Hs => "hs",
+            Method::Lk => "lk",
+        }
+    }
+}
+
+/// Where the Laplacian term's mesh comes from.
+#[derive(Clone, Debug)]
+pub enum MeshSpec {
+    /// A regular triangulated grid with this vertex spacing in pixels (finest level).
+    Grid(f32),
+    /// Any triangle mesh in texel coordinates of the images.
+    Mesh(TriMesh2),
+}
+
+/// Default vertex spacing of the regular grid mesh (pixels), as in the paper.
+pub const DEFAULT_GRID_SPACING: f32 = 10.0;
+
+/// A complete flow configuration: the method and its parameters.
+#[derive(Clone, Debug)]
+pub struct FlowConfig {
+    pub method: Method,
+    /// Parameters of the variational methods (`laplacian`, `brox`, `hs`).
+    pub variational: VariationalParams,
+    /// Parameters of `lk`.
+    pub lk: LkParams,
+    /// Mesh of the `laplacian` method.
+    pub mesh: MeshSpec,
+}
+
+impl FlowConfig {
+    /// The documented defaults of `method`.
+    pub fn new(method: Method) -> Self {
+        let variational = match method {
+            Method::Laplacian => VariationalParams::laplacian(),
+            Method::Brox => VariationalParams::brox(),
+            Method::Hs => VariationalParams::horn_schunck(),
+            Method::Lk => VariationalParams::brox(),
+        };
+        FlowConfig {
+            method,
+            variational,
+            lk: LkParams::default(),
+            mesh: MeshSpec::Grid(DEFAULT_GRID_SPACING),
+        }
+    }
+}
+
+/// A flow and what the method reports about it.
+#[derive(Clone, Debug)]
+pub struct FlowOutput {
+    pub flow: Flow,
+    /// Pyramid levels used.
+    pub levels: usize,
+    /// `lk` only: finest-level pixels that failed the conditioning test and were filled.
+    pub filled: Option<usize>,
+}
+
+/// Prepares the reference of a variational method (pyramid, mask, mesh operators), to be
+/// reused for many targets.
+pub fn prepare_reference(i1: &Image, mask: Option<&[f32]>, cfg: &FlowConfig) -> Result<Reference> {
+    let mesh = match (&cfg.mesh, cfg.method) {
+        (_, m) if m != Method::Laplacian => None,
+        (MeshSpec::Grid(s), _) => {
+            if !(*s >= 1.0) {
+                return Err(crate::Error::invalid(format!(
+                    "grid spacing must be at least 1 pixel, got {s}"
+                )));
+            }
+            Some(TriMesh2::regular_grid(i1.width, i1.height, *s))
+        }
+        (MeshSpec::Mesh(m), _) => Some(m.clone()),
+    };
+    Reference::new(i1, mask, mesh.as_ref(), &cfg.variational)
+}
+
+/// Flow from `i1` to `i2` with the configured method. `progress(done, total)` is called
+/// after each pyramid level.
+pub fn estimate(
+    i1: &Image,
+    i2: &Image,
+    cfg: &FlowConfig,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<FlowOutput> {
+    if cfg.method == Method::Lk {
+        let r = lucas_kanade(i1, i2, &cfg.lk, progress)?;
+        return Ok(FlowOutput {
+            flow: r.flow,
+            levels: r.levels,
+            filled: Some(r.filled),
+        });
+    }
+    let reference = prepare_reference(i1, None, cfg)?;
+    let flow = reference.flow_to(i2, None, progress)?;
+    Ok(FlowOutput {
+        flow,
+        levels: reference.num_levels(),
+        filled: None,
+    })
+}

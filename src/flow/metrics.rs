@@ -1,0 +1,107 @@
+//! Alignment metrics between a reference and a target warped back onto it.
+
+use super::field::Flow;
+use crate::image::{warp_into, Image};
+
+/// Bins of the joint histogram used for mutual information.
+pub const MI_BINS: usize = 64;
+
+/// Mutual information in bits between two one-plane images of equal size over the pixels
+/// where `mask` (if given) is true, from a `MI_BINS`² joint histogram of values in [0, 1].
+pub fn mutual_information(a: &[f32], b: &[f32], mask: Option<&[bool]>) -> f64 {
+    let mut joint = vec![0u64; MI_BINS * MI_BINS];
+    let bin = |x: f32| ((x.clamp(0.0, 1.0) * MI_BINS as f32) as usize).min(MI_BINS - 1);
+    let mut total = 0u64;
+    for i in 0..a.len() {
+        if mask.is_some_and(|m| !m[i]) {
+            continue;
+        }
+        joint[bin(a[i]) * MI_BINS + bin(b[i])] += 1;
+        total += 1;
+    }
+    if total == 0 {
+        return 0.0;
+    }
+    let mut pa = vec![0f64; MI_BINS];
+    let mut pb = vec![0f64; MI_BINS];
+    let t = total as f64;
+    for i in 0..MI_BINS {
+        for j in 0..MI_BINS {
+            let p = joint[i * MI_BINS + j] as f64 / t;
+            pa[i] += p;
+            pb[j] += p;
+        }
+    }
+    let mut mi = 0.0;
+    for i in 0..MI_BINS {
+        for j in 0..MI_BINS {
+            let p = joint[i * MI_BINS + j] as f64 / t;
+            if p > 0.0 {
+                mi += p * (p / (pa[i] * pb[j])).log2();
+            }
+        }
+    }
+    mi
+}
+
+/// Normalised cross-correlation of two planes over `mask` (all pixels if `None`).
+pub fn ncc(a: &[f32], b: &[f32], mask: Option<&[bool]>) -> f64 {
+    let (mut n, mut sa, mut sb) = (0f64, 0f64, 0f64);
+    for i in 0..a.len() {
+        if mask.is_some_and(|m| !m[i]) {
+            continue;
+        }
+        n += 1.0;
+        sa += a[i] as f64;
+        sb += b[i] as f64;
+    }
+    if n < 2.0 {
+        return 0.0;
+    }
+    let (ma, mb) = (sa / n, sb / n);
+    let (mut sab, mut saa, mut sbb) = (0f64, 0f64, 0f64);
+    for i in 0..a.len() {
+        if mask.is_some_and(|m| !m[i]) {
+            continue;
+        }
+        let (x, y) = (a[i] as f64 - ma, b[i] as f64 - mb);
+        sab += x * y;
+        saa += x * x;
+        sbb += y * y;
+    }
+    if saa <= 0.0 || sbb <= 0.0 {
+        return 0.0;
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+/// `target` warped back onto the reference grid by `flow` (bilinear-free: bicubic, as the
+/// solver), converted to grey.
+pub fn warp_back_grey(target: &Image, flow: &Flow) -> Image {
+    let mut out = Image::new(target.width, target.height, target.channels);
+    warp_into(target, &flow.u, &flow.v, &mut out, None);
+    out.to_grey()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mi_of_an_image_with_itself_is_its_entropy_and_of_noise_near_zero() {
+        let a: Vec<f32> = (0..64 * 64).map(|i| (i % 64) as f32 / 64.0).collect();
+        // 64 equally likely bins: entropy 6 bits
+        assert!((mutual_information(&a, &a, None) - 6.0).abs() < 1e-9);
+        let b: Vec<f32> = vec![0.5; a.len()];
+        assert!(mutual_information(&a, &b, None).abs() < 1e-12);
+    }
+
+    #[test]
+    fn ncc_known_values() {
+        let a: Vec<f32> = (0..100).map(|i| i as f32).collect();
+        let b: Vec<f32> = a.iter().map(|x| 2.0 * x + 1.0).collect();
+        let c: Vec<f32> = a.iter().map(|x| -x).collect();
+        assert!((ncc(&a, &b, None) - 1.0).abs() < 1e-9);
+        assert!((ncc(&a, &c, None) + 1.0).abs() < 1e-9);
+    }
+}
