@@ -21,6 +21,7 @@ fn main() {
     .collect();
     let mut spacing = 10.0f32;
     let mut grey = false;
+    let mut out: Option<String> = None;
     for a in std::env::args().skip(1) {
         let (k, v) = a.split_once('=').unwrap();
         match k {
@@ -30,14 +31,21 @@ fn main() {
             "warps" => p.warps = v.parse().unwrap(),
             "inner" => p.inner = v.parse().unwrap(),
             "sor" => p.sor_iters = v.parse().unwrap(),
+            "pre" => p.presmooth = v.parse().unwrap(),
+            "damp" => p.damping = v.parse().unwrap(),
             "omega" => p.omega = v.parse().unwrap(),
-            "median" => p.median_radius = v.parse().unwrap(),
+            "median" => p.median.radius = v.parse().unwrap(),
+            "wmr" => p.median.weighted_radius = v.parse().unwrap(),
+            "wss" => p.median.sigma_space = v.parse().unwrap(),
+            "wsc" => p.median.sigma_colour = v.parse().unwrap(),
+            "wthr" => p.median.boundary_threshold = v.parse().unwrap(),
             "min" => p.min_size = v.parse().unwrap(),
             "ratio" => p.ratio = v.parse().unwrap(),
             "levels" => p.mesh_levels = v.parse().unwrap(),
             "deformed" => p.deformed_weights = v.parse().unwrap(),
             "spacing" => spacing = v.parse().unwrap(),
             "grey" => grey = v.parse().unwrap(),
+            "out" => out = Some(v.to_string()),
             "seqs" => seqs = v.split(',').map(|s| s.to_string()).collect(),
             _ => panic!("unknown {k}"),
         }
@@ -58,6 +66,10 @@ fn main() {
         let f = r.flow_to(&i2, None, &mut |_, _| {}).unwrap();
         let dt = t.elapsed().as_secs_f64();
         let e = flow_error(&f, &gt).unwrap();
+        if let Some(o) = &out {
+            f.write_color_png(Path::new(&format!("{o}_{s}.png")), Some(gt.max_magnitude())).unwrap();
+            gt.write_color_png(Path::new(&format!("{o}_{s}_gt.png")), None).unwrap();
+        }
         println!("{s:12} epe {:.3} aae {:.2} t {:.2}", e.epe, e.aae, dt);
         se += e.epe;
         sa += e.aae;

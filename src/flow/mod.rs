@@ -15,6 +15,7 @@
 pub mod classic;
 pub mod field;
 pub mod laplacian;
+pub mod median;
 pub mod metrics;
 pub mod variational;
 

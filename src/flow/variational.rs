@@ -7,9 +7,10 @@
 
 use super::field::Flow;
 use super::laplacian::MeshOperator;
+use super::median::{filter_flow, MedianParams, MedianScratch};
 use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
-use crate::image::{deriv_x, deriv_y, resize, warp_into, Image, Pyramid};
+use crate::image::{deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, resize, warp_into, Image, Pyramid};
 use rayon::prelude::*;
 
 /// Robust penalty ψ(s²).
@@ -46,9 +47,16 @@ pub struct VariationalParams {
     pub sor_iters: usize,
     /// SOR relaxation factor.
     pub omega: f32,
-    /// Radius of the median filter applied to the flow after each warp (0 = none);
-    /// Sun, Roth and Black ("Secrets of optical flow estimation") show 5×5 helps.
-    pub median_radius: usize,
+    /// Tikhonov damping of the increment: `damping · α · |dw|²` is added to each warp's
+    /// energy (as in Ce Liu's implementation, where it is 0.05). It keeps single pixels with
+    /// a weak or ambiguous data term from jumping.
+    pub damping: f32,
+    /// σ of the Gaussian pre-smoothing applied to both frames before the derivatives and the
+    /// temporal difference are taken (0 = none); it suppresses pixel noise in the data term.
+    pub presmooth: f32,
+    /// Median filtering of the flow after each warp (plain, and weighted near motion
+    /// boundaries).
+    pub median: MedianParams,
     /// The mesh term acts on this many of the finest levels.
     pub mesh_levels: usize,
     /// Re-evaluate the cotangent weights on the mesh deformed by the current flow at each
@@ -71,7 +79,9 @@ impl VariationalParams {
             inner: 1,
             sor_iters: 30,
             omega: 1.8,
-            median_radius: 2,
+            damping: 0.05,
+            presmooth: 0.6,
+            median: MedianParams::default(),
             mesh_levels: 2,
             deformed_weights: false,
         }
@@ -92,7 +102,10 @@ impl VariationalParams {
             gamma: 0.0,
             zeta: 0.0,
             penalty: Penalty::Quadratic,
-            median_radius: 0,
+            median: MedianParams {
+                radius: 0,
+                ..MedianParams::default()
+            },
             ..Self::laplacian()
         }
     }
@@ -107,6 +120,8 @@ impl VariationalParams {
             && self.min_size >= 4
             && self.warps >= 1
             && self.inner >= 1
+            && self.damping >= 0.0
+            && self.presmooth >= 0.0
             && self.omega > 0.0
             && self.omega < 2.0;
         if ok
@@ -125,6 +140,8 @@ impl VariationalParams {
 #[derive(Clone, Debug)]
 struct RefLevel {
     img: Image,
+    /// `img` pre-smoothed for the data term.
+    smooth: Image,
     /// Data-term weight per pixel (1 everywhere without a mask).
     mask: Option<Vec<f32>>,
     /// Mesh in this level's texel coordinates, and its rest-pose operator.
@@ -199,7 +216,9 @@ impl Reference {
                 }
                 _ => None,
             };
+            let smooth = gaussian_blur(&level, params.presmooth);
             levels.push(RefLevel {
+                smooth,
                 img: level,
                 mask: lmask,
                 mesh: lmesh,
@@ -322,6 +341,7 @@ struct LevelSolver<'a> {
     h: usize,
     nc: usize,
     warped: Image,
+    warped_s: Image,
     outside: Vec<u8>,
     // per channel planes: Ix Iy Iz Ixx Ixy Iyy Ixz Iyz
     d: Vec<f32>,
@@ -341,6 +361,7 @@ struct LevelSolver<'a> {
     gu: Vec<f32>,
     gv: Vec<f32>,
     cm: Vec<f32>,
+    median: MedianScratch,
 }
 
 #[inline]
@@ -364,6 +385,7 @@ impl<'a> LevelSolver<'a> {
             h,
             nc,
             warped: Image::new(w, h, nc),
+            warped_s: Image::new(w, h, nc),
             outside: vec![0; n],
             d: vec![0.0; 8 * n * nc],
             tmp: z(),
@@ -380,6 +402,7 @@ impl<'a> LevelSolver<'a> {
             gu: z(),
             gv: z(),
             cm: Vec::new(),
+            median: MedianScratch::default(),
         }
     }
 
@@ -440,10 +463,7 @@ impl<'a> LevelSolver<'a> {
                 u[i] += self.du[i];
                 v[i] += self.dv[i];
             }
-            if self.p.median_radius > 0 {
-                median_filter(u, self.w, self.h, self.p.median_radius, &mut self.tmp);
-                median_filter(v, self.w, self.h, self.p.median_radius, &mut self.tmp);
-            }
+            filter_flow(u, v, &rl.img, &self.p.median, &mut self.median);
         }
     }
 
@@ -452,9 +472,10 @@ impl<'a> LevelSolver<'a> {
         let (w, h, nc) = (self.w, self.h, self.nc);
         let n = w * h;
         warp_into(self.i2, u, v, &mut self.warped, Some(&mut self.outside));
+        gaussian_blur_into(&self.warped, self.p.presmooth, &mut self.warped_s);
         for c in 0..nc {
-            let i1 = self.rl.img.plane(c);
-            let i2w = self.warped.plane(c);
+            let i1 = self.rl.smooth.plane(c);
+            let i2w = self.warped_s.plane(c);
             let base = 8 * n * c;
             let (head, rest) = self.d[base..base + 8 * n].split_at_mut(3 * n);
             let (ix, rest0) = head.split_at_mut(n);
@@ -725,6 +746,7 @@ impl<'a> LevelSolver<'a> {
         let (wx, wy) = (&self.wx, &self.wy);
         let (dm, gu, gv) = (&self.dm, &self.gu, &self.gv);
         let mesh = self.rl.mesh.is_some();
+        let damp = self.p.damping * self.p.alpha;
         (0..h).into_par_iter().for_each(move |y| {
             let (du_p, dv_p) = (du_p, dv_p);
             let du = du_p.0;
@@ -761,8 +783,8 @@ impl<'a> LevelSolver<'a> {
                         r1 += e * *du.add(i - w);
                         r2 += e * *dv.add(i - w);
                     }
-                    let mut d11 = a11[i] + s;
-                    let mut d22 = a22[i] + s;
+                    let mut d11 = a11[i] + s + damp;
+                    let mut d22 = a22[i] + s + damp;
                     if mesh {
                         d11 += dm[i];
                         d22 += dm[i];
@@ -786,28 +808,3 @@ impl<'a> LevelSolver<'a> {
     }
 }
 
-/// Median filter of one plane with a (2r+1)² window (border clamped), in place.
-pub fn median_filter(f: &mut [f32], w: usize, h: usize, r: usize, tmp: &mut [f32]) {
-    tmp[..f.len()].copy_from_slice(f);
-    let src = &tmp[..f.len()];
-    let r = r as isize;
-    let side = (2 * r + 1) as usize;
-    f.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let mut win = vec![0.0f32; side * side];
-        for (x, out) in row.iter_mut().enumerate() {
-            let mut k = 0;
-            for dy in -r..=r {
-                let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
-                let srow = &src[yy * w..(yy + 1) * w];
-                for dx in -r..=r {
-                    let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
-                    win[k] = srow[xx];
-                    k += 1;
-                }
-            }
-            let mid = k / 2;
-            let (_, m, _) = win[..k].select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
-            *out = *m;
-        }
-    });
-}

@@ -1,0 +1,258 @@
+//! Median filtering of flow fields after each warp (Sun, Roth and Black, "Secrets of optical
+//! flow estimation and their principles", CVPR 2010): a plain median removes outliers; near
+//! motion boundaries a weighted median, with weights from spatial distance and colour
+//! similarity in the reference image (their non-local term), keeps boundaries where the
+//! image has edges.
+
+use crate::image::Image;
+use rayon::prelude::*;
+
+/// Parameters of the flow median filter.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct MedianParams {
+    /// Radius of the plain median window (2 → 5×5); 0 disables all median filtering.
+    pub radius: usize,
+    /// Radius of the weighted median window near motion boundaries (0 = plain median only).
+    pub weighted_radius: usize,
+    /// Spatial σ of the weighted median, pixels.
+    pub sigma_space: f32,
+    /// Colour σ of the weighted median (intensities in [0, 1]).
+    pub sigma_colour: f32,
+    /// A pixel is near a motion boundary where the flow differs by more than this (pixels)
+    /// within its 3×3 neighbourhood; the region is dilated by the weighted radius.
+    pub boundary_threshold: f32,
+}
+
+impl Default for MedianParams {
+    fn default() -> Self {
+        MedianParams {
+            radius: 2,
+            weighted_radius: 5,
+            sigma_space: 7.0,
+            sigma_colour: 7.0 / 255.0,
+            boundary_threshold: 0.3,
+        }
+    }
+}
+
+/// Work buffers reused across warps.
+#[derive(Default)]
+pub struct MedianScratch {
+    u: Vec<f32>,
+    v: Vec<f32>,
+    edge: Vec<u8>,
+    near: Vec<u8>,
+}
+
+/// Filters (u, v) in place. `guide` is the reference image of the level (same size).
+pub fn filter_flow(
+    u: &mut [f32],
+    v: &mut [f32],
+    guide: &Image,
+    p: &MedianParams,
+    s: &mut MedianScratch,
+) {
+    if p.radius == 0 {
+        return;
+    }
+    let (w, h) = (guide.width, guide.height);
+    let n = w * h;
+    s.u.clear();
+    s.u.extend_from_slice(u);
+    s.v.clear();
+    s.v.extend_from_slice(v);
+    let wr = p.weighted_radius;
+    // motion-boundary mask, dilated
+    s.edge.resize(n, 0);
+    s.near.resize(n, 0);
+    if wr > 0 {
+        let (su, sv) = (&s.u, &s.v);
+        let thr = p.boundary_threshold;
+        s.edge.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            for (x, e) in row.iter_mut().enumerate() {
+                let i = y * w + x;
+                let mut m = false;
+                for (dx, dy) in [(1isize, 0isize), (0, 1), (1, 1), (-1, 1)] {
+                    let xx = x as isize + dx;
+                    let yy = y as isize + dy;
+                    if xx < 0 || xx >= w as isize || yy >= h as isize {
+                        continue;
+                    }
+                    let j = yy as usize * w + xx as usize;
+                    if (su[i] - su[j]).abs() > thr || (sv[i] - sv[j]).abs() > thr {
+                        m = true;
+                    }
+                }
+                *e = m as u8;
+            }
+        });
+        // separable dilation by wr (rows then columns), via s.near as temporary
+        let edge = &s.edge;
+        s.near.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let src = &edge[y * w..(y + 1) * w];
+            let mut last: isize = -(wr as isize) - 1;
+            for x in 0..w {
+                if src[x] != 0 {
+                    last = x as isize;
+                }
+                row[x] = (x as isize - last <= wr as isize) as u8;
+            }
+            let mut next: isize = (w + wr + 1) as isize;
+            for x in (0..w).rev() {
+                if src[x] != 0 {
+                    next = x as isize;
+                }
+                if next - x as isize <= wr as isize {
+                    row[x] = 1;
+                }
+            }
+        });
+        let near = &s.near;
+        s.edge.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let y0 = y.saturating_sub(wr);
+            let y1 = (y + wr).min(h - 1);
+            for (x, e) in row.iter_mut().enumerate() {
+                *e = (y0..=y1).any(|yy| near[yy * w + x] != 0) as u8;
+            }
+        });
+    } else {
+        s.edge.iter_mut().for_each(|e| *e = 0);
+    }
+    let spatial: Vec<f32> = {
+        let r = wr as isize;
+        let mut t = Vec::with_capacity((2 * wr + 1).pow(2));
+        for dy in -r..=r {
+            for dx in -r..=r {
+                t.push((-((dx * dx + dy * dy) as f32) / (2.0 * p.sigma_space * p.sigma_space)).exp());
+            }
+        }
+        t
+    };
+    let inv2c = 1.0 / (2.0 * p.sigma_colour * p.sigma_colour * guide.channels as f32);
+    let (su, sv, edge) = (&s.u, &s.v, &s.edge);
+    let r = p.radius as isize;
+    u.par_chunks_mut(w)
+        .zip(v.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (ur, vr))| {
+            let mut wu: Vec<f32> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+            let mut wv: Vec<f32> = Vec::with_capacity(wu.capacity());
+            let mut pu: Vec<(f32, f32)> = Vec::with_capacity(spatial.len());
+            let mut pv: Vec<(f32, f32)> = Vec::with_capacity(spatial.len());
+            for x in 0..w {
+                let i = y * w + x;
+                if edge[i] != 0 {
+                    pu.clear();
+                    pv.clear();
+                    let rr = wr as isize;
+                    let mut k = 0;
+                    for dy in -rr..=rr {
+                        let yy = y as isize + dy;
+                        for dx in -rr..=rr {
+                            let xx = x as isize + dx;
+                            let ks = k;
+                            k += 1;
+                            if yy < 0 || yy >= h as isize || xx < 0 || xx >= w as isize {
+                                continue;
+                            }
+                            let j = yy as usize * w + xx as usize;
+                            let mut d2 = 0.0;
+                            for c in 0..guide.channels {
+                                let g = guide.data[c * n + i] - guide.data[c * n + j];
+                                d2 += g * g;
+                            }
+                            let wt = spatial[ks] * (-d2 * inv2c).exp();
+                            pu.push((su[j], wt));
+                            pv.push((sv[j], wt));
+                        }
+                    }
+                    ur[x] = weighted_median(&mut pu);
+                    vr[x] = weighted_median(&mut pv);
+                } else {
+                    wu.clear();
+                    wv.clear();
+                    for dy in -r..=r {
+                        let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                        for dx in -r..=r {
+                            let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+                            wu.push(su[yy * w + xx]);
+                            wv.push(sv[yy * w + xx]);
+                        }
+                    }
+                    let mid = wu.len() / 2;
+                    ur[x] = *wu.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+                    vr[x] = *wv.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+                }
+            }
+        });
+}
+
+/// The weighted median of (value, weight) pairs (reorders them).
+pub fn weighted_median(pairs: &mut [(f32, f32)]) -> f32 {
+    pairs.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let total: f32 = pairs.iter().map(|p| p.1).sum();
+    let half = 0.5 * total;
+    let mut acc = 0.0;
+    for p in pairs.iter() {
+        acc += p.1;
+        if acc >= half {
+            return p.0;
+        }
+    }
+    pairs.last().map_or(0.0, |p| p.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weighted_median_known_values() {
+        let mut p = vec![(1.0, 1.0), (5.0, 1.0), (3.0, 1.0)];
+        assert_eq!(weighted_median(&mut p), 3.0);
+        let mut p = vec![(1.0, 0.1), (5.0, 3.0), (3.0, 1.0)];
+        assert_eq!(weighted_median(&mut p), 5.0);
+    }
+
+    #[test]
+    fn plain_median_removes_an_outlier_and_keeps_constants() {
+        let (w, h) = (9, 7);
+        let guide = Image::new(w, h, 1);
+        let mut u = vec![1.0; w * h];
+        let mut v = vec![-2.0; w * h];
+        u[3 * w + 4] = 50.0;
+        let p = MedianParams {
+            weighted_radius: 0,
+            ..Default::default()
+        };
+        filter_flow(&mut u, &mut v, &guide, &p, &mut MedianScratch::default());
+        assert!(u.iter().all(|x| *x == 1.0));
+        assert!(v.iter().all(|x| *x == -2.0));
+    }
+
+    #[test]
+    fn weighted_median_keeps_a_boundary_that_follows_an_image_edge() {
+        // Flow step and image step at the same column: the weighted median must keep the
+        // step exactly where a plain large median would round the corner of a thin bar.
+        let (w, h) = (30, 20);
+        let mut guide = Image::new(w, h, 1);
+        let mut u = vec![0.0; w * h];
+        let mut v = vec![0.0; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                if (12..15).contains(&x) {
+                    guide.data[y * w + x] = 1.0;
+                    u[y * w + x] = 3.0;
+                }
+            }
+        }
+        let p = MedianParams::default();
+        filter_flow(&mut u, &mut v, &guide, &p, &mut MedianScratch::default());
+        for y in 0..h {
+            for x in 0..w {
+                let want = if (12..15).contains(&x) { 3.0 } else { 0.0 };
+                assert_eq!(u[y * w + x], want, "({x}, {y})");
+            }
+        }
+    }
+}
