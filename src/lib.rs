@@ -8,5 +8,7 @@ pub mod error;
 pub mod fsutil;
 pub mod geom;
 pub mod image;
+pub mod mesh;
+pub mod uv;
 
 pub use error::{Error, Result};

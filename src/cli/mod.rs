@@ -1,5 +1,7 @@
 //! One file per subcommand: flags → typed configuration → library call → summary.
 
+pub mod flips;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -19,7 +21,10 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Check a mesh's UV layout for degenerate, flipped and overlapping triangles.
+    Flips(flips::FlipsArgs),
+}
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     if let Some(n) = cli.threads {
@@ -28,5 +33,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             .build_global()
             .ok();
     }
-    match cli.command {}
+    match cli.command {
+        Command::Flips(args) => flips::run(args, cli.quiet),
+    }
 }

@@ -1,0 +1,510 @@
+//! Wavefront OBJ + MTL reading and writing.
+//!
+//! Our own parser rather than `tobj`: tobj re-indexes positions per `o`/`g` group and, with
+//! `single_index: false`, still splits models by material, so "vertex i is the i-th `v`
+//! line" would have to be reconstructed; it also reports truncated lines without the line
+//! number. This parser keeps every `v` line in order, gives per-corner `vt`/`vn` indices,
+//! and names the line of every problem.
+//!
+//! Supported: `v x y z [w]` (extra vertex-colour columns ignored), `vt u [v [w]]`,
+//! `vn x y z`, `f` with `v`, `v/vt`, `v//vn`, `v/vt/vn` corners (negative = relative
+//! indices), `mtllib`, `usemtl`. Ignored: `o`, `g`, `s`, `l`, `p`, comments and other
+//! statements. Faces with more than three corners are fan-triangulated from their first
+//! corner: `(0,1,2), (0,2,3), …`. Every face must have texture coordinates.
+
+use super::{ensure_not_scan_input, LoadOptions, Scan, ScanParts};
+use crate::error::{Error, Result};
+use crate::fsutil;
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// A material from an MTL file: its name and its `map_Kd` (resolved against the MTL's
+/// directory), if any.
+#[derive(Clone, Debug)]
+struct Material {
+    map_kd: Option<PathBuf>,
+}
+
+/// Reads an OBJ file (and, unless `opts` says geometry only, its material library and
+/// texture). Rules for the texture: the faces' materials (`usemtl`) with a `map_Kd` must
+/// all name the same image, else an error names the materials; when no face names a
+/// material and the library holds exactly one textured material, that one is used.
+pub fn read_obj(path: &Path, opts: &LoadOptions) -> Result<Scan> {
+    let bytes = fsutil::read(path)?;
+    let text = std::str::from_utf8(&bytes).map_err(|e| {
+        Error::format(
+            path,
+            format!(
+                "not a text OBJ file (invalid UTF-8 at byte {})",
+                e.valid_up_to()
+            ),
+        )
+    })?;
+    let parsed = parse(text).map_err(|m| Error::format(path, m))?;
+    let mut parts = ScanParts {
+        positions: parsed.positions,
+        tris: parsed.tris,
+        uvs: parsed.uvs,
+        uv_tris: parsed.uv_tris,
+        normals: parsed.normals,
+        normal_tris: parsed.normal_tris,
+        source: Some(path.to_path_buf()),
+        ..Default::default()
+    };
+    if opts.wants_texture() && opts.texture_override.is_none() {
+        let dir = path.parent().unwrap_or(Path::new(""));
+        let libs: Vec<PathBuf> = match &opts.mtl_override {
+            Some(m) => vec![m.clone()],
+            None => parsed.mtllibs.iter().map(|m| dir.join(m)).collect(),
+        };
+        let mut materials = BTreeMap::new();
+        for lib in &libs {
+            if !lib.is_file() {
+                return Err(Error::format(
+                    path,
+                    format!("material library {} does not exist", lib.display()),
+                ));
+            }
+            read_mtl(lib, &mut materials)?;
+        }
+        let tex = pick_texture(path, &parsed.used_materials, &materials)?;
+        if let Some(t) = tex {
+            if !t.is_file() {
+                return Err(Error::format(
+                    path,
+                    format!("texture {} (map_Kd) does not exist", t.display()),
+                ));
+            }
+            let img = crate::image::load_with_limit(&t, opts.max_texture_pixels)?;
+            parts.texture = Some(img);
+            parts.texture_path = Some(t);
+        }
+    }
+    Scan::new(parts)
+}
+
+fn pick_texture(
+    path: &Path,
+    used: &[String],
+    materials: &BTreeMap<String, Material>,
+) -> Result<Option<PathBuf>> {
+    if used.is_empty() {
+        let textured: Vec<_> = materials
+            .values()
+            .filter_map(|m| m.map_kd.clone())
+            .collect();
+        return Ok(if textured.len() == 1 {
+            textured.into_iter().next()
+        } else {
+            None
+        });
+    }
+    let mut seen: Vec<(String, PathBuf)> = Vec::new();
+    for name in used {
+        match materials.get(name) {
+            Some(Material { map_kd: Some(t) }) => seen.push((name.clone(), t.clone())),
+            Some(_) => {}
+            None if materials.is_empty() => {}
+            None => {
+                return Err(Error::format(
+                    path,
+                    format!("usemtl {name:?}: no such material in the material library"),
+                ))
+            }
+        }
+    }
+    let first = seen.first().map(|s| s.1.clone());
+    if seen.iter().any(|s| Some(&s.1) != first.as_ref()) {
+        let names: Vec<String> = seen
+            .iter()
+            .map(|(n, t)| format!("{n} ({})", t.display()))
+            .collect();
+        return Err(Error::format(
+            path,
+            format!(
+                "faces use several textured materials, only one texture is supported: {}",
+                names.join(", ")
+            ),
+        ));
+    }
+    Ok(first)
+}
+
+fn read_mtl(path: &Path, out: &mut BTreeMap<String, Material>) -> Result<()> {
+    let bytes = fsutil::read(path)?;
+    let text = String::from_utf8_lossy(&bytes);
+    let dir = path.parent().unwrap_or(Path::new(""));
+    let mut current: Option<String> = None;
+    for (ln, line) in text.lines().enumerate() {
+        let line = line.trim();
+        let (key, rest) = split_key(line);
+        match key {
+            "newmtl" => {
+                if rest.is_empty() {
+                    return Err(Error::format(
+                        path,
+                        format!("line {}: newmtl without a name", ln + 1),
+                    ));
+                }
+                out.insert(rest.to_string(), Material { map_kd: None });
+                current = Some(rest.to_string());
+            }
+            "map_Kd" => {
+                let Some(name) = &current else {
+                    return Err(Error::format(
+                        path,
+                        format!("line {}: map_Kd before any newmtl", ln + 1),
+                    ));
+                };
+                let file = map_file_name(rest);
+                if file.is_empty() {
+                    return Err(Error::format(
+                        path,
+                        format!("line {}: map_Kd without a file name", ln + 1),
+                    ));
+                }
+                let file = file.replace('\\', "/");
+                if let Some(m) = out.get_mut(name) {
+                    m.map_kd = Some(dir.join(file));
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// The file name of a `map_*` statement: options (`-o 1 1 1`, `-clamp on`, …) skipped.
+fn map_file_name(rest: &str) -> &str {
+    if !rest.starts_with('-') {
+        return rest;
+    }
+    // Options are present: the file name is the last token (names with spaces and options
+    // together are not supported).
+    rest.split_whitespace().last().unwrap_or("")
+}
+
+fn split_key(line: &str) -> (&str, &str) {
+    match line.find(|c: char| c.is_ascii_whitespace()) {
+        Some(i) => (&line[..i], line[i..].trim()),
+        None => (line, ""),
+    }
+}
+
+struct Parsed {
+    positions: Vec<[f32; 3]>,
+    uvs: Vec<[f32; 2]>,
+    normals: Vec<[f32; 3]>,
+    tris: Vec<[u32; 3]>,
+    uv_tris: Vec<[u32; 3]>,
+    normal_tris: Vec<[u32; 3]>,
+    mtllibs: Vec<String>,
+    used_materials: Vec<String>,
+}
+
+fn parse(text: &str) -> std::result::Result<Parsed, String> {
+    let mut p = Parsed {
+        positions: Vec::new(),
+        uvs: Vec::new(),
+        normals: Vec::new(),
+        tris: Vec::new(),
+        uv_tris: Vec::new(),
+        normal_tris: Vec::new(),
+        mtllibs: Vec::new(),
+        used_materials: Vec::new(),
+    };
+    let nlines = text.lines().count();
+    let truncated_hint = |ln: usize| {
+        if ln == nlines && !text.ends_with('\n') {
+            " (the last line, without a newline: the file may be truncated)"
+        } else {
+            ""
+        }
+    };
+    let mut faces_without_normals = 0usize;
+    let mut faces = 0usize;
+    let mut current_mtl: Option<String> = None;
+    let mut corners: Vec<[i64; 3]> = Vec::with_capacity(8);
+    for (i, raw) in text.lines().enumerate() {
+        let ln = i + 1;
+        let line = raw.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let (key, rest) = split_key(line);
+        let err = |m: String| format!("line {ln}: {m}{}", truncated_hint(ln));
+        match key {
+            "v" => {
+                let v = floats::<3>(rest, 3).map_err(|m| err(format!("vertex: {m}")))?;
+                p.positions.push(v);
+            }
+            "vt" => {
+                let v =
+                    floats::<2>(rest, 1).map_err(|m| err(format!("texture coordinate: {m}")))?;
+                p.uvs.push(v);
+            }
+            "vn" => {
+                let v = floats::<3>(rest, 3).map_err(|m| err(format!("normal: {m}")))?;
+                p.normals.push(v);
+            }
+            "f" => {
+                corners.clear();
+                for tok in rest.split_whitespace() {
+                    corners.push(parse_corner(tok).map_err(|m| err(format!("face {faces}: {m}")))?);
+                }
+                if corners.len() < 3 {
+                    return Err(err(format!(
+                        "face {faces} has {} corners, need at least 3",
+                        corners.len()
+                    )));
+                }
+                let nv = p.positions.len();
+                let nt = p.uvs.len();
+                let nn = p.normals.len();
+                let mut idx = [0u32; 3];
+                let mut resolved: Vec<[u32; 3]> = Vec::with_capacity(corners.len());
+                let has_vt = corners[0][1] != 0;
+                let has_vn = corners[0][2] != 0;
+                for c in &corners {
+                    if (c[1] != 0) != has_vt || (c[2] != 0) != has_vn {
+                        return Err(err(format!("face {faces} mixes corner formats")));
+                    }
+                    idx[0] =
+                        resolve(c[0], nv).map_err(|m| err(format!("face {faces}: vertex {m}")))?;
+                    if !has_vt {
+                        return Err(err(format!(
+                            "face {faces} has no texture coordinates (`f v/vt ...` needed)"
+                        )));
+                    }
+                    idx[1] = resolve(c[1], nt)
+                        .map_err(|m| err(format!("face {faces}: texture coordinate {m}")))?;
+                    idx[2] = if has_vn {
+                        resolve(c[2], nn).map_err(|m| err(format!("face {faces}: normal {m}")))?
+                    } else {
+                        0
+                    };
+                    resolved.push(idx);
+                }
+                for k in 1..resolved.len() - 1 {
+                    let (a, b, c) = (resolved[0], resolved[k], resolved[k + 1]);
+                    p.tris.push([a[0], b[0], c[0]]);
+                    p.uv_tris.push([a[1], b[1], c[1]]);
+                    if has_vn {
+                        p.normal_tris.push([a[2], b[2], c[2]]);
+                    }
+                }
+                if !has_vn {
+                    faces_without_normals += 1;
+                }
+                if let Some(m) = &current_mtl {
+                    if !p.used_materials.contains(m) {
+                        p.used_materials.push(m.clone());
+                    }
+                }
+                faces += 1;
+            }
+            "mtllib" => {
+                if rest.is_empty() {
+                    return Err(err("mtllib without a file name".into()));
+                }
+                p.mtllibs.push(rest.replace('\\', "/"));
+            }
+            "usemtl" => current_mtl = Some(rest.to_string()),
+            _ => {}
+        }
+    }
+    if faces == 0 {
+        return Err(format!(
+            "empty mesh: no faces ({} vertices){}",
+            p.positions.len(),
+            if text.ends_with('\n') || text.is_empty() {
+                ""
+            } else {
+                " (the file does not end with a newline: it may be truncated)"
+            }
+        ));
+    }
+    if faces_without_normals > 0 && faces_without_normals < faces {
+        // Some faces have normals and some do not: drop normals rather than invent any.
+        p.normal_tris.clear();
+    }
+    Ok(p)
+}
+
+fn floats<const N: usize>(s: &str, min: usize) -> std::result::Result<[f32; N], String> {
+    let mut out = [0.0f32; N];
+    let mut n = 0;
+    for tok in s.split_whitespace() {
+        if n == N {
+            break;
+        }
+        out[n] = tok
+            .parse::<f32>()
+            .map_err(|_| format!("{tok:?} is not a number"))?;
+        n += 1;
+    }
+    if n < min {
+        return Err(format!("expected {min} numbers, found {n}"));
+    }
+    Ok(out)
+}
+
+/// `v`, `v/vt`, `v//vn`, `v/vt/vn` → raw (1-based or negative) indices, 0 = absent.
+fn parse_corner(tok: &str) -> std::result::Result<[i64; 3], String> {
+    let mut out = [0i64; 3];
+    let mut parts = tok.split('/');
+    for (k, slot) in out.iter_mut().enumerate() {
+        match parts.next() {
+            None => break,
+            Some("") if k > 0 => {
+                if k == 1 {
+                    continue;
+                }
+                return Err(format!("corner {tok:?} is malformed (empty index)"));
+            }
+            Some(s) => {
+                let v: i64 = s
+                    .parse()
+                    .map_err(|_| format!("corner {tok:?} is malformed ({s:?} is not an index)"))?;
+                if v == 0 {
+                    return Err(format!(
+                        "corner {tok:?} has index 0 (OBJ indices start at 1)"
+                    ));
+                }
+                *slot = v;
+            }
+        }
+    }
+    if parts.next().is_some() {
+        return Err(format!("corner {tok:?} has more than three indices"));
+    }
+    // "v/" (trailing slash without a vt index) is malformed, as is "v//" without vn.
+    if tok.ends_with('/') {
+        return Err(format!("corner {tok:?} is malformed (ends with '/')"));
+    }
+    Ok(out)
+}
+
+/// A raw OBJ index against `n` elements defined so far → zero-based.
+fn resolve(raw: i64, n: usize) -> std::result::Result<u32, String> {
+    let i = if raw > 0 { raw - 1 } else { n as i64 + raw };
+    if i < 0 || i >= n as i64 {
+        return Err(format!(
+            "index {raw} out of range ({n} defined before this face)"
+        ));
+    }
+    Ok(i as u32)
+}
+
+/// Writes `scan` as OBJ: `v` lines in the scan's vertex order, `vt`, `vn` (if any), faces
+/// `f v/vt[/vn]` (one triangle each), `mtllib <stem>.mtl` and `usemtl` when the scan has a
+/// texture, which is written as `<stem>.png` next to the OBJ. All files are written
+/// atomically; none may be one of the scan's inputs.
+pub fn write_obj(scan: &Scan, path: &Path) -> Result<()> {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .ok_or_else(|| Error::format(path, "output path has no file name"))?;
+    let mtl_path = path.with_file_name(format!("{stem}.mtl"));
+    let png_path = path.with_file_name(format!("{stem}.png"));
+    let textured = scan.texture().is_some();
+    let outs: Vec<&Path> = if textured {
+        vec![path, &mtl_path, &png_path]
+    } else {
+        vec![path]
+    };
+    ensure_not_scan_input(scan, &outs)?;
+    if let Some(tex) = scan.texture() {
+        crate::image::save_png(tex, &png_path)?;
+        fsutil::write_atomic(&mtl_path, |w| {
+            write!(
+                w,
+                "# written by uvtrack\nnewmtl texture\nKd 1 1 1\nmap_Kd {stem}.png\n"
+            )
+            .map_err(|e| Error::io(&mtl_path, e))
+        })?;
+    }
+    let has_n = !scan.normal_tris().is_empty();
+    fsutil::write_atomic(path, |w| {
+        let io = |e| Error::io(path, e);
+        writeln!(w, "# written by uvtrack").map_err(io)?;
+        if textured {
+            writeln!(w, "mtllib {stem}.mtl").map_err(io)?;
+        }
+        for p in scan.positions() {
+            writeln!(w, "v {} {} {}", p[0], p[1], p[2]).map_err(io)?;
+        }
+        for t in scan.uvs() {
+            writeln!(w, "vt {} {}", t[0], t[1]).map_err(io)?;
+        }
+        if has_n {
+            for n in scan.normals() {
+                writeln!(w, "vn {} {} {}", n[0], n[1], n[2]).map_err(io)?;
+            }
+        }
+        if textured {
+            writeln!(w, "usemtl texture").map_err(io)?;
+        }
+        for (f, (t, u)) in scan.tris().iter().zip(scan.uv_tris()).enumerate() {
+            if has_n {
+                let n = scan.normal_tris()[f];
+                writeln!(
+                    w,
+                    "f {}/{}/{} {}/{}/{} {}/{}/{}",
+                    t[0] + 1,
+                    u[0] + 1,
+                    n[0] + 1,
+                    t[1] + 1,
+                    u[1] + 1,
+                    n[1] + 1,
+                    t[2] + 1,
+                    u[2] + 1,
+                    n[2] + 1
+                )
+                .map_err(io)?;
+            } else {
+                writeln!(
+                    w,
+                    "f {}/{} {}/{} {}/{}",
+                    t[0] + 1,
+                    u[0] + 1,
+                    t[1] + 1,
+                    u[1] + 1,
+                    t[2] + 1,
+                    u[2] + 1
+                )
+                .map_err(io)?;
+            }
+        }
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quad_is_fan_triangulated_and_indices_resolve() {
+        let p = parse("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 -1/-1\n").unwrap();
+        assert_eq!(p.tris, vec![[0, 1, 2], [0, 2, 3]]);
+        assert_eq!(p.uv_tris, vec![[0, 1, 2], [0, 2, 3]]);
+    }
+
+    #[test]
+    fn errors_name_the_line() {
+        let e = parse("v 0 0 0\nv 1 0 0\nvt 0 0\nf 1/1 2/1 5/1\n")
+            .err()
+            .unwrap();
+        assert!(e.contains("line 4") && e.contains("out of range"), "{e}");
+        let e = parse("v 0 0 0\nv 1 0\n").err().unwrap();
+        assert!(e.contains("line 2"), "{e}");
+        let e = parse("v 0 0 0\nv 1 0 0\nv 1 1 1\nvt 0 0\nf 1/1 2/1 3/")
+            .err()
+            .unwrap();
+        assert!(e.contains("truncated"), "{e}");
+        let e = parse("v 0 0 0\nv 1 0 0\nv 1 1 1\nf 1 2 3\n").err().unwrap();
+        assert!(e.contains("texture coordinates"), "{e}");
+    }
+}

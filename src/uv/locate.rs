@@ -1,0 +1,263 @@
+//! Point location in a UV layout: which triangle holds a `uv` point, with barycentric
+//! coordinates, and a nearest-triangle fallback for points outside every triangle.
+//!
+//! A uniform grid over the layout's bounding box (about one cell per triangle), each cell
+//! listing the triangles whose bounding box touches it. Chosen over parry2d's BVH because
+//! the layout is 2-D, nearly uniform in triangle size and queried for points: the grid needs
+//! one cell lookup and a few exact tests, and is simple to keep exact at edges. (Measured in
+//! `examples/bench_mesh.rs`.)
+//!
+//! Inside tests are done in f64 on the f32 coordinates. A point counts as inside when all
+//! its barycentric coordinates are ≥ -1e-9, so a point on an edge shared by two triangles
+//! (or on a vertex) always finds one of them; where several triangles hold the point (an
+//! overlap, or an edge) the one where the point is deepest inside (largest smallest
+//! barycentric coordinate) wins, ties to the lower index. Degenerate triangles (zero area)
+//! are ignored.
+
+use super::check_layout;
+use crate::error::{Error, Result};
+
+const INSIDE_EPS: f64 = 1e-9;
+
+/// Where a point lies in a layout: the triangle, barycentric coordinates (corner order of
+/// the triangle, summing to 1), and the distance in `uv` units from the point to the
+/// triangle (0 when inside). For points outside, `bary` is that of the nearest point of
+/// the triangle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UvLocation {
+    pub tri: u32,
+    pub bary: [f32; 3],
+    pub distance: f32,
+}
+
+impl UvLocation {
+    /// True when the point is inside (or on the boundary of) the triangle.
+    pub fn is_inside(&self) -> bool {
+        self.distance == 0.0
+    }
+}
+
+/// A uniform-grid point locator over a UV layout (owns a copy of the layout).
+#[derive(Clone, Debug)]
+pub struct UvLocator {
+    uvs: Vec<[f64; 2]>,
+    tris: Vec<[u32; 3]>,
+    origin: [f64; 2],
+    cell: [f64; 2],
+    nx: usize,
+    ny: usize,
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+fn area2(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
+    (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+}
+
+impl UvLocator {
+    /// Builds the locator. Errors when indices are out of range, coordinates not finite, or
+    /// every triangle is degenerate.
+    pub fn new(uvs: &[[f32; 2]], tris: &[[u32; 3]]) -> Result<UvLocator> {
+        check_layout(uvs, tris)?;
+        let uvs: Vec<[f64; 2]> = uvs.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
+        let live: Vec<u32> = (0..tris.len() as u32)
+            .filter(|&i| {
+                let t = tris[i as usize];
+                area2(uvs[t[0] as usize], uvs[t[1] as usize], uvs[t[2] as usize]) != 0.0
+            })
+            .collect();
+        if live.is_empty() {
+            return Err(Error::invalid("UV layout has no non-degenerate triangle"));
+        }
+        let mut lo = [f64::INFINITY; 2];
+        let mut hi = [f64::NEG_INFINITY; 2];
+        for &i in &live {
+            for &v in &tris[i as usize] {
+                let p = uvs[v as usize];
+                for k in 0..2 {
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
+                }
+            }
+        }
+        let ext = [(hi[0] - lo[0]).max(1e-12), (hi[1] - lo[1]).max(1e-12)];
+        let n = live.len() as f64;
+        let nx = ((n * ext[0] / ext[1]).sqrt().ceil() as usize).clamp(1, 2048);
+        let ny = ((n * ext[1] / ext[0]).sqrt().ceil() as usize).clamp(1, 2048);
+        let cell = [ext[0] / nx as f64, ext[1] / ny as f64];
+        let mut loc = UvLocator {
+            uvs,
+            tris: tris.to_vec(),
+            origin: lo,
+            cell,
+            nx,
+            ny,
+            start: vec![0; nx * ny + 1],
+            items: Vec::new(),
+        };
+        let ranges: Vec<(usize, usize, usize, usize)> =
+            live.iter().map(|&i| loc.cell_range(i)).collect();
+        for &(x0, x1, y0, y1) in &ranges {
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    loc.start[y * nx + x + 1] += 1;
+                }
+            }
+        }
+        for i in 0..nx * ny {
+            loc.start[i + 1] += loc.start[i];
+        }
+        let mut fill = loc.start.clone();
+        loc.items = vec![0; loc.start[nx * ny] as usize];
+        for (&i, &(x0, x1, y0, y1)) in live.iter().zip(&ranges) {
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    let c = y * nx + x;
+                    loc.items[fill[c] as usize] = i;
+                    fill[c] += 1;
+                }
+            }
+        }
+        Ok(loc)
+    }
+
+    #[inline]
+    fn cell_of(&self, p: [f64; 2]) -> (usize, usize) {
+        let fx = ((p[0] - self.origin[0]) / self.cell[0]).floor();
+        let fy = ((p[1] - self.origin[1]) / self.cell[1]).floor();
+        (
+            fx.clamp(0.0, (self.nx - 1) as f64) as usize,
+            fy.clamp(0.0, (self.ny - 1) as f64) as usize,
+        )
+    }
+
+    fn cell_range(&self, i: u32) -> (usize, usize, usize, usize) {
+        let t = self.tris[i as usize];
+        let ps = t.map(|v| self.uvs[v as usize]);
+        let lo = [
+            ps.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min),
+            ps.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min),
+        ];
+        let hi = [
+            ps.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max),
+            ps.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max),
+        ];
+        let (x0, y0) = self.cell_of(lo);
+        let (x1, y1) = self.cell_of(hi);
+        (x0, x1, y0, y1)
+    }
+
+    fn cell_items(&self, x: usize, y: usize) -> &[u32] {
+        let c = y * self.nx + x;
+        &self.items[self.start[c] as usize..self.start[c + 1] as usize]
+    }
+
+    fn bary(&self, i: u32, p: [f64; 2]) -> [f64; 3] {
+        let t = self.tris[i as usize];
+        let (a, b, c) = (
+            self.uvs[t[0] as usize],
+            self.uvs[t[1] as usize],
+            self.uvs[t[2] as usize],
+        );
+        let d = area2(a, b, c);
+        let l0 = area2(p, b, c) / d;
+        let l1 = area2(a, p, c) / d;
+        [l0, l1, 1.0 - l0 - l1]
+    }
+
+    /// The triangle holding `uv`, or `None` when the point is outside every triangle.
+    pub fn locate_inside(&self, uv: [f32; 2]) -> Option<UvLocation> {
+        let p = [uv[0] as f64, uv[1] as f64];
+        if !(p[0].is_finite() && p[1].is_finite()) {
+            return None;
+        }
+        let (cx, cy) = self.cell_of(p);
+        let mut best: Option<(f64, u32, [f64; 3])> = None;
+        for &i in self.cell_items(cx, cy) {
+            let l = self.bary(i, p);
+            let m = l[0].min(l[1]).min(l[2]);
+            if m >= -INSIDE_EPS && best.is_none_or(|b| m > b.0) {
+                best = Some((m, i, l));
+            }
+        }
+        best.map(|(_, i, l)| UvLocation {
+            tri: i,
+            bary: [l[0] as f32, l[1] as f32, l[2] as f32],
+            distance: 0.0,
+        })
+    }
+
+    /// The triangle holding `uv`, else the nearest triangle with the distance to it (in
+    /// `uv` units). `None` only for a non-finite point.
+    pub fn locate(&self, uv: [f32; 2]) -> Option<UvLocation> {
+        if let Some(l) = self.locate_inside(uv) {
+            return Some(l);
+        }
+        let p = [uv[0] as f64, uv[1] as f64];
+        if !(p[0].is_finite() && p[1].is_finite()) {
+            return None;
+        }
+        let (cx, cy) = self.cell_of(p);
+        let step = self.cell[0].min(self.cell[1]);
+        let mut best: Option<(f64, u32, [f64; 3])> = None;
+        let rmax = self.nx.max(self.ny);
+        for r in 0..=rmax {
+            let (x0, x1) = (cx.saturating_sub(r), (cx + r).min(self.nx - 1));
+            let (y0, y1) = (cy.saturating_sub(r), (cy + r).min(self.ny - 1));
+            for y in y0..=y1 {
+                let edge_row = y + r == cy || y == cy + r;
+                for x in x0..=x1 {
+                    if !edge_row && x + r != cx && x != cx + r {
+                        continue; // interior of the ring: visited at a smaller r
+                    }
+                    for &i in self.cell_items(x, y) {
+                        let (d, l) = self.closest(i, p);
+                        if best.is_none_or(|b| d < b.0 || (d == b.0 && i < b.1)) {
+                            best = Some((d, i, l));
+                        }
+                    }
+                }
+            }
+            if let Some(b) = best {
+                if b.0 <= r as f64 * step {
+                    break;
+                }
+            }
+        }
+        best.map(|(d, i, l)| UvLocation {
+            tri: i,
+            bary: [l[0] as f32, l[1] as f32, l[2] as f32],
+            distance: (d as f32).max(f32::MIN_POSITIVE),
+        })
+    }
+
+    /// Distance from p to triangle i and the barycentric coordinates of the closest point.
+    fn closest(&self, i: u32, p: [f64; 2]) -> (f64, [f64; 3]) {
+        let l = self.bary(i, p);
+        if l.iter().all(|&x| x >= -INSIDE_EPS) {
+            return (0.0, l);
+        }
+        let t = self.tris[i as usize];
+        let v = t.map(|k| self.uvs[k as usize]);
+        let mut best = (f64::INFINITY, [0.0; 3]);
+        for e in 0..3 {
+            let (a, b) = (v[e], v[(e + 1) % 3]);
+            let d = [b[0] - a[0], b[1] - a[1]];
+            let len2 = d[0] * d[0] + d[1] * d[1];
+            let s = if len2 > 0.0 {
+                (((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let q = [a[0] + s * d[0], a[1] + s * d[1]];
+            let dist = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+            if dist < best.0 {
+                let mut l = [0.0; 3];
+                l[e] = 1.0 - s;
+                l[(e + 1) % 3] = s;
+                best = (dist, l);
+            }
+        }
+        best
+    }
+}
