@@ -275,7 +275,7 @@ fn raster_is_watertight_on_texel_centres() {
     // texels on the grid's bottom/right outer boundary, which the fill rule leaves out
     assert!(c.iter().all(|&k| k <= 1));
     let covered = c.iter().filter(|&&k| k == 1).count();
-    assert!(covered >= 63 * 63 && covered <= 64 * 64, "{covered}");
+    assert!((63 * 63..=64 * 64).contains(&covered), "{covered}");
     assert_eq!(r.covered(), covered);
     // barycentrics reconstruct the texel centre
     for y in (0..64).step_by(7) {

@@ -197,31 +197,51 @@ impl UvLocator {
         if !(p[0].is_finite() && p[1].is_finite()) {
             return None;
         }
-        let (cx, cy) = self.cell_of(p);
+        let (cx, cy) = (self.cell_of(p).0 as isize, self.cell_of(p).1 as isize);
+        let (nx, ny) = (self.nx as isize, self.ny as isize);
         let step = self.cell[0].min(self.cell[1]);
+        // Distance from p to the grid's box: cells not yet visited are at least
+        // sqrt(d_box² + (r·step)²) away (p's projection onto the box lies in the start cell).
+        let hi = [
+            self.origin[0] + self.cell[0] * self.nx as f64,
+            self.origin[1] + self.cell[1] * self.ny as f64,
+        ];
+        let dx = (self.origin[0] - p[0]).max(p[0] - hi[0]).max(0.0);
+        let dy = (self.origin[1] - p[1]).max(p[1] - hi[1]).max(0.0);
+        let dbox2 = dx * dx + dy * dy;
         let mut best: Option<(f64, u32, [f64; 3])> = None;
-        let rmax = self.nx.max(self.ny);
-        for r in 0..=rmax {
-            let (x0, x1) = (cx.saturating_sub(r), (cx + r).min(self.nx - 1));
-            let (y0, y1) = (cy.saturating_sub(r), (cy + r).min(self.ny - 1));
-            for y in y0..=y1 {
-                let edge_row = y + r == cy || y == cy + r;
-                for x in x0..=x1 {
-                    if !edge_row && x + r != cx && x != cx + r {
-                        continue; // interior of the ring: visited at a smaller r
-                    }
-                    for &i in self.cell_items(x, y) {
-                        let (d, l) = self.closest(i, p);
-                        if best.is_none_or(|b| d < b.0 || (d == b.0 && i < b.1)) {
-                            best = Some((d, i, l));
-                        }
-                    }
+        let visit = |x: isize, y: isize, best: &mut Option<(f64, u32, [f64; 3])>| {
+            if x < 0 || y < 0 || x >= nx || y >= ny {
+                return;
+            }
+            for &i in self.cell_items(x as usize, y as usize) {
+                let (d, l) = self.closest(i, p);
+                if best.is_none_or(|b| d < b.0 || (d == b.0 && i < b.1)) {
+                    *best = Some((d, i, l));
+                }
+            }
+        };
+        for r in 0..=nx.max(ny) {
+            if r == 0 {
+                visit(cx, cy, &mut best);
+            } else {
+                for x in (cx - r).max(0)..=(cx + r).min(nx - 1) {
+                    visit(x, cy - r, &mut best);
+                    visit(x, cy + r, &mut best);
+                }
+                for y in (cy - r + 1).max(0)..=(cy + r - 1).min(ny - 1) {
+                    visit(cx - r, y, &mut best);
+                    visit(cx + r, y, &mut best);
                 }
             }
             if let Some(b) = best {
-                if b.0 <= r as f64 * step {
+                let lb = (dbox2 + (r as f64 * step).powi(2)).sqrt();
+                if b.0 <= lb {
                     break;
                 }
+            }
+            if cx - r <= 0 && cy - r <= 0 && cx + r >= nx - 1 && cy + r >= ny - 1 {
+                break; // the whole grid has been visited
             }
         }
         best.map(|(d, i, l)| UvLocation {
