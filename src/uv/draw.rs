@@ -1,9 +1,7 @@
 //! Drawing a UV layout for people: edges over the texture, flipped triangles red,
 //! overlapping texels yellow.
 
-use super::{
-    check_layout, coverage_count, rasterise_tile, texel_from_uv, tile_of_triangle, FlipReport,
-};
+use super::{check_layout, coverage_count, texel_from_uv, tile_of_triangle, FlipReport};
 use crate::error::{Error, Result};
 use crate::image::Image;
 
@@ -13,8 +11,8 @@ const MAX_PIXELS: usize = 128 * 1024 * 1024;
 /// Draws the layout as an RGB image of `resolution × resolution` pixels per tile, the
 /// tiles of `report` side by side (u to the right, v up). The background is `texture`
 /// (resized to one tile) on tile (0, 0) and mid grey elsewhere or when there is none;
-/// overlapping texels are tinted yellow, flipped triangles red, and every edge is drawn
-/// in dark blue.
+/// every edge is drawn in dark blue, then texels of flipped triangles are tinted red and
+/// other overlapping texels yellow (over the edges, so that small dense regions stay visible).
 pub fn draw_uv_layout(
     uvs: &[[f32; 2]],
     tris: &[[u32; 3]],
@@ -73,15 +71,34 @@ pub fn draw_uv_layout(
             let Some(ids) = by_tile.get(&[tu, tv]) else {
                 continue;
             };
+            for &i in ids {
+                let t = tris[i as usize];
+                let p = t.map(|k| {
+                    let q = uvs[k as usize];
+                    texel_from_uv([q[0] as f64, q[1] as f64], [tu as f64, tv as f64], r, r)
+                });
+                for e in 0..3 {
+                    line(&mut img, ox, oy, r, p[e], p[(e + 1) % 3], [0.05, 0.1, 0.45]);
+                }
+            }
             let count = coverage_count(uvs, tris, Some(ids), [tu, tv], r, r)?;
-            let hits = rasterise_tile(uvs, tris, Some(ids), [tu, tv], r, r)?;
+            let flipped_ids: Vec<u32> = ids
+                .iter()
+                .copied()
+                .filter(|&i| flipped[i as usize])
+                .collect();
+            let flipped_cover = if flipped_ids.is_empty() {
+                vec![0u8; r * r]
+            } else {
+                coverage_count(uvs, tris, Some(&flipped_ids), [tu, tv], r, r)?
+            };
             for y in 0..r {
                 for x in 0..r {
                     let k = y * r + x;
-                    let tint = if count[k] > 1 {
-                        Some([1.0, 0.9, 0.0])
-                    } else if hits.hits[k].tri != u32::MAX && flipped[hits.hits[k].tri as usize] {
+                    let tint = if flipped_cover[k] > 0 {
                         Some([1.0, 0.0, 0.0])
+                    } else if count[k] > 1 {
+                        Some([1.0, 0.9, 0.0])
                     } else {
                         None
                     };
@@ -92,16 +109,6 @@ pub fn draw_uv_layout(
                             *p = 0.35 * *p + 0.65 * cv;
                         }
                     }
-                }
-            }
-            for &i in ids {
-                let t = tris[i as usize];
-                let p = t.map(|k| {
-                    let q = uvs[k as usize];
-                    texel_from_uv([q[0] as f64, q[1] as f64], [tu as f64, tv as f64], r, r)
-                });
-                for e in 0..3 {
-                    line(&mut img, ox, oy, r, p[e], p[(e + 1) % 3], [0.05, 0.1, 0.45]);
                 }
             }
         }
