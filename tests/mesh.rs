@@ -521,3 +521,101 @@ fn bad_gltf_inputs_are_clear_errors() {
     let e = err(&ok, &LoadOptions::default());
     assert!(e.contains("ok.gltf") && e.contains("buffer"), "{e}");
 }
+
+fn tri_bin(d: &Path) {
+    let mut bin = Vec::new();
+    for v in [
+        0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0,
+    ] {
+        bin.extend(v.to_le_bytes());
+    }
+    write(d, "tri.bin", &bin);
+}
+
+fn gltf_doc(accessor_count: u32, materials: &str, prims: &str) -> String {
+    format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+        "meshes":[{{"primitives":[{prims}]}}],
+        {materials}
+        "buffers":[{{"uri":"tri.bin","byteLength":60}}],
+        "bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":24}}],
+        "accessors":[{{"bufferView":0,"componentType":5126,"count":{accessor_count},"type":"VEC3","min":[0,0,0],"max":[1,1,0]}},
+                     {{"bufferView":1,"componentType":5126,"count":{accessor_count},"type":"VEC2"}}]}}"#
+    )
+}
+
+#[test]
+fn gltf_with_external_texture_and_material_errors() {
+    let d = tempfile::tempdir().unwrap();
+    let d = d.path();
+    tri_bin(d);
+    let img = uvtrack::image::Image::new(8, 4, 3);
+    uvtrack::image::save_png(&img, &d.join("skin.png")).unwrap();
+    uvtrack::image::save_png(&img, &d.join("other.png")).unwrap();
+    let prim =
+        |m: u32| format!(r#"{{"attributes":{{"POSITION":0,"TEXCOORD_0":1}},"material":{m}}}"#);
+    let mats = r#""materials":[{"name":"skin","pbrMetallicRoughness":{"baseColorTexture":{"index":0}}},
+                                {"name":"other","pbrMetallicRoughness":{"baseColorTexture":{"index":1}}}],
+        "textures":[{"source":0},{"source":1}],
+        "images":[{"uri":"skin.png"},{"uri":"other.png"}],"#;
+    let p = write(d, "tex.gltf", gltf_doc(3, mats, &prim(0)).as_bytes());
+    let s = load_scan(&p, &LoadOptions::default()).unwrap();
+    assert_eq!(s.texture().map(|t| (t.width, t.height)), Some((8, 4)));
+    assert_eq!(s.texture_path(), Some(d.join("skin.png").as_path()));
+    // geometry only: no image decoded, the path still recorded
+    let g = load_scan(&p, &LoadOptions::geometry_only()).unwrap();
+    assert!(g.texture().is_none() && g.texture_path().is_some());
+    let both = format!("{},{}", prim(0), prim(1));
+    let p = write(d, "two.gltf", gltf_doc(3, mats, &both).as_bytes());
+    let e = err(&p, &LoadOptions::default());
+    assert!(
+        e.contains("two.gltf") && e.contains("skin") && e.contains("other"),
+        "{e}"
+    );
+    std::fs::remove_file(d.join("skin.png")).unwrap();
+    let p = write(d, "gone.gltf", gltf_doc(3, mats, &prim(0)).as_bytes());
+    let e = err(&p, &LoadOptions::default());
+    assert!(
+        e.contains("skin.png") && e.contains("does not exist"),
+        "{e}"
+    );
+    // an accessor that claims more data than its buffer view holds: an error, not a panic
+    let p = write(
+        d,
+        "long.gltf",
+        gltf_doc(300, "", r#"{"attributes":{"POSITION":0,"TEXCOORD_0":1}}"#).as_bytes(),
+    );
+    let e = err(&p, &LoadOptions::default());
+    assert!(e.contains("long.gltf"), "{e}");
+}
+
+#[test]
+fn scan_validation_names_the_offender() {
+    let base = || ScanParts {
+        positions: vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        tris: vec![[0, 1, 2], [0, 2, 2]],
+        uvs: vec![[0.0; 2], [1.0, 0.0], [0.0, 1.0]],
+        uv_tris: vec![[0, 1, 2], [0, 2, 2]],
+        ..Default::default()
+    };
+    let s = Scan::new(base()).unwrap();
+    assert_eq!(s.degenerate_triangles(), 1, "counted, not rejected");
+    let mut p = base();
+    p.uv_tris[1] = [0, 5, 2];
+    let e = Scan::new(p).unwrap_err().to_string();
+    assert!(
+        e.contains("triangle 1") && e.contains("texture coordinate"),
+        "{e}"
+    );
+    let mut p = base();
+    p.uv_tris.pop();
+    assert!(Scan::new(p).is_err());
+    let mut p = base();
+    p.uvs[2] = [f32::INFINITY, 0.0];
+    let e = Scan::new(p).unwrap_err().to_string();
+    assert!(e.contains("texture coordinate 2"), "{e}");
+    let mut p = base();
+    p.tris.clear();
+    p.uv_tris.clear();
+    assert!(Scan::new(p).unwrap_err().to_string().contains("empty"));
+}
