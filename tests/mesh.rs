@@ -619,3 +619,15 @@ fn scan_validation_names_the_offender() {
     p.uv_tris.clear();
     assert!(Scan::new(p).unwrap_err().to_string().contains("empty"));
 }
+
+#[test]
+fn absurd_tile_spread_is_refused() {
+    let (mut uvs, tris) = grid(40, 0.0, 1.0);
+    for (i, p) in uvs.iter_mut().enumerate() {
+        p[0] += (i * 3) as f32; // every triangle in a different tile
+    }
+    let e = analyse_flips(&uvs, &tris, &FlipParams::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("tiles"), "{e}");
+}

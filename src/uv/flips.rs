@@ -14,12 +14,15 @@
 //!   to the unit tile holding its UV centroid (`floor(u), floor(v)`); each tile is
 //!   rasterised on its own at `u - tile_u, v - tile_v`, so overlaps are only counted within
 //!   a tile (a triangle straddling a tile border is clipped to its own tile). Islands and
-//!   flips do not depend on tiles.
+//!   flips do not depend on tiles. At most [`MAX_TILES`] tiles are analysed.
 
 use super::{check_layout, coverage_count, uv_islands};
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
+
+/// Layouts spanning more tiles than this are refused by [`analyse_flips`].
+pub const MAX_TILES: usize = 1024;
 
 /// Parameters of [`analyse_flips`].
 #[derive(Clone, Debug)]
@@ -153,6 +156,12 @@ pub fn analyse_flips(
     for (i, &t) in tris.iter().enumerate() {
         let [u, v] = tile_of_triangle(uvs, t);
         by_tile.entry((v, u)).or_default().push(i as u32);
+    }
+    if by_tile.len() > MAX_TILES {
+        return Err(Error::invalid(format!(
+            "UV layout spans {} tiles (more than {MAX_TILES}); its texture coordinates look broken",
+            by_tile.len()
+        )));
     }
     let is_flipped = {
         let mut f = vec![false; tris.len()];

@@ -12,7 +12,7 @@ mod raster;
 
 pub use draw::draw_uv_layout;
 pub use flips::{
-    analyse_flips, tile_of_triangle, uv_signed_area2, FlipParams, FlipReport, TileReport,
+    analyse_flips, tile_of_triangle, uv_signed_area2, FlipParams, FlipReport, TileReport, MAX_TILES,
 };
 pub use locate::{UvLocation, UvLocator};
 pub use raster::{
