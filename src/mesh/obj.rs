@@ -1,10 +1,13 @@
 //! Wavefront OBJ + MTL reading and writing.
 //!
-//! Our own parser rather than `tobj`: tobj re-indexes positions per `o`/`g` group and, with
-//! `single_index: false`, still splits models by material, so "vertex i is the i-th `v`
-//! line" would have to be reconstructed; it also reports truncated lines without the line
-//! number. This parser keeps every `v` line in order, gives per-corner `vt`/`vn` indices,
-//! and names the line of every problem.
+//! Our own parser rather than `tobj` (measured with tobj 4.0.5, `single_index: false`,
+//! `triangulate: true`): on the ICT-FaceKit mesh, whose faces use 12 materials, tobj returns
+//! 12 models holding 27,081 positions, re-indexed per model (vertices shared by two
+//! materials are duplicated), so "vertex i is the i-th `v` line" is lost; it accepts a file
+//! truncated in the middle of a face (`f 1/1 2/1 3/`) without error, and its
+//! out-of-range error names no line. This parser keeps every `v` line in order, gives
+//! per-corner `vt`/`vn` indices, names the line of every problem, and is a little faster
+//! (release: head 8.5 ms vs 14.3 ms, ICT 17 ms vs 22 ms).
 //!
 //! Supported: `v x y z [w]` (extra vertex-colour columns ignored), `vt u [v [w]]`,
 //! `vn x y z`, `f` with `v`, `v/vt`, `v//vn`, `v/vt/vn` corners (negative = relative
