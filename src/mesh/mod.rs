@@ -245,7 +245,8 @@ pub struct LoadOptions {
     /// Use this MTL file instead of the OBJ's `mtllib` lines (default `None`). Lets an OBJ
     /// without `mtllib` (e.g. `meshes/lee_perry_smith/head.obj`) get its texture.
     pub mtl_override: Option<PathBuf>,
-    /// Use this image as the base-colour texture, ignoring materials (default `None`).
+    /// Use this image as the base-colour texture, ignoring materials (default `None`;
+    /// not read when `load_texture` and `require_texture` are both `false`).
     pub texture_override: Option<PathBuf>,
     /// Textures above this many pixels are refused (default
     /// [`crate::image::DEFAULT_MAX_PIXELS`]).
@@ -302,7 +303,7 @@ pub fn load_scan(path: &Path, opts: &LoadOptions) -> Result<Scan> {
             ))
         }
     };
-    if let Some(t) = &opts.texture_override {
+    if let (Some(t), true) = (&opts.texture_override, opts.wants_texture()) {
         let img = crate::image::load_with_limit(t, opts.max_texture_pixels)?;
         scan.set_texture(Some(img), Some(t.clone()));
     }
