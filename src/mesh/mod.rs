@@ -7,7 +7,8 @@
 //!
 //! Vertex order is the file's: vertex `i` of a scan read from OBJ is the `i`-th `v` line;
 //! read from glTF it is vertex `i` of the (single) mesh's vertex buffers, primitives
-//! concatenated in order.
+//! concatenated in order. Quads and larger polygons are fan-triangulated from their first
+//! corner (`(0,1,2), (0,2,3), …`).
 
 mod gltf_io;
 mod obj;

@@ -4,8 +4,10 @@
 //! A uniform grid over the layout's bounding box (about one cell per triangle), each cell
 //! listing the triangles whose bounding box touches it. Chosen over parry2d's BVH because
 //! the layout is 2-D, nearly uniform in triangle size and queried for points: the grid needs
-//! one cell lookup and a few exact tests, and is simple to keep exact at edges. (Measured in
-//! `examples/bench_mesh.rs`.)
+//! one cell lookup and a few exact tests, and is simple to keep exact at edges. Measured in
+//! `examples/bench_mesh.rs` (release, 2 cores, 20k-triangle layout, 1e5 points of which 20%
+//! outside): grid 12-21 ms, parry2d `TriMesh::project_local_point_and_get_location`
+//! 64-110 ms, same distances to 1e-8.
 //!
 //! Inside tests are done in f64 on the f32 coordinates. A point counts as inside when all
 //! its barycentric coordinates are ≥ -1e-9, so a point on an edge shared by two triangles
