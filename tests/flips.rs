@@ -118,6 +118,40 @@ fn head_table_json_and_picture() {
 }
 
 #[test]
+fn ict_by_material() {
+    let dir = tempfile::tempdir().unwrap();
+    let ict = repo("meshes/ict_facekit/generic_neutral_mesh.obj");
+    let o = uvtrack(
+        dir.path(),
+        &[
+            "flips",
+            ict.to_str().unwrap(),
+            "--by-material",
+            "--json",
+            "--resolution",
+            "256",
+        ],
+    );
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["triangles"], 52220);
+    let face = v["tiles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["material"] == "M_Face")
+        .expect("M_Face tile");
+    assert_eq!(
+        (
+            face["udim"].as_u64(),
+            face["flipped"].as_u64(),
+            face["overlapping_texels"].as_u64()
+        ),
+        (Some(1001), Some(0), Some(0))
+    );
+}
+
+#[test]
 fn clean_grid_passes_and_flipped_grid_fails() {
     let dir = tempfile::tempdir().unwrap();
     let clean = grid_obj(dir.path(), "clean.obj", None);

@@ -151,7 +151,22 @@ fn ict_loads_quads_triangulated_and_round_trips() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ict.obj");
     write_obj(&s, &out).unwrap();
-    assert_same_obj(&s, &load_scan(&out, &LoadOptions::default()).unwrap());
+    let back = load_scan(&out, &LoadOptions::default()).unwrap();
+    assert_same_obj(&s, &back);
+    // per-face materials: 12 `usemtl` groups, kept by the OBJ writer
+    assert_eq!(s.material_names().len(), 12);
+    assert_eq!(s.face_materials().len(), s.tris().len());
+    assert_eq!(back.material_names(), s.material_names());
+    assert_eq!(back.face_materials(), s.face_materials());
+    let face = s
+        .material_names()
+        .iter()
+        .position(|n| n == "M_Face")
+        .unwrap() as u32;
+    assert_eq!(
+        s.face_materials().iter().filter(|&&m| m == face).count(),
+        18460
+    );
     let glb = dir.path().join("ict.glb");
     write_glb(&s, &glb).unwrap();
     let g = load_scan(&glb, &LoadOptions::default()).unwrap();
@@ -241,6 +256,13 @@ fn two_overlapping_islands_overlap_area() {
     let got = r.overlapping_texels as f64;
     // boundary texels: at most one row/column per side of the overlap square
     assert!((got - expect).abs() <= 4.0 * 200.0, "{got} vs {expect}");
+    // the same islands as two groups (materials): no overlap within a group
+    let groups: Vec<u32> = (0..tris.len()).map(|i| (i >= 18) as u32).collect();
+    let g = uvtrack::uv::analyse_flips_by_group(&uvs, &tris, Some(&groups), &FlipParams::default())
+        .unwrap();
+    assert_eq!(g.overlapping_texels, 0);
+    assert_eq!(g.tiles.len(), 2);
+    assert_eq!(g.tiles[1].group, Some(1));
     // within one island, shared edges are never counted twice
     let (gu, gt) = grid(16, 0.0, 1.0);
     let c = coverage_count(&gu, &gt, None, [0, 0], 256, 256).unwrap();

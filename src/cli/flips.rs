@@ -5,7 +5,7 @@ use anyhow::Context;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use uvtrack::mesh::{load_scan, LoadOptions};
-use uvtrack::uv::{analyse_flips, draw_uv_layout, FlipParams};
+use uvtrack::uv::{analyse_flips_by_group, draw_uv_layout, FlipParams};
 
 /// Check a mesh's UV layout: islands, degenerate, flipped and overlapping UV triangles.
 #[derive(clap::Args, Debug)]
@@ -24,6 +24,10 @@ pub struct FlipsArgs {
     /// Texels per tile side for overlap counting and the picture.
     #[arg(long, value_name = "PX", default_value_t = 1024)]
     pub resolution: usize,
+    /// Count overlaps separately within each material (OBJ `usemtl`, glTF primitive
+    /// material): triangles of different materials may share texels.
+    #[arg(long)]
+    pub by_material: bool,
     /// Material library to use instead of the OBJ's `mtllib` (for the picture's texture).
     #[arg(long, value_name = "FILE.mtl")]
     pub mtl: Option<PathBuf>,
@@ -44,7 +48,19 @@ pub fn run(args: FlipsArgs, quiet: bool) -> anyhow::Result<ExitCode> {
         resolution: args.resolution,
         ..Default::default()
     };
-    let report = analyse_flips(scan.uvs(), scan.uv_tris(), &params)?;
+    let groups =
+        (args.by_material && !scan.face_materials().is_empty()).then(|| scan.face_materials());
+    let report = analyse_flips_by_group(scan.uvs(), scan.uv_tris(), groups, &params)?;
+    let group_name = |g: Option<u32>| {
+        g.and_then(|g| scan.material_names().get(g as usize))
+            .map(|n| {
+                if n.is_empty() {
+                    "(none)".to_string()
+                } else {
+                    n.clone()
+                }
+            })
+    };
     if let Some(out) = &args.uv_image {
         uvtrack::fsutil::ensure_not_input(out, &[&args.mesh])?;
         if let Some(t) = scan.texture_path() {
@@ -62,6 +78,13 @@ pub fn run(args: FlipsArgs, quiet: bool) -> anyhow::Result<ExitCode> {
     }
     if args.json {
         let mut v = serde_json::to_value(&report)?;
+        if let Some(tiles) = v["tiles"].as_array_mut() {
+            for (t, r) in tiles.iter_mut().zip(&report.tiles) {
+                if let Some(name) = group_name(r.group) {
+                    t["material"] = name.into();
+                }
+            }
+        }
         v["mesh"] = args.mesh.display().to_string().into();
         v["vertices"] = scan.positions().len().into();
         println!("{}", serde_json::to_string_pretty(&v)?);
@@ -76,14 +99,24 @@ pub fn run(args: FlipsArgs, quiet: bool) -> anyhow::Result<ExitCode> {
             report.overlapping_texels, report.resolution
         );
         if report.tiles.len() > 1 || report.tiles.iter().any(|t| (t.u, t.v) != (0, 0)) {
-            println!("  tiles                    {:>9}", report.tiles.len());
+            let n_tiles = report
+                .tiles
+                .iter()
+                .map(|t| (t.u, t.v))
+                .collect::<std::collections::BTreeSet<_>>()
+                .len();
+            println!("  tiles                    {n_tiles:>9}");
             for t in &report.tiles {
                 let name = t
                     .udim
                     .map(|u| u.to_string())
                     .unwrap_or_else(|| format!("({},{})", t.u, t.v));
+                let name = match group_name(t.group) {
+                    Some(m) => format!("{name} {m}"),
+                    None => name,
+                };
                 println!(
-                    "    tile {name:<8} triangles {:>7}  flipped {:>6}  degenerate {:>5}  overlapping texels {:>8}",
+                    "    tile {name:<22} triangles {:>7}  flipped {:>6}  degenerate {:>5}  overlapping texels {:>8}",
                     t.triangles, t.flipped, t.degenerate, t.overlapping_texels
                 );
             }

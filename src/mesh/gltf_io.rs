@@ -9,6 +9,10 @@
 //! reader converts to the OBJ convention used by the crate (`v_uv = 1 - v_gltf`) and the
 //! writer converts back.
 //!
+//! Each primitive's material becomes the scan's per-triangle material
+//! ([`super::Scan::face_materials`]); the writer makes one primitive with one material, so
+//! material groups do not survive a glb round trip.
+//!
 //! Writing ([`write_glb`]): glTF cannot give one vertex several UVs, so vertices on UV seams
 //! are split. The first `N` vertices of the written file are the scan's `N` vertices in
 //! order (each with the UV of the first corner that uses it); the seam copies follow, and
@@ -44,6 +48,7 @@ pub fn read_gltf(path: &Path, opts: &LoadOptions) -> Result<Scan> {
     let mut image_of: Option<(usize, String)> = None;
     let mut seam_info: Option<(usize, Vec<u32>)> = None;
     let mut all_have_normals = true;
+    let mut mat_index: HashMap<Option<usize>, u32> = HashMap::new();
 
     let roots: Vec<gltf::Node> = match doc.default_scene().or_else(|| doc.scenes().next()) {
         Some(s) => s.nodes().collect(),
@@ -159,6 +164,19 @@ pub fn read_gltf(path: &Path, opts: &LoadOptions) -> Result<Scan> {
                         .tris
                         .push([t[0] + base_v, t[1] + base_v, t[2] + base_v]);
                 }
+                let key = prim.material().index();
+                let next = parts.material_names.len() as u32;
+                let mi = *mat_index.entry(key).or_insert_with(|| {
+                    parts
+                        .material_names
+                        .push(match (key, prim.material().name()) {
+                            (_, Some(n)) => n.to_string(),
+                            (Some(i), None) => format!("material {i}"),
+                            (None, None) => String::new(),
+                        });
+                    next
+                });
+                parts.face_material.resize(parts.tris.len(), mi);
                 if let Some(info) = prim
                     .material()
                     .pbr_metallic_roughness()
@@ -190,6 +208,10 @@ pub fn read_gltf(path: &Path, opts: &LoadOptions) -> Result<Scan> {
     }
     if parts.tris.is_empty() {
         return Err(Error::format(path, "empty mesh: no triangle primitives"));
+    }
+    if mat_index.len() == 1 && mat_index.contains_key(&None) {
+        parts.face_material.clear();
+        parts.material_names.clear();
     }
     parts.uv_tris = parts.tris.clone();
     if all_have_normals && parts.normals.len() == parts.positions.len() {

@@ -35,6 +35,11 @@ pub struct ScanParts {
     pub normals: Vec<[f32; 3]>,
     /// Empty, or one triangle of indices into `normals` per triangle of `tris`.
     pub normal_tris: Vec<[u32; 3]>,
+    /// Empty, or per triangle an index into `material_names` (OBJ `usemtl` groups, glTF
+    /// primitive materials).
+    pub face_material: Vec<u32>,
+    /// Material names (OBJ: in order of first use; "" for faces before any `usemtl`).
+    pub material_names: Vec<String>,
     /// The base-colour texture, when loaded.
     pub texture: Option<Image>,
     /// Where the base-colour texture comes from (recorded even when not loaded).
@@ -95,6 +100,15 @@ impl Scan {
     /// Per-triangle indices into [`Scan::normals`]; empty when the scan has no normals.
     pub fn normal_tris(&self) -> &[[u32; 3]] {
         &self.parts.normal_tris
+    }
+    /// Per-triangle material index into [`Scan::material_names`]; empty when the file names
+    /// no materials.
+    pub fn face_materials(&self) -> &[u32] {
+        &self.parts.face_material
+    }
+    /// Material names, see [`ScanParts::material_names`].
+    pub fn material_names(&self) -> &[String] {
+        &self.parts.material_names
     }
     /// The base-colour texture, when loaded.
     pub fn texture(&self) -> Option<&Image> {
@@ -194,6 +208,22 @@ fn validate(p: &ScanParts) -> std::result::Result<(), String> {
             ));
         }
         check_index("triangle", "normal", &p.normal_tris, p.normals.len())?;
+    }
+    if !p.face_material.is_empty() {
+        if p.face_material.len() != p.tris.len() {
+            return Err(format!(
+                "{} triangles but {} per-triangle materials",
+                p.tris.len(),
+                p.face_material.len()
+            ));
+        }
+        let n = p.material_names.len();
+        if let Some(f) = p.face_material.iter().position(|&m| m as usize >= n) {
+            return Err(format!(
+                "triangle {f} has material index {} out of range ({n} materials)",
+                p.face_material[f]
+            ));
+        }
     }
     if let Some(sv) = &p.source_vertex {
         if sv.len() != p.positions.len() {

@@ -52,6 +52,8 @@ pub fn read_obj(path: &Path, opts: &LoadOptions) -> Result<Scan> {
         uv_tris: parsed.uv_tris,
         normals: parsed.normals,
         normal_tris: parsed.normal_tris,
+        face_material: parsed.face_material,
+        material_names: parsed.used_materials.clone(),
         source: Some(path.to_path_buf()),
         ..Default::default()
     };
@@ -71,7 +73,13 @@ pub fn read_obj(path: &Path, opts: &LoadOptions) -> Result<Scan> {
             }
             read_mtl(lib, &mut materials)?;
         }
-        let tex = pick_texture(path, &parsed.used_materials, &materials)?;
+        let used: Vec<String> = parsed
+            .used_materials
+            .iter()
+            .filter(|m| !m.is_empty())
+            .cloned()
+            .collect();
+        let tex = pick_texture(path, &used, &materials)?;
         if let Some(t) = tex {
             if !t.is_file() {
                 return Err(Error::format(
@@ -203,7 +211,10 @@ struct Parsed {
     uv_tris: Vec<[u32; 3]>,
     normal_tris: Vec<[u32; 3]>,
     mtllibs: Vec<String>,
+    /// Materials used by faces, in order of first use ("" for faces before any `usemtl`).
     used_materials: Vec<String>,
+    /// Index into `used_materials` per triangle.
+    face_material: Vec<u32>,
 }
 
 fn parse(text: &str) -> std::result::Result<Parsed, String> {
@@ -216,7 +227,10 @@ fn parse(text: &str) -> std::result::Result<Parsed, String> {
         normal_tris: Vec::new(),
         mtllibs: Vec::new(),
         used_materials: Vec::new(),
+        face_material: Vec::new(),
     };
+    let mut material_index: std::collections::HashMap<String, u32> = Default::default();
+    let mut current_idx: Option<u32> = None;
     let nlines = text.lines().count();
     let truncated_hint = |ln: usize| {
         if ln == nlines && !text.ends_with('\n') {
@@ -300,11 +314,21 @@ fn parse(text: &str) -> std::result::Result<Parsed, String> {
                 if !has_vn {
                     faces_without_normals += 1;
                 }
-                if let Some(m) = &current_mtl {
-                    if !p.used_materials.contains(m) {
-                        p.used_materials.push(m.clone());
+                let mi = match current_idx {
+                    Some(i) => i,
+                    None => {
+                        let name = current_mtl.clone().unwrap_or_default();
+                        let next = p.used_materials.len() as u32;
+                        let i = *material_index.entry(name.clone()).or_insert_with(|| {
+                            p.used_materials.push(name);
+                            next
+                        });
+                        current_idx = Some(i);
+                        i
                     }
-                }
+                };
+                p.face_material
+                    .resize(p.face_material.len() + resolved.len() - 2, mi);
                 faces += 1;
             }
             "mtllib" => {
@@ -313,7 +337,10 @@ fn parse(text: &str) -> std::result::Result<Parsed, String> {
                 }
                 p.mtllibs.push(rest.replace('\\', "/"));
             }
-            "usemtl" => current_mtl = Some(rest.to_string()),
+            "usemtl" => {
+                current_mtl = Some(rest.to_string());
+                current_idx = None;
+            }
             _ => {}
         }
     }
@@ -327,6 +354,11 @@ fn parse(text: &str) -> std::result::Result<Parsed, String> {
                 " (the file does not end with a newline: it may be truncated)"
             }
         ));
+    }
+    if p.used_materials.len() == 1 && p.used_materials[0].is_empty() {
+        // no face names a material
+        p.used_materials.clear();
+        p.face_material.clear();
     }
     if faces_without_normals > 0 && faces_without_normals < faces {
         // Some faces have normals and some do not: drop normals rather than invent any.
@@ -401,8 +433,9 @@ fn resolve(raw: i64, n: usize) -> std::result::Result<u32, String> {
 }
 
 /// Writes `scan` as OBJ: `v` lines in the scan's vertex order, `vt`, `vn` (if any), faces
-/// `f v/vt[/vn]` (one triangle each), `mtllib <stem>.mtl` and `usemtl` when the scan has a
-/// texture, which is written as `<stem>.png` next to the OBJ. All files are written
+/// `f v/vt[/vn]` (one triangle each) with `usemtl` lines for the scan's materials (all
+/// given the one texture), `mtllib <stem>.mtl` when the scan has a texture, which is written
+/// as `<stem>.png` next to the OBJ. All files are written
 /// atomically; none may be one of the scan's inputs.
 pub fn write_obj(scan: &Scan, path: &Path) -> Result<()> {
     let stem = path
@@ -412,6 +445,26 @@ pub fn write_obj(scan: &Scan, path: &Path) -> Result<()> {
     let mtl_path = path.with_file_name(format!("{stem}.mtl"));
     let png_path = path.with_file_name(format!("{stem}.png"));
     let textured = scan.texture().is_some();
+    // Material names to write: the scan's (an empty name becomes "default"), or one
+    // "texture" material for a textured scan without materials.
+    let names: Vec<String> = if scan.face_materials().is_empty() {
+        if textured {
+            vec!["texture".to_string()]
+        } else {
+            Vec::new()
+        }
+    } else {
+        scan.material_names()
+            .iter()
+            .map(|n| {
+                if n.is_empty() {
+                    "default".into()
+                } else {
+                    n.clone()
+                }
+            })
+            .collect()
+    };
     let outs: Vec<&Path> = if textured {
         vec![path, &mtl_path, &png_path]
     } else {
@@ -421,11 +474,12 @@ pub fn write_obj(scan: &Scan, path: &Path) -> Result<()> {
     if let Some(tex) = scan.texture() {
         crate::image::save_png(tex, &png_path)?;
         fsutil::write_atomic(&mtl_path, |w| {
-            write!(
-                w,
-                "# written by uvtrack\nnewmtl texture\nKd 1 1 1\nmap_Kd {stem}.png\n"
-            )
-            .map_err(|e| Error::io(&mtl_path, e))
+            let io = |e| Error::io(&mtl_path, e);
+            writeln!(w, "# written by uvtrack").map_err(io)?;
+            for name in &names {
+                writeln!(w, "newmtl {name}\nKd 1 1 1\nmap_Kd {stem}.png").map_err(io)?;
+            }
+            Ok(())
         })?;
     }
     let has_n = !scan.normal_tris().is_empty();
@@ -446,10 +500,13 @@ pub fn write_obj(scan: &Scan, path: &Path) -> Result<()> {
                 writeln!(w, "vn {} {} {}", n[0], n[1], n[2]).map_err(io)?;
             }
         }
-        if textured {
-            writeln!(w, "usemtl texture").map_err(io)?;
-        }
+        let mut current = u32::MAX;
         for (f, (t, u)) in scan.tris().iter().zip(scan.uv_tris()).enumerate() {
+            let m = scan.face_materials().get(f).copied().unwrap_or(0);
+            if m != current && !names.is_empty() {
+                writeln!(w, "usemtl {}", names[m as usize]).map_err(io)?;
+                current = m;
+            }
             if has_n {
                 let n = scan.normal_tris()[f];
                 writeln!(

@@ -48,67 +48,77 @@ pub fn draw_uv_layout(
             *f = true;
         }
     }
-    let mut by_tile: std::collections::BTreeMap<[i32; 2], Vec<u32>> = Default::default();
+    let mut by_tile: std::collections::BTreeMap<([i32; 2], u32), Vec<u32>> = Default::default();
     for (i, &t) in tris.iter().enumerate() {
+        let g = report
+            .groups
+            .as_ref()
+            .and_then(|g| g.get(i).copied())
+            .unwrap_or(0);
         by_tile
-            .entry(tile_of_triangle(uvs, t))
+            .entry((tile_of_triangle(uvs, t), g))
             .or_default()
             .push(i as u32);
     }
-    for tv in v0..=v1 {
-        for tu in u0..=u1 {
-            let ox = (tu - u0) as usize * r;
-            let oy = (v1 - tv) as usize * r;
-            if let (Some(bg), true) = (&bg, tu == 0 && tv == 0) {
-                for c in 0..3 {
-                    for y in 0..r {
-                        for x in 0..r {
-                            img.data[c * n + (oy + y) * w + ox + x] = bg.get(c, x, y);
-                        }
+    let origin = |tu: i32, tv: i32| ((tu - u0) as usize * r, (v1 - tv) as usize * r);
+    if let Some(bg) = &bg {
+        if (u0..=u1).contains(&0) && (v0..=v1).contains(&0) {
+            let (ox, oy) = origin(0, 0);
+            for c in 0..3 {
+                for y in 0..r {
+                    for x in 0..r {
+                        img.data[c * n + (oy + y) * w + ox + x] = bg.get(c, x, y);
                     }
                 }
             }
-            let Some(ids) = by_tile.get(&[tu, tv]) else {
-                continue;
-            };
-            for &i in ids {
-                let t = tris[i as usize];
-                let p = t.map(|k| {
-                    let q = uvs[k as usize];
-                    texel_from_uv([q[0] as f64, q[1] as f64], [tu as f64, tv as f64], r, r)
-                });
-                for e in 0..3 {
-                    line(&mut img, ox, oy, r, p[e], p[(e + 1) % 3], [0.05, 0.1, 0.45]);
-                }
+        }
+    }
+    for (&([tu, tv], _), ids) in &by_tile {
+        if tu < u0 || tu > u1 || tv < v0 || tv > v1 {
+            continue;
+        }
+        let (ox, oy) = origin(tu, tv);
+        for &i in ids {
+            let t = tris[i as usize];
+            let p = t.map(|k| {
+                let q = uvs[k as usize];
+                texel_from_uv([q[0] as f64, q[1] as f64], [tu as f64, tv as f64], r, r)
+            });
+            for e in 0..3 {
+                line(&mut img, ox, oy, r, p[e], p[(e + 1) % 3], [0.05, 0.1, 0.45]);
             }
-            let count = coverage_count(uvs, tris, Some(ids), [tu, tv], r, r)?;
-            let flipped_ids: Vec<u32> = ids
-                .iter()
-                .copied()
-                .filter(|&i| flipped[i as usize])
-                .collect();
-            let flipped_cover = if flipped_ids.is_empty() {
-                vec![0u8; r * r]
-            } else {
-                coverage_count(uvs, tris, Some(&flipped_ids), [tu, tv], r, r)?
-            };
-            for y in 0..r {
-                for x in 0..r {
-                    let k = y * r + x;
-                    let tint = if flipped_cover[k] > 0 {
-                        Some([1.0, 0.0, 0.0])
-                    } else if count[k] > 1 {
-                        Some([1.0, 0.9, 0.0])
-                    } else {
-                        None
-                    };
-                    if let Some(col) = tint {
-                        let i = (oy + y) * w + ox + x;
-                        for (c, cv) in col.iter().enumerate() {
-                            let p = &mut img.data[c * n + i];
-                            *p = 0.35 * *p + 0.65 * cv;
-                        }
-                    }
+        }
+    }
+    for (&([tu, tv], _), ids) in &by_tile {
+        if tu < u0 || tu > u1 || tv < v0 || tv > v1 {
+            continue;
+        }
+        let (ox, oy) = origin(tu, tv);
+        let count = coverage_count(uvs, tris, Some(ids), [tu, tv], r, r)?;
+        let flipped_ids: Vec<u32> = ids
+            .iter()
+            .copied()
+            .filter(|&i| flipped[i as usize])
+            .collect();
+        let flipped_cover = if flipped_ids.is_empty() {
+            vec![0u8; r * r]
+        } else {
+            coverage_count(uvs, tris, Some(&flipped_ids), [tu, tv], r, r)?
+        };
+        for y in 0..r {
+            for x in 0..r {
+                let k = y * r + x;
+                let col = if flipped_cover[k] > 0 {
+                    [1.0, 0.0, 0.0]
+                } else if count[k] > 1 {
+                    [1.0, 0.9, 0.0]
+                } else {
+                    continue;
+                };
+                let i = (oy + y) * w + ox + x;
+                for (c, cv) in col.iter().enumerate() {
+                    let p = &mut img.data[c * n + i];
+                    *p = 0.35 * *p + 0.65 * cv;
                 }
             }
         }

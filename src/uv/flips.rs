@@ -21,7 +21,7 @@ use crate::error::{Error, Result};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
-/// Layouts spanning more tiles than this are refused by [`analyse_flips`].
+/// Layouts spanning more tiles (or, by group, tile-group pairs) than this are refused by [`analyse_flips`].
 pub const MAX_TILES: usize = 1024;
 
 /// Parameters of [`analyse_flips`].
@@ -51,6 +51,8 @@ pub struct TileReport {
     pub v: i32,
     /// UDIM number `1001 + u + 10·v` when `0 ≤ u < 10` and `v ≥ 0`.
     pub udim: Option<u32>,
+    /// The group (material) these figures are for, when analysed by group.
+    pub group: Option<u32>,
     pub triangles: usize,
     pub flipped: usize,
     pub degenerate: usize,
@@ -75,6 +77,9 @@ pub struct FlipReport {
     /// Island of every triangle (see [`super::UvIslands`]).
     #[serde(skip)]
     pub tri_island: Vec<u32>,
+    /// The per-triangle groups overlaps were counted in, if any.
+    #[serde(skip)]
+    pub groups: Option<Vec<u32>>,
 }
 
 /// Twice the signed area of UV triangle `t` (positive counter-clockwise with v up), in f64.
@@ -119,7 +124,28 @@ pub fn analyse_flips(
     tris: &[[u32; 3]],
     params: &FlipParams,
 ) -> Result<FlipReport> {
+    analyse_flips_by_group(uvs, tris, None, params)
+}
+
+/// [`analyse_flips`] with overlaps counted separately within each group of triangles
+/// (`groups[i]` for triangle `i`, e.g. its material): texels covered by triangles of two
+/// different groups are not overlaps. Tiles are then reported per (tile, group).
+pub fn analyse_flips_by_group(
+    uvs: &[[f32; 2]],
+    tris: &[[u32; 3]],
+    groups: Option<&[u32]>,
+    params: &FlipParams,
+) -> Result<FlipReport> {
     check_layout(uvs, tris)?;
+    if let Some(g) = groups {
+        if g.len() != tris.len() {
+            return Err(Error::invalid(format!(
+                "{} groups given for {} triangles",
+                g.len(),
+                tris.len()
+            )));
+        }
+    }
     if params.resolution == 0 || params.resolution > 16384 {
         return Err(Error::invalid(format!(
             "flip-analysis resolution {} is out of range (1..=16384)",
@@ -152,10 +178,11 @@ pub fn analyse_flips(
             }
         }
     }
-    let mut by_tile: BTreeMap<(i32, i32), Vec<u32>> = BTreeMap::new();
+    let mut by_tile: BTreeMap<(i32, i32, u32), Vec<u32>> = BTreeMap::new();
     for (i, &t) in tris.iter().enumerate() {
         let [u, v] = tile_of_triangle(uvs, t);
-        by_tile.entry((v, u)).or_default().push(i as u32);
+        let g = groups.map_or(0, |g| g[i]);
+        by_tile.entry((v, u, g)).or_default().push(i as u32);
     }
     if by_tile.len() > MAX_TILES {
         return Err(Error::invalid(format!(
@@ -172,7 +199,7 @@ pub fn analyse_flips(
     };
     let r = params.resolution;
     let mut tiles = Vec::with_capacity(by_tile.len());
-    for ((v, u), ids) in &by_tile {
+    for ((v, u, g), ids) in &by_tile {
         let count = coverage_count(uvs, tris, Some(ids), [*u, *v], r, r)?;
         let overlapping = count.par_iter().filter(|&&c| c > 1).count();
         tiles.push(TileReport {
@@ -183,6 +210,7 @@ pub fn analyse_flips(
             } else {
                 None
             },
+            group: groups.map(|_| *g),
             triangles: ids.len(),
             flipped: ids.iter().filter(|&&i| is_flipped[i as usize]).count(),
             degenerate: ids.iter().filter(|&&i| info[i as usize].0).count(),
@@ -200,5 +228,6 @@ pub fn analyse_flips(
         flipped_faces,
         degenerate_faces,
         tri_island: islands.tri_island,
+        groups: groups.map(<[u32]>::to_vec),
     })
 }
