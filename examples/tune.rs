@@ -67,8 +67,10 @@ fn main() {
         let dt = t.elapsed().as_secs_f64();
         let e = flow_error(&f, &gt).unwrap();
         if let Some(o) = &out {
-            f.write_color_png(Path::new(&format!("{o}_{s}.png")), Some(gt.max_magnitude())).unwrap();
-            gt.write_color_png(Path::new(&format!("{o}_{s}_gt.png")), None).unwrap();
+            f.write_color_png(Path::new(&format!("{o}_{s}.png")), Some(gt.max_magnitude()))
+                .unwrap();
+            gt.write_color_png(Path::new(&format!("{o}_{s}_gt.png")), None)
+                .unwrap();
         }
         println!("{s:12} epe {:.3} aae {:.2} t {:.2}", e.epe, e.aae, dt);
         se += e.epe;

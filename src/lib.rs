@@ -9,5 +9,7 @@ pub mod flow;
 pub mod fsutil;
 pub mod geom;
 pub mod image;
+pub mod mesh;
+pub mod uv;
 
 pub use error::{Error, Result};

@@ -24,7 +24,11 @@ pub fn texture(w: usize, h: usize, seed: u32) -> Image {
 
 /// Builds the target I2 such that I1(x) = I2(x + w(x)) for a given flow function, by
 /// rendering I2 from a larger canvas: I2(y) = T(y) and I1(x) = T(x + w(x)).
-pub fn pair(w: usize, h: usize, flow: impl Fn(f32, f32) -> (f32, f32)) -> (Image, Image, Vec<f32>, Vec<f32>) {
+pub fn pair(
+    w: usize,
+    h: usize,
+    flow: impl Fn(f32, f32) -> (f32, f32),
+) -> (Image, Image, Vec<f32>, Vec<f32>) {
     let canvas = texture(w + 40, h + 40, 7);
     let (cw, ch) = (canvas.width, canvas.height);
     let mut i1 = Image::new(w, h, 3);

@@ -66,7 +66,7 @@ pub fn run(a: FlowArgs, quiet: bool) -> anyhow::Result<ExitCode> {
         cfg.mesh = MeshSpec::Grid(s);
     }
     if let Some(m) = &a.mesh {
-        cfg.mesh = MeshSpec::Mesh(super::mesh_arg::texel_mesh_from_obj(
+        cfg.mesh = MeshSpec::Mesh(super::mesh_arg::texel_mesh_from_file(
             m, i1.width, i1.height,
         )?);
     }

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::process::ExitCode;
 
+mod flips;
 mod flow;
 mod flow_eval;
 mod mesh_arg;
@@ -32,6 +33,8 @@ pub enum Command {
     FlowEval(flow_eval::FlowEvalArgs),
     /// Backward-warp an image by a flow: OUT(x) = IMAGE(x + w(x)).
     Warp(warp::WarpArgs),
+    /// Check a mesh's UV layout for degenerate, flipped and overlapping triangles.
+    Flips(flips::FlipsArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -46,6 +49,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Flow(a) => flow::run(a, quiet),
         Command::FlowEval(a) => flow_eval::run(a),
         Command::Warp(a) => warp::run(a),
+        Command::Flips(a) => flips::run(a, quiet),
     }
 }
 

@@ -123,7 +123,9 @@ pub fn filter_flow(
         let mut t = Vec::with_capacity((2 * wr + 1).pow(2));
         for dy in -r..=r {
             for dx in -r..=r {
-                t.push((-((dx * dx + dy * dy) as f32) / (2.0 * p.sigma_space * p.sigma_space)).exp());
+                t.push(
+                    (-((dx * dx + dy * dy) as f32) / (2.0 * p.sigma_space * p.sigma_space)).exp(),
+                );
             }
         }
         t

@@ -10,7 +10,9 @@ use super::laplacian::MeshOperator;
 use super::median::{filter_flow, MedianParams, MedianScratch};
 use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
-use crate::image::{deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, resize, warp_into, Image, Pyramid};
+use crate::image::{
+    deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, resize, warp_into, Image, Pyramid,
+};
 use rayon::prelude::*;
 
 /// Robust penalty ψ(s²).
@@ -807,4 +809,3 @@ impl<'a> LevelSolver<'a> {
         });
     }
 }
-
