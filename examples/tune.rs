@@ -38,6 +38,7 @@ fn main() {
             "wmr" => p.median.weighted_radius = v.parse().unwrap(),
             "wss" => p.median.sigma_space = v.parse().unwrap(),
             "wsc" => p.median.sigma_colour = v.parse().unwrap(),
+            "wevery" => p.median.weighted_every = v.parse().unwrap(),
             "wthr" => p.median.boundary_threshold = v.parse().unwrap(),
             "min" => p.min_size = v.parse().unwrap(),
             "ratio" => p.ratio = v.parse().unwrap(),

@@ -21,6 +21,9 @@ pub struct MedianParams {
     /// A pixel is near a motion boundary where the flow differs by more than this (pixels)
     /// within its 3×3 neighbourhood; the region is dilated by the weighted radius.
     pub boundary_threshold: f32,
+    /// Apply the weighted median on every this-many-th warp of a level (and always on the
+    /// last); the other warps use the plain median only. 1 = every warp.
+    pub weighted_every: usize,
 }
 
 impl Default for MedianParams {
@@ -30,7 +33,8 @@ impl Default for MedianParams {
             weighted_radius: 5,
             sigma_space: 7.0,
             sigma_colour: 7.0 / 255.0,
-            boundary_threshold: 0.3,
+            boundary_threshold: 0.5,
+            weighted_every: 1,
         }
     }
 }
@@ -44,12 +48,14 @@ pub struct MedianScratch {
     near: Vec<u8>,
 }
 
-/// Filters (u, v) in place. `guide` is the reference image of the level (same size).
+/// Filters (u, v) in place. `guide` is the reference image of the level (same size);
+/// `weighted` enables the weighted median near motion boundaries for this call.
 pub fn filter_flow(
     u: &mut [f32],
     v: &mut [f32],
     guide: &Image,
     p: &MedianParams,
+    weighted: bool,
     s: &mut MedianScratch,
 ) {
     if p.radius == 0 {
@@ -61,7 +67,7 @@ pub fn filter_flow(
     s.u.extend_from_slice(u);
     s.v.clear();
     s.v.extend_from_slice(v);
-    let wr = p.weighted_radius;
+    let wr = if weighted { p.weighted_radius } else { 0 };
     // motion-boundary mask, dilated
     s.edge.resize(n, 0);
     s.near.resize(n, 0);
@@ -131,8 +137,17 @@ pub fn filter_flow(
         t
     };
     let inv2c = 1.0 / (2.0 * p.sigma_colour * p.sigma_colour * guide.channels as f32);
+    // exp(−t) tabulated for t in [0, COLOUR_LUT_MAX): weights beyond are below 1e-5
+    const COLOUR_LUT_MAX: f32 = 12.0;
+    const COLOUR_LUT_SIZE: usize = 1024;
+    let lut: Vec<f32> = (0..COLOUR_LUT_SIZE)
+        .map(|k| (-(k as f32 + 0.5) * COLOUR_LUT_MAX / COLOUR_LUT_SIZE as f32).exp())
+        .collect();
+    let lut_scale = COLOUR_LUT_SIZE as f32 / COLOUR_LUT_MAX;
     let (su, sv, edge) = (&s.u, &s.v, &s.edge);
     let r = p.radius as isize;
+    let pr = p.radius;
+    let side = 2 * pr + 1;
     u.par_chunks_mut(w)
         .zip(v.par_chunks_mut(w))
         .enumerate()
@@ -163,7 +178,11 @@ pub fn filter_flow(
                                 let g = guide.data[c * n + i] - guide.data[c * n + j];
                                 d2 += g * g;
                             }
-                            let wt = spatial[ks] * (-d2 * inv2c).exp();
+                            let t = (d2 * inv2c * lut_scale) as usize;
+                            if t >= COLOUR_LUT_SIZE {
+                                continue;
+                            }
+                            let wt = spatial[ks] * lut[t];
                             pu.push((su[j], wt));
                             pv.push((sv[j], wt));
                         }
@@ -173,40 +192,175 @@ pub fn filter_flow(
                 } else {
                     wu.clear();
                     wv.clear();
-                    for dy in -r..=r {
-                        let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
-                        for dx in -r..=r {
-                            let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
-                            wu.push(su[yy * w + xx]);
-                            wv.push(sv[yy * w + xx]);
+                    if y >= pr && y + pr < h && x >= pr && x + pr < w {
+                        for yy in y - pr..=y + pr {
+                            let o = yy * w + x - pr;
+                            wu.extend_from_slice(&su[o..o + side]);
+                            wv.extend_from_slice(&sv[o..o + side]);
+                        }
+                    } else {
+                        for dy in -r..=r {
+                            let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                            for dx in -r..=r {
+                                let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+                                wu.push(su[yy * w + xx]);
+                                wv.push(sv[yy * w + xx]);
+                            }
                         }
                     }
                     let mid = wu.len() / 2;
-                    ur[x] = *wu.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
-                    vr[x] = *wv.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+                    ur[x] = select_median(&mut wu, mid);
+                    vr[x] = select_median(&mut wv, mid);
                 }
             }
         });
 }
 
-/// The weighted median of (value, weight) pairs (reorders them).
-pub fn weighted_median(pairs: &mut [(f32, f32)]) -> f32 {
-    pairs.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-    let total: f32 = pairs.iter().map(|p| p.1).sum();
-    let half = 0.5 * total;
-    let mut acc = 0.0;
-    for p in pairs.iter() {
-        acc += p.1;
-        if acc >= half {
-            return p.0;
+/// The `k`-th smallest value (Hoare quickselect on finite values; the flow is finite).
+#[inline]
+fn select_median(a: &mut [f32], k: usize) -> f32 {
+    let (mut lo, mut hi) = (0usize, a.len() - 1);
+    while lo < hi {
+        let pivot = a[(lo + hi) / 2];
+        let (mut i, mut j) = (lo, hi);
+        loop {
+            while a[i] < pivot {
+                i += 1;
+            }
+            while a[j] > pivot {
+                j -= 1;
+            }
+            if i >= j {
+                break;
+            }
+            a.swap(i, j);
+            i += 1;
+            j -= 1;
+        }
+        if k <= j {
+            hi = j;
+        } else {
+            lo = j + 1;
         }
     }
-    pairs.last().map_or(0.0, |p| p.0)
+    a[k]
+}
+
+/// The weighted median of (value, weight) pairs (reorders them): the smallest value whose
+/// cumulative weight, in value order, reaches half the total. Weighted quickselect, linear
+/// expected time.
+pub fn weighted_median(pairs: &mut [(f32, f32)]) -> f32 {
+    if pairs.is_empty() {
+        return 0.0;
+    }
+    let total: f32 = pairs.iter().map(|p| p.1).sum();
+    let mut target = 0.5 * total; // weight still to be accumulated from the left
+    let (mut lo, mut hi) = (0usize, pairs.len());
+    loop {
+        if hi - lo <= 8 {
+            let s = &mut pairs[lo..hi];
+            s.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+            let mut acc = 0.0;
+            for p in s.iter() {
+                acc += p.1;
+                if acc >= target {
+                    return p.0;
+                }
+            }
+            return s[s.len() - 1].0;
+        }
+        // median-of-three pivot
+        let mid = lo + (hi - lo) / 2;
+        let (a, b, c) = (pairs[lo].0, pairs[mid].0, pairs[hi - 1].0);
+        let pivot = if (a <= b) == (b <= c) {
+            b
+        } else if (b <= a) == (a <= c) {
+            a
+        } else {
+            c
+        };
+        // three-way partition: [lo, lt) < pivot, [lt, gt) == pivot, [gt, hi) > pivot
+        let (mut lt, mut i, mut gt) = (lo, lo, hi);
+        while i < gt {
+            let v = pairs[i].0;
+            if v < pivot {
+                pairs.swap(lt, i);
+                lt += 1;
+                i += 1;
+            } else if v > pivot {
+                gt -= 1;
+                pairs.swap(i, gt);
+            } else {
+                i += 1;
+            }
+        }
+        let wl: f32 = pairs[lo..lt].iter().map(|p| p.1).sum();
+        if wl >= target {
+            hi = lt;
+            continue;
+        }
+        let we: f32 = pairs[lt..gt].iter().map(|p| p.1).sum();
+        if wl + we >= target {
+            return pivot;
+        }
+        target -= wl + we;
+        lo = gt;
+        if lo >= hi {
+            return pivot;
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn weighted_median_matches_sorting_on_random_sets() {
+        let mut s = 12345u32;
+        let mut rnd = || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            (s % 10000) as f32 / 10000.0
+        };
+        for n in [1usize, 2, 5, 9, 30, 121] {
+            for _ in 0..50 {
+                let mut p: Vec<(f32, f32)> = (0..n)
+                    .map(|_| ((rnd() * 20.0).round(), rnd() + 0.01))
+                    .collect();
+                let mut q = p.clone();
+                q.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let half = 0.5 * q.iter().map(|x| x.1).sum::<f32>();
+                let mut acc = 0.0;
+                let want = q.iter().find(|x| {
+                    acc += x.1;
+                    acc >= half
+                });
+                assert_eq!(weighted_median(&mut p), want.unwrap().0);
+            }
+        }
+    }
+
+    #[test]
+    fn quickselect_finds_the_median() {
+        let mut s = 99u32;
+        for n in [1usize, 2, 9, 25, 26] {
+            for _ in 0..100 {
+                let mut a: Vec<f32> = (0..n)
+                    .map(|_| {
+                        s ^= s << 13;
+                        s ^= s >> 17;
+                        s ^= s << 5;
+                        (s % 7) as f32
+                    })
+                    .collect();
+                let mut b = a.clone();
+                b.sort_by(|x, y| x.total_cmp(y));
+                assert_eq!(select_median(&mut a, n / 2), b[n / 2]);
+            }
+        }
+    }
 
     #[test]
     fn weighted_median_known_values() {
@@ -227,7 +381,14 @@ mod tests {
             weighted_radius: 0,
             ..Default::default()
         };
-        filter_flow(&mut u, &mut v, &guide, &p, &mut MedianScratch::default());
+        filter_flow(
+            &mut u,
+            &mut v,
+            &guide,
+            &p,
+            true,
+            &mut MedianScratch::default(),
+        );
         assert!(u.iter().all(|x| *x == 1.0));
         assert!(v.iter().all(|x| *x == -2.0));
     }
@@ -249,7 +410,14 @@ mod tests {
             }
         }
         let p = MedianParams::default();
-        filter_flow(&mut u, &mut v, &guide, &p, &mut MedianScratch::default());
+        filter_flow(
+            &mut u,
+            &mut v,
+            &guide,
+            &p,
+            true,
+            &mut MedianScratch::default(),
+        );
         for y in 0..h {
             for x in 0..w {
                 let want = if (12..15).contains(&x) { 3.0 } else { 0.0 };

@@ -1,7 +1,7 @@
 //! Alignment metrics between a reference and a target warped back onto it.
 
 use super::field::Flow;
-use crate::image::{warp_into, Image};
+use crate::image::{sample_bilinear, Image};
 
 /// Bins of the joint histogram used for mutual information.
 pub const MI_BINS: usize = 64;
@@ -75,12 +75,26 @@ pub fn ncc(a: &[f32], b: &[f32], mask: Option<&[bool]>) -> f64 {
     sab / (saa * sbb).sqrt()
 }
 
-/// `target` warped back onto the reference grid by `flow` (bilinear-free: bicubic, as the
-/// solver), converted to grey.
-pub fn warp_back_grey(target: &Image, flow: &Flow) -> Image {
-    let mut out = Image::new(target.width, target.height, target.channels);
-    warp_into(target, &flow.u, &flow.v, &mut out, None);
-    out.to_grey()
+/// `target` converted to grey and warped back onto the reference grid by `flow` with
+/// bilinear interpolation (the protocol of the MI figures in ANCHORS.md).
+pub fn warp_back_grey(target: &Image, flow: &Flow) -> Vec<f32> {
+    let g = target.to_grey();
+    let (w, h) = (g.width, g.height);
+    let mut out = vec![0.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            out[i] = sample_bilinear(&g.data, w, h, x as f32 + flow.u[i], y as f32 + flow.v[i]);
+        }
+    }
+    out
+}
+
+/// Mutual information between grey `reference` and grey `target` warped back by `flow`.
+pub fn flow_mutual_information(reference: &Image, target: &Image, flow: &Flow) -> f64 {
+    let a = reference.to_grey();
+    let b = warp_back_grey(target, flow);
+    mutual_information(&a.data, &b, None)
 }
 
 #[cfg(test)]

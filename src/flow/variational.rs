@@ -410,7 +410,7 @@ impl<'a> LevelSolver<'a> {
 
     fn run(&mut self, u: &mut [f32], v: &mut [f32]) {
         let rl = self.rl;
-        for _ in 0..self.p.warps {
+        for warp in 0..self.p.warps {
             self.linearise(u, v);
             let deformed: Option<MeshOperator>;
             let op: Option<&MeshOperator> = match &rl.mesh {
@@ -465,7 +465,9 @@ impl<'a> LevelSolver<'a> {
                 u[i] += self.du[i];
                 v[i] += self.dv[i];
             }
-            filter_flow(u, v, &rl.img, &self.p.median, &mut self.median);
+            let every = self.p.median.weighted_every.max(1);
+            let weighted = warp + 1 == self.p.warps || (warp + 1) % every == 0;
+            filter_flow(u, v, &rl.img, &self.p.median, weighted, &mut self.median);
         }
     }
 
@@ -754,52 +756,77 @@ impl<'a> LevelSolver<'a> {
             let du = du_p.0;
             let dv = dv_p.0;
             let start = (y + colour) % 2;
+            // Interior rows: every neighbour index is in range, and the edge weights across
+            // the left and right image borders are zero (wx is 0 in the last column, which
+            // is also the left neighbour of the next row's first pixel), so no branches.
+            let interior = y > 0 && y + 1 < h;
             for x in (start..w).step_by(2) {
                 let i = y * w + x;
                 // SAFETY: in this phase only pixels of one colour are written; each is
                 // written by the one worker that owns its row, and only neighbours of the
-                // other colour (not written in this phase) are read.
+                // other colour (not written in this phase) are read. All indices are in
+                // range: interior rows have i − w ≥ 0 and i + w < w·h; border rows check.
                 unsafe {
-                    let (mut s, mut r1, mut r2) = (0.0f32, b1[i], b2[i]);
-                    if x + 1 < w {
-                        let e = wx[i];
-                        s += e;
-                        r1 += e * *du.add(i + 1);
-                        r2 += e * *dv.add(i + 1);
+                    let (mut s, mut r1, mut r2) =
+                        (0.0f32, *b1.get_unchecked(i), *b2.get_unchecked(i));
+                    if interior {
+                        let (er, el, ed, eu) = (
+                            *wx.get_unchecked(i),
+                            *wx.get_unchecked(i - 1),
+                            *wy.get_unchecked(i),
+                            *wy.get_unchecked(i - w),
+                        );
+                        s = er + el + ed + eu;
+                        r1 += er * *du.add(i + 1)
+                            + el * *du.add(i - 1)
+                            + ed * *du.add(i + w)
+                            + eu * *du.add(i - w);
+                        r2 += er * *dv.add(i + 1)
+                            + el * *dv.add(i - 1)
+                            + ed * *dv.add(i + w)
+                            + eu * *dv.add(i - w);
+                    } else {
+                        if x + 1 < w {
+                            let e = wx[i];
+                            s += e;
+                            r1 += e * *du.add(i + 1);
+                            r2 += e * *dv.add(i + 1);
+                        }
+                        if x > 0 {
+                            let e = wx[i - 1];
+                            s += e;
+                            r1 += e * *du.add(i - 1);
+                            r2 += e * *dv.add(i - 1);
+                        }
+                        if y + 1 < h {
+                            let e = wy[i];
+                            s += e;
+                            r1 += e * *du.add(i + w);
+                            r2 += e * *dv.add(i + w);
+                        }
+                        if y > 0 {
+                            let e = wy[i - w];
+                            s += e;
+                            r1 += e * *du.add(i - w);
+                            r2 += e * *dv.add(i - w);
+                        }
                     }
-                    if x > 0 {
-                        let e = wx[i - 1];
-                        s += e;
-                        r1 += e * *du.add(i - 1);
-                        r2 += e * *dv.add(i - 1);
-                    }
-                    if y + 1 < h {
-                        let e = wy[i];
-                        s += e;
-                        r1 += e * *du.add(i + w);
-                        r2 += e * *dv.add(i + w);
-                    }
-                    if y > 0 {
-                        let e = wy[i - w];
-                        s += e;
-                        r1 += e * *du.add(i - w);
-                        r2 += e * *dv.add(i - w);
-                    }
-                    let mut d11 = a11[i] + s + damp;
-                    let mut d22 = a22[i] + s + damp;
+                    let mut d11 = *a11.get_unchecked(i) + s + damp;
+                    let mut d22 = *a22.get_unchecked(i) + s + damp;
                     if mesh {
-                        d11 += dm[i];
-                        d22 += dm[i];
-                        r1 -= gu[i];
-                        r2 -= gv[i];
+                        d11 += *dm.get_unchecked(i);
+                        d22 += *dm.get_unchecked(i);
+                        r1 -= *gu.get_unchecked(i);
+                        r2 -= *gv.get_unchecked(i);
                     }
-                    let c = a12[i];
+                    let c = *a12.get_unchecked(i);
                     let det = d11 * d22 - c * c;
                     if det <= 1e-20 {
                         continue;
                     }
-                    let nu = (d22 * r1 - c * r2) / det;
-                    let nv = (d11 * r2 - c * r1) / det;
+                    let inv = 1.0 / det;
+                    let nu = (d22 * r1 - c * r2) * inv;
+                    let nv = (d11 * r2 - c * r1) * inv;
                     let pu = du.add(i);
                     let pv = dv.add(i);
                     *pu += omega * (nu - *pu);
