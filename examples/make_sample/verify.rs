@@ -1,0 +1,356 @@
+//! `--verify`: checks an output folder by reading its files back.
+
+use super::geo::*;
+use anyhow::{bail, Context, Result};
+use std::path::Path;
+
+struct Mesh {
+    pos: Vec<V3>,
+    tris: Vec<[u32; 3]>,
+    vt: Vec<[f64; 2]>,
+    tri_vt: Vec<[u32; 3]>,
+}
+
+fn load(path: &Path) -> Result<Mesh> {
+    let opts = tobj::LoadOptions {
+        triangulate: true,
+        single_index: false,
+        ..Default::default()
+    };
+    let (models, _) = tobj::load_obj(path, &opts).with_context(|| format!("reading {}", path.display()))?;
+    if models.len() != 1 {
+        bail!("{}: expected one object", path.display());
+    }
+    let m = &models[0].mesh;
+    Ok(Mesh {
+        pos: m.positions.chunks(3).map(|c| [c[0] as f64, c[1] as f64, c[2] as f64]).collect(),
+        tris: m.indices.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
+        vt: m.texcoords.chunks(2).map(|c| [c[0] as f64, c[1] as f64]).collect(),
+        tri_vt: m.texcoord_indices.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
+    })
+}
+
+/// Closest point on triangle (a, b, c) to p (Ericson, Real-Time Collision Detection 5.1.5).
+fn closest_on_tri(p: V3, a: V3, b: V3, c: V3) -> V3 {
+    let ab = sub(b, a);
+    let ac = sub(c, a);
+    let ap = sub(p, a);
+    let d1 = dot(ab, ap);
+    let d2 = dot(ac, ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return a;
+    }
+    let bp = sub(p, b);
+    let d3 = dot(ab, bp);
+    let d4 = dot(ac, bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return add(a, scale(ab, d1 / (d1 - d3)));
+    }
+    let cp = sub(p, c);
+    let d5 = dot(ab, cp);
+    let d6 = dot(ac, cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return add(a, scale(ac, d2 / (d2 - d6)));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        return add(b, scale(sub(c, b), (d4 - d3) / ((d4 - d3) + (d5 - d6))));
+    }
+    let denom = 1.0 / (va + vb + vc);
+    add(a, add(scale(ab, vb * denom), scale(ac, vc * denom)))
+}
+
+/// Distance from p to the closest triangle of a mesh: a uniform grid of triangle bounding
+/// boxes (`cell` mm), searched around p; brute force when nothing is near.
+struct Grid3 {
+    cell: f64,
+    lo: V3,
+    dims: [usize; 3],
+    cells: Vec<Vec<u32>>,
+}
+
+impl Grid3 {
+    fn new(m: &Mesh, cell: f64) -> Grid3 {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in &m.pos {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let dims = [0, 1, 2].map(|k| ((hi[k] - lo[k]) / cell) as usize + 1);
+        let mut cells = vec![Vec::new(); dims[0] * dims[1] * dims[2]];
+        for (f, t) in m.tris.iter().enumerate() {
+            let ps = t.map(|i| m.pos[i as usize]);
+            let c = |k: usize, max: bool| {
+                let v = if max { ps.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max) } else { ps.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min) };
+                (((v - lo[k]) / cell) as usize).min(dims[k] - 1)
+            };
+            for z in c(2, false)..=c(2, true) {
+                for y in c(1, false)..=c(1, true) {
+                    for x in c(0, false)..=c(0, true) {
+                        cells[(z * dims[1] + y) * dims[0] + x].push(f as u32);
+                    }
+                }
+            }
+        }
+        Grid3 { cell, lo, dims, cells }
+    }
+
+    fn dist(&self, m: &Mesh, p: V3) -> f64 {
+        let tri_d = |f: usize| {
+            let t = m.tris[f];
+            norm(sub(p, closest_on_tri(p, m.pos[t[0] as usize], m.pos[t[1] as usize], m.pos[t[2] as usize])))
+        };
+        let c = [0, 1, 2].map(|k| ((p[k] - self.lo[k]) / self.cell).floor() as i64);
+        let mut best = f64::INFINITY;
+        for z in c[2] - 1..=c[2] + 1 {
+            for y in c[1] - 1..=c[1] + 1 {
+                for x in c[0] - 1..=c[0] + 1 {
+                    if x < 0 || y < 0 || z < 0 || x >= self.dims[0] as i64 || y >= self.dims[1] as i64 || z >= self.dims[2] as i64 {
+                        continue;
+                    }
+                    for &f in &self.cells[((z as usize) * self.dims[1] + y as usize) * self.dims[0] + x as usize] {
+                        best = best.min(tri_d(f as usize));
+                    }
+                }
+            }
+        }
+        if best <= self.cell {
+            best
+        } else {
+            (0..m.tris.len()).map(tri_d).fold(f64::INFINITY, f64::min)
+        }
+    }
+}
+
+fn uv_area(m: &Mesh, f: usize) -> f64 {
+    let t = m.tri_vt[f];
+    let (a, b, c) = (m.vt[t[0] as usize], m.vt[t[1] as usize], m.vt[t[2] as usize]);
+    (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+}
+
+/// 2-D grid over UV triangles for point location.
+struct UvGrid {
+    n: usize,
+    cells: Vec<Vec<u32>>,
+}
+
+impl UvGrid {
+    fn new(m: &Mesh, n: usize) -> UvGrid {
+        let mut cells = vec![Vec::new(); n * n];
+        for f in 0..m.tris.len() {
+            let t = m.tri_vt[f];
+            let ps: Vec<[f64; 2]> = t.iter().map(|&k| m.vt[k as usize]).collect();
+            let cell = |x: f64| ((x * n as f64).floor().max(0.0) as usize).min(n - 1);
+            let (x0, x1) = (cell(ps.iter().map(|p| p[0]).fold(1.0, f64::min)), cell(ps.iter().map(|p| p[0]).fold(0.0, f64::max)));
+            let (y0, y1) = (cell(ps.iter().map(|p| p[1]).fold(1.0, f64::min)), cell(ps.iter().map(|p| p[1]).fold(0.0, f64::max)));
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    cells[y * n + x].push(f as u32);
+                }
+            }
+        }
+        UvGrid { n, cells }
+    }
+
+    /// Barycentric coordinates of p in triangle f (in UV), clamped onto the triangle, and
+    /// the 2-D distance from p to the triangle.
+    fn locate_in(m: &Mesh, f: usize, p: [f64; 2]) -> ([f64; 3], f64) {
+        let t = m.tri_vt[f];
+        let lift = |q: [f64; 2]| [q[0], q[1], 0.0];
+        let (a, b, c) = (lift(m.vt[t[0] as usize]), lift(m.vt[t[1] as usize]), lift(m.vt[t[2] as usize]));
+        let q = closest_on_tri(lift(p), a, b, c);
+        let d = norm(sub(q, lift(p)));
+        let d2 = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+        if d2.abs() < 1e-18 {
+            return ([1.0, 0.0, 0.0], d);
+        }
+        let l1 = ((q[0] - a[0]) * (c[1] - a[1]) - (q[1] - a[1]) * (c[0] - a[0])) / d2;
+        let l2 = ((b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0])) / d2;
+        ([1.0 - l1 - l2, l1, l2], d)
+    }
+
+    /// The triangle containing p (or the nearest one) and p's barycentric coordinates.
+    fn locate(&self, m: &Mesh, p: [f64; 2]) -> (usize, [f64; 3], bool) {
+        let n = self.n;
+        let cx = ((p[0] * n as f64).floor().max(0.0) as usize).min(n - 1) as i64;
+        let cy = ((p[1] * n as f64).floor().max(0.0) as usize).min(n - 1) as i64;
+        let mut best = (usize::MAX, [0.0; 3], f64::INFINITY);
+        for ring in 0..n as i64 {
+            for y in (cy - ring)..=(cy + ring) {
+                for x in (cx - ring)..=(cx + ring) {
+                    if x < 0 || y < 0 || x >= n as i64 || y >= n as i64 {
+                        continue;
+                    }
+                    if (x - cx).abs() != ring && (y - cy).abs() != ring {
+                        continue;
+                    }
+                    for &f in &self.cells[y as usize * n + x as usize] {
+                        let (b, d) = Self::locate_in(m, f as usize, p);
+                        if d < best.2 - 1e-15 || (d <= best.2 + 1e-15 && (f as usize) < best.0) {
+                            best = (f as usize, b, d);
+                        }
+                    }
+                }
+            }
+            // Anything further than `ring` cells away is at least ring/n away.
+            if best.2 <= ring as f64 / n as f64 {
+                break;
+            }
+        }
+        (best.0, best.1, best.2 <= 1e-12)
+    }
+}
+
+fn percentile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+pub fn run(dir: &Path, preview: &Path) -> Result<()> {
+    let neutral = load(&dir.join("neutral.obj"))?;
+    let truth: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("truth.json"))?)?;
+    let scans = truth["scans"].as_object().context("truth.json: no scans")?;
+    let n = neutral.pos.len();
+    if !neutral.vt.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
+        bail!("neutral.obj: non-finite texture coordinates");
+    }
+    println!("neutral: {n} vertices, {} triangles", neutral.tris.len());
+    let mut ok = true;
+    let mut counts = vec![n];
+    let mut meshes = vec![("neutral".to_string(), neutral)];
+    for name in scans.keys() {
+        let m = load(&dir.join(format!("{name}.obj")))?;
+        if !m.vt.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
+            bail!("{name}.obj: non-finite texture coordinates");
+        }
+        counts.push(m.pos.len());
+        meshes.push((name.clone(), m));
+    }
+    // (a) vertex counts all different.
+    let mut sorted = counts.clone();
+    sorted.sort_unstable();
+    sorted.dedup();
+    let a_ok = sorted.len() == counts.len();
+    println!("(a) vertex counts {:?}: all different: {}", counts, a_ok);
+    ok &= a_ok;
+    // (c) UV orientation and range.
+    for (name, m) in &meshes {
+        let pos = (0..m.tris.len()).filter(|&f| uv_area(m, f) > 0.0).count();
+        let neg = (0..m.tris.len()).filter(|&f| uv_area(m, f) < 0.0).count();
+        let zero = m.tris.len() - pos - neg;
+        let in_range = m.vt.iter().all(|p| (0.0..=1.0).contains(&p[0]) && (0.0..=1.0).contains(&p[1]));
+        let (u0, u1) = (m.vt.iter().map(|p| p[0]).fold(1.0, f64::min), m.vt.iter().map(|p| p[0]).fold(0.0, f64::max));
+        let (v0, v1) = (m.vt.iter().map(|p| p[1]).fold(1.0, f64::min), m.vt.iter().map(|p| p[1]).fold(0.0, f64::max));
+        let wide = (0..m.tris.len())
+            .filter(|&f| {
+                let t = m.tri_vt[f];
+                let us: Vec<f64> = t.iter().map(|&k| m.vt[k as usize][0]).collect();
+                us.iter().cloned().fold(0.0, f64::max) - us.iter().cloned().fold(1.0, f64::min) > 0.5
+            })
+            .count();
+        let minority = pos.min(neg);
+        println!(
+            "(c) {name}: UV triangles {pos} counter-clockwise, {neg} clockwise, {zero} degenerate; u {u0:.4}..{u1:.4}, v {v0:.4}..{v1:.4}, in [0,1]: {in_range}; wider than half the map: {wide}"
+        );
+        ok &= in_range && wide == 0 && minority == 0;
+    }
+    // (b) truth on the scan surfaces; (e) no-flow baseline.
+    let ngrid = &meshes[0].1;
+    // Neutral per-vertex UV: the vt of its first corner.
+    let mut nuv = vec![[f64::NAN; 2]; n];
+    for (t, tv) in ngrid.tris.iter().zip(&ngrid.tri_vt) {
+        for k in 0..3 {
+            if nuv[t[k] as usize][0].is_nan() {
+                nuv[t[k] as usize] = ngrid.vt[tv[k] as usize];
+            }
+        }
+    }
+    for (name, m) in meshes.iter().skip(1) {
+        let tp: Vec<V3> = scans[name]
+            .as_array()
+            .context("truth: scan not an array")?
+            .iter()
+            .map(|q| {
+                let a = q.as_array().unwrap();
+                [a[0].as_f64().unwrap(), a[1].as_f64().unwrap(), a[2].as_f64().unwrap()]
+            })
+            .collect();
+        if tp.len() != n {
+            bail!("truth {name}: {} points, expected {n}", tp.len());
+        }
+        use rayon::prelude::*;
+        let g3 = Grid3::new(m, 5.0);
+        let dmax = tp.par_iter().map(|&p| g3.dist(m, p)).reduce(|| 0.0, f64::max);
+        let b_ok = dmax < 1e-3;
+        ok &= b_ok;
+        let grid = UvGrid::new(m, 256);
+        let res: Vec<(f64, bool)> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let (f, b, inside) = grid.locate(m, nuv[i]);
+                let t = m.tris[f];
+                let mut q = [0.0; 3];
+                for k in 0..3 {
+                    q = add(q, scale(m.pos[t[k] as usize], b[k]));
+                }
+                (norm(sub(q, tp[i])), inside)
+            })
+            .collect();
+        if let Ok(d) = std::env::var("BASELINE_DUMP") {
+            let mut txt = String::new();
+            for (i, r) in res.iter().enumerate() {
+                let p = meshes[0].1.pos[i];
+                txt.push_str(&format!("{} {} {} {} {}\n", p[0], p[1], p[2], r.0, nuv[i][0]));
+            }
+            std::fs::write(format!("{d}/{name}.txt"), txt)?;
+        }
+        let outside = res.iter().filter(|r| !r.1).count();
+        let mut e: Vec<f64> = res.iter().map(|r| r.0).collect();
+        let mean = e.iter().sum::<f64>() / n as f64;
+        let p95 = percentile(&mut e, 0.95);
+        let max = e[n - 1];
+        println!("(b) {name}: max distance of truth points to the scan surface {dmax:.2e} mm: {}", if b_ok { "ok" } else { "FAIL" });
+        println!("(e) {name}: no-flow baseline error mean {mean:.3} mm, p95 {p95:.3} mm, max {max:.3} mm ({outside} reference UVs outside every scan triangle, nearest used)");
+    }
+    // (d) side-by-side preview of the neutral and scan_01 textures.
+    let a = uvtrack::image::load(&dir.join("neutral.jpg"))?;
+    let b = uvtrack::image::load(&dir.join("scan_01.jpg"))?;
+    let s = 320;
+    let (a, b) = (uvtrack::image::resize(&a, s, s), uvtrack::image::resize(&b, s, s));
+    let mut out = uvtrack::image::Image::new(2 * s + 8, s, 3);
+    for c in 0..3 {
+        for y in 0..s {
+            for x in 0..2 * s + 8 {
+                let v = if x < s {
+                    a.get(c, x, y)
+                } else if x >= s + 8 {
+                    b.get(c, x - s - 8, y)
+                } else {
+                    1.0
+                };
+                out.data[(c * s + y) * (2 * s + 8) + x] = v;
+            }
+        }
+    }
+    if let Some(d) = preview.parent() {
+        std::fs::create_dir_all(d)?;
+    }
+    uvtrack::image::save_png(&out, preview)?;
+    println!("(d) wrote {} ({} bytes)", preview.display(), std::fs::metadata(preview)?.len());
+    if !ok {
+        bail!("verification failed");
+    }
+    println!("all checks passed");
+    Ok(())
+}
