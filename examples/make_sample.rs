@@ -148,8 +148,8 @@ pub struct ScanInfo {
     pub total_max: f64,
     pub total_mean: f64,
     pub gain: f64,
-    pub flips_before: usize,
-    pub flips_after: usize,
+    pub folded: usize,
+    pub visible: usize,
 }
 
 fn main() -> Result<()> {
@@ -221,12 +221,13 @@ fn main() -> Result<()> {
         of_ref: (0..n as u32).collect(),
     };
     let nf = emit(&args, &src, &tex, &neutral, None)?;
+    let vis0 = nf.1.clone();
     println!(
-        "neutral: {} vertices, {} triangles, UV folds {} -> {} after relaxing",
+        "neutral: {} vertices, {} triangles, {} folded UV triangles, {} vertices visible from the axis",
         n,
         neutral.tris.len(),
         nf.0,
-        nf.1
+        vis0.iter().filter(|&&v| v).count()
     );
 
     let head_centre = {
@@ -235,6 +236,7 @@ fn main() -> Result<()> {
     };
     let mut infos = Vec::new();
     let mut truth = Vec::new();
+    let mut masks = Vec::new();
     for (k, spec) in SPECS.iter().enumerate() {
         let mut rng = Rng::new(args.seed.wrapping_mul(1_000_003).wrapping_add(k as u64 + 1));
         let split_frac = rng.range(0.2, 0.4);
@@ -326,6 +328,9 @@ fn main() -> Result<()> {
             t.push(q);
         }
         truth.push(t);
+        let mask: Vec<bool> = (0..n).map(|i| vis0[i] && fl.1[scan.of_ref[i] as usize]).collect();
+        let visible = mask.iter().filter(|&&v| v).count();
+        masks.push(mask);
         let info = ScanInfo {
             name: spec.name.into(),
             what: spec.what.into(),
@@ -339,22 +344,23 @@ fn main() -> Result<()> {
             total_max: st[2],
             total_mean: st[3],
             gain,
-            flips_before: fl.0,
-            flips_after: fl.1,
+            folded: fl.0,
+            visible,
         };
         println!(
-            "{} ({}): {} vertices, {} triangles (split {:.0} %), rot ({:.2}, {:.2}, {:.2}) deg, trans ({:.2}, {:.2}, {:.2}) mm, skin max {:.2} mean {:.2} mm, with head motion max {:.2} mean {:.2} mm, UV folds {} -> {}",
+            "{} ({}): {} vertices, {} triangles (split {:.0} %), rot ({:.2}, {:.2}, {:.2}) deg, trans ({:.2}, {:.2}, {:.2}) mm, skin max {:.2} mean {:.2} mm, with head motion max {:.2} mean {:.2} mm, {} folded UV triangles, {} reference vertices visible in both",
             info.name, info.what, info.verts, info.tris, 100.0 * split_frac,
             rot_deg[0], rot_deg[1], rot_deg[2], trans_mm[0], trans_mm[1], trans_mm[2],
-            info.skin_max, info.skin_mean, info.total_max, info.total_mean, fl.0, fl.1
+            info.skin_max, info.skin_mean, info.total_max, info.total_mean, info.folded, info.visible
         );
         infos.push(info);
     }
-    write::truth(&args.out.join("truth.json"), &infos, &truth)?;
+    write::truth(&args.out.join("truth.json"), &infos, &truth, &vis0, &masks)?;
     let lic = args.head.with_file_name("Infinite-Scan_License.txt");
     let bytes = std::fs::read(&lic).with_context(|| format!("reading {}", lic.display()))?;
     uvtrack::fsutil::write_bytes_atomic(&args.out.join("Infinite-Scan_License.txt"), &bytes)?;
-    write::readme(&args.out.join("README.md"), &args, s, head_width, &lm, n, neutral.tris.len(), nf, &infos)?;
+    let nvis = vis0.iter().filter(|&&v| v).count();
+    write::readme(&args.out.join("README.md"), &args, s, head_width, &lm, n, neutral.tris.len(), (nf.0, nvis), &infos)?;
     println!("done in {:.1} s", t0.elapsed().as_secs_f64());
     Ok(())
 }
@@ -381,11 +387,23 @@ fn bbox(p: &[V3]) -> (V3, V3) {
     (lo, hi)
 }
 
-/// Lays out, bakes and writes one mesh; returns its UV fold counts (before, after).
-fn emit(args: &Args, src: &Source, tex: &uvtrack::image::Image, m: &Scan, light: Option<&Light>) -> Result<(usize, usize)> {
+/// Lays out, bakes and writes one mesh; returns its folded UV triangle count and, per
+/// vertex, whether it is on the outermost surface seen from the axis (visible in its own
+/// texture: its radius within 1 mm of the winning surface's at its texel).
+fn emit(args: &Args, src: &Source, tex: &uvtrack::image::Image, m: &Scan, light: Option<&Light>) -> Result<(usize, Vec<bool>)> {
     let lay = layout::cylindrical(&m.pos, &m.tris);
     let (tw, th) = (tex.width, tex.height);
-    let img = bake::bake(&lay.vt, &lay.tri_vt, args.size, |ti, b| {
+    let at = |ti: usize, b: [f64; 3]| -> V3 {
+        let t = m.tris[ti];
+        let mut q = [0.0; 3];
+        for j in 0..3 {
+            q = add(q, scale(m.pos[t[j] as usize], b[j]));
+        }
+        q
+    };
+    let prio = |ti: usize, b: [f64; 3]| lay.cyl.radius(at(ti, b));
+    eprintln!("  axis at x {:.2}, z {:.2} mm", lay.cyl.cx, lay.cyl.cz);
+    let (img, best) = bake::bake(&lay.vt, &lay.tri_vt, args.size, prio, |ti, b| {
         let (ot, cb) = m.parent[ti];
         // Barycentric coordinates in the original triangle.
         let mut ob = [0.0; 3];
@@ -408,11 +426,7 @@ fn emit(args: &Args, src: &Source, tex: &uvtrack::image::Image, m: &Scan, light:
             *ck = uvtrack::image::sample_bilinear(tex.plane(k), tw, th, x, y);
         }
         if let Some(l) = light {
-            let t = m.tris[ti];
-            let mut q = [0.0; 3];
-            for j in 0..3 {
-                q = add(q, scale(m.pos[t[j] as usize], b[j]));
-            }
+            let q = at(ti, b);
             let g = (1.0 + l.gain) * (1.0 + (l.f)(q));
             for (k, ck) in c.iter_mut().enumerate() {
                 *ck *= (g * (1.0 + l.tint[k])) as f32;
@@ -422,5 +436,14 @@ fn emit(args: &Args, src: &Source, tex: &uvtrack::image::Image, m: &Scan, light:
     });
     write::obj(&args.out, &m.name, &m.pos, &m.tris, &lay)?;
     write::jpeg(&args.out.join(format!("{}.jpg", m.name)), &img)?;
-    Ok((lay.flipped_before, lay.flipped_after))
+    let sz = args.size;
+    let vis = (0..m.pos.len())
+        .map(|j| {
+            let p = lay.vt[j];
+            let x = ((p[0] * sz as f64 - 0.5).round().max(0.0) as usize).min(sz - 1);
+            let y = (((1.0 - p[1]) * sz as f64 - 0.5).round().max(0.0) as usize).min(sz - 1);
+            lay.cyl.radius(m.pos[j]) >= best[y * sz + x] - 1.0
+        })
+        .collect();
+    Ok((lay.folded, vis))
 }

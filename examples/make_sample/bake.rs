@@ -8,14 +8,17 @@ const NONE: u32 = u32::MAX;
 
 /// Bakes a `size × size` RGB texture. `color(tri, bary)` gives the colour of the surface
 /// point with barycentric coordinates `bary` in triangle `tri`. Where UV triangles
-/// overlap, the lowest triangle index wins (deterministic).
-pub fn bake<F>(vt: &[[f64; 2]], tri_vt: &[[u32; 3]], size: usize, color: F) -> Image
+/// overlap, the highest `prio(tri, bary)` wins (the outermost surface), ties to the lower
+/// triangle index. Also returns the winning priority per texel (−∞ where uncovered).
+pub fn bake<P, F>(vt: &[[f64; 2]], tri_vt: &[[u32; 3]], size: usize, prio: P, color: F) -> (Image, Vec<f64>)
 where
+    P: Fn(usize, [f64; 3]) -> f64,
     F: Fn(usize, [f64; 3]) -> [f32; 3] + Sync,
 {
     let (w, h) = (size, size);
     let mut owner = vec![NONE; w * h];
     let mut bary = vec![[0.0f64; 3]; w * h];
+    let mut best = vec![f64::NEG_INFINITY; w * h];
     let tol = 1e-6;
     for (ti, t) in tri_vt.iter().enumerate() {
         // Texel coordinates of the corners: x = u·W − 0.5, y = (1 − v)·H − 0.5.
@@ -43,9 +46,15 @@ where
                 let l1 = ((px - p[0][0]) * (p[2][1] - p[0][1]) - (py - p[0][1]) * (p[2][0] - p[0][0])) / d;
                 let l2 = ((p[1][0] - p[0][0]) * (py - p[0][1]) - (p[1][1] - p[0][1]) * (px - p[0][0])) / d;
                 let l0 = 1.0 - l1 - l2;
-                if l0 >= -tol && l1 >= -tol && l2 >= -tol && owner[y * w + x] == NONE {
-                    owner[y * w + x] = ti as u32;
-                    bary[y * w + x] = [l0, l1, l2];
+                if l0 >= -tol && l1 >= -tol && l2 >= -tol {
+                    let b = [l0, l1, l2];
+                    let q = prio(ti, b);
+                    let i = y * w + x;
+                    if owner[i] == NONE || q > best[i] {
+                        owner[i] = ti as u32;
+                        bary[i] = b;
+                        best[i] = q;
+                    }
                 }
             }
         }
@@ -105,7 +114,7 @@ where
             img.data[k * w * h + i] = if cov { c[k].clamp(0.0, 1.0) } else { 0.5 };
         }
     }
-    img
+    (img, best)
 }
 
 /// Interleaved 8-bit RGB of a planar image.

@@ -82,9 +82,11 @@ impl Rng {
     }
 }
 
-/// The vertical cylinder axis of a head: the centre (x, z) of the bounding box of the
-/// cranium (the top 40 % of the vertical range, above ears and face), plus the vertical
-/// range used to normalise v.
+/// The vertical cylinder axis of a head, plus the vertical range used to normalise v.
+/// The axis passes through the centre (in x) of the cranium's bounding box (top 40 % of the
+/// height) and, in depth (z), halfway between the cranium's centre and the centre of the neck (bounding box, in x and z, of the
+/// slab between 25 % and 30 % of the height, where the neck meets the shoulders): an axis through the cranium alone would pass a
+/// centimetre from the front of the neck, which sits well behind the head.
 #[derive(Clone, Copy, Debug)]
 pub struct Cylinder {
     pub cx: f64,
@@ -97,17 +99,23 @@ impl Cylinder {
     pub fn fit(pos: &[V3]) -> Cylinder {
         let ymin = pos.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min);
         let ymax = pos.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max);
-        let band = ymax - 0.4 * (ymax - ymin);
-        let (mut x0, mut x1, mut z0, mut z1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-        for p in pos.iter().filter(|p| p[1] >= band) {
-            x0 = x0.min(p[0]);
-            x1 = x1.max(p[0]);
-            z0 = z0.min(p[2]);
-            z1 = z1.max(p[2]);
-        }
+        let h = ymax - ymin;
+        let slab = |y0: f64, y1: f64| -> Option<([f64; 2], f64)> {
+            // (centre in x and z, width in x)
+            let (mut x0, mut x1, mut z0, mut z1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+            for p in pos.iter().filter(|p| p[1] >= y0 && p[1] < y1) {
+                x0 = x0.min(p[0]);
+                x1 = x1.max(p[0]);
+                z0 = z0.min(p[2]);
+                z1 = z1.max(p[2]);
+            }
+            (x1 > x0).then(|| ([0.5 * (x0 + x1), 0.5 * (z0 + z1)], x1 - x0))
+        };
+        let cran = slab(ymax - 0.4 * h, ymax + 1.0).expect("cranium has vertices").0;
+        let neck = slab(ymin + 0.25 * h, ymin + 0.30 * h).map(|s| s.0).unwrap_or(cran);
         Cylinder {
-            cx: 0.5 * (x0 + x1),
-            cz: 0.5 * (z0 + z1),
+            cx: cran[0],
+            cz: 0.5 * (cran[1] + neck[1]),
             ymin,
             ymax,
         }

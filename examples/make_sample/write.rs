@@ -53,7 +53,7 @@ pub fn jpeg(path: &Path, img: &uvtrack::image::Image) -> Result<()> {
     Ok(())
 }
 
-pub fn truth(path: &Path, infos: &[ScanInfo], pts: &[Vec<V3>]) -> Result<()> {
+pub fn truth(path: &Path, infos: &[ScanInfo], pts: &[Vec<V3>], vis0: &[bool], masks: &[Vec<bool>]) -> Result<()> {
     let mut s = String::new();
     s.push_str("{\n  \"units\": \"mm\",\n  \"reference\": \"neutral.obj\",\n  \"scans\": {\n");
     for (k, (info, p)) in infos.iter().zip(pts).enumerate() {
@@ -64,12 +64,20 @@ pub fn truth(path: &Path, infos: &[ScanInfo], pts: &[Vec<V3>]) -> Result<()> {
         }
         s.push_str(if k + 1 < infos.len() { "],\n" } else { "]\n" });
     }
+    let bits = |v: &[bool]| v.iter().map(|&b| if b { "1" } else { "0" }).collect::<Vec<_>>().join(",");
+    s.push_str("  },\n");
+    let _ = writeln!(s, "  \"visible_reference\": [{}],", bits(vis0));
+    s.push_str("  \"visible\": {\n");
+    for (k, (info, m)) in infos.iter().zip(masks).enumerate() {
+        let _ = write!(s, "    \"{}\": [{}]", info.name, bits(m));
+        s.push_str(if k + 1 < infos.len() { ",\n" } else { "\n" });
+    }
     s.push_str("  },\n  \"stats\": {\n");
     for (k, info) in infos.iter().enumerate() {
         let _ = write!(
             s,
-            "    \"{}\": {{\"expression\": \"{}\", \"vertices\": {}, \"skin_max_mm\": {:.4}, \"skin_mean_mm\": {:.4}, \"total_max_mm\": {:.4}, \"total_mean_mm\": {:.4}, \"head_rotation_deg\": [{:.4},{:.4},{:.4}], \"head_translation_mm\": [{:.4},{:.4},{:.4}]}}",
-            info.name, info.what, info.verts, info.skin_max, info.skin_mean, info.total_max, info.total_mean,
+            "    \"{}\": {{\"expression\": \"{}\", \"vertices\": {}, \"visible_reference_vertices\": {}, \"skin_max_mm\": {:.4}, \"skin_mean_mm\": {:.4}, \"total_max_mm\": {:.4}, \"total_mean_mm\": {:.4}, \"head_rotation_deg\": [{:.4},{:.4},{:.4}], \"head_translation_mm\": [{:.4},{:.4},{:.4}]}}",
+            info.name, info.what, info.verts, info.visible, info.skin_max, info.skin_mean, info.total_max, info.total_mean,
             info.rot_deg[0], info.rot_deg[1], info.rot_deg[2], info.trans_mm[0], info.trans_mm[1], info.trans_mm[2]
         );
         s.push_str(if k + 1 < infos.len() { ",\n" } else { "\n" });
@@ -124,19 +132,19 @@ pub fn readme(
         let _ = writeln!(r, "| {name} | {:.2} | {:.2} | {:.2} | {how} |", p[0], p[1], p[2]);
     }
     let _ = writeln!(r, "\n## How it was made\n");
-    let _ = writeln!(r, "- **UV layouts** (every mesh its own, computed from its own shape, as a scanner's cylindrical\n  unwrap): u = angle around the vertical axis through the centre of the cranium's bounding box\n  (u = 0.5 at the face front, seam at the back of the head), v = height normalised to the mesh's\n  own vertical range, both with a small margin. The source mesh is closed and has inward pockets\n  (mouth, eyes, nostrils, backs of the ears, bottom cap): their triangles face the axis and fold\n  over in a pure cylindrical projection ({} of {ntris} neutral triangles). Those regions are\n  relaxed locally (uniform Laplacian with the surrounding ring fixed) until the layout is\n  fold-free ({} folded triangles left on the neutral). Triangles across the seam get their own\n  shifted texture coordinates (duplicated `vt`).", nf.0, nf.1);
+    let _ = writeln!(r, "- **UV layouts** (every mesh its own, computed from its own shape, as a scanner's cylindrical\n  unwrap): u = angle around the vertical axis through the centre of the cranium's bounding box\n  (u = 0.5 at the face front, growing towards +x, seam at the back of the head), v = height\n  normalised to the mesh's own vertical range; a margin keeps every u in [0, 1]. Triangles\n  across the seam get their own texture coordinates (duplicated `vt`, u shifted by one\n  period).\n- **Folds and visibility**: the source mesh is closed and has inward pockets (mouth, eye\n  sockets, nostrils, backs of the ears, the bottom cap under the shoulders). Their triangles\n  face the axis and fold over in the cylindrical projection ({} of {ntris} neutral triangles are\n  clockwise in UV) — surfaces a cylindrical scanner would not see. Where UV triangles overlap,\n  the baker keeps the outermost surface (largest distance from the axis). `truth.json` has\n  `visible_reference` (1 = reference vertex on the outermost surface of neutral.obj: {} of {n})\n  and, per scan, `visible` (1 = visible in neutral and in that scan). Registration can only\n  be expected to recover visible vertices; evaluate on those.", nf.0, nf.1);
     let _ = writeln!(r, "- **Textures**: 1024², baked per texel: the texel centre's barycentric coordinates in its UV\n  triangle give the point on the source surface (every output triangle lies inside one source\n  triangle), whose atlas UV samples `Map-COL.jpg` bilinearly. Uncovered texels: colours\n  dilated 4 texels outward, the rest grey. JPEG quality 90. Scans also get a lighting change:\n  a global gain, a ±1 % colour tint and a smooth multiplicative gain of up to ±5 % over the\n  (moved) surface.");
     let _ = writeln!(r, "- **Expressions**: smooth procedural displacement fields on the neutral surface placed by the\n  landmarks above: jaw open (rotation of the lower face about a left-right hinge 95 mm behind\n  the chin, chin moving ~12 mm, faded out on the neck and above the mouth line), smile\n  (Gaussian pulls of the mouth corners up/out/back plus cheek raise), brow raise (Gaussians at\n  the brows and forehead), pucker (lips forward, corners inward); then a small rigid head motion\n  (rotation about the head centre, then translation), different per scan.");
     let _ = writeln!(r, "- **Triangulations**: per scan (own seed), the centroid of a random 20–40 % of the neutral\n  triangles is inserted (1 → 3 split), so vertex counts differ and every scan triangle lies\n  inside one source triangle; then the vertex order is shuffled. The reference vertices are\n  vertices of each scan, so the truth lies exactly on each scan's surface.\n");
     let _ = writeln!(r, "## Scans\n");
-    let _ = writeln!(r, "| scan | expression | vertices | split | head rotation (deg, x/y/z) | head translation (mm) | skin motion max / mean (mm) | with head motion max / mean (mm) | UV folds before → after relaxing |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    let _ = writeln!(r, "| scan | expression | vertices | split | head rotation (deg, x/y/z) | head translation (mm) | skin motion max / mean (mm) | with head motion max / mean (mm) | folded UV triangles | reference vertices visible in both |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for i in infos {
         let _ = writeln!(
             r,
-            "| {} | {} | {} | {:.0} % | {:.2}, {:.2}, {:.2} | {:.2}, {:.2}, {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {} → {} |",
+            "| {} | {} | {} | {:.0} % | {:.2}, {:.2}, {:.2} | {:.2}, {:.2}, {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {} | {} |",
             i.name, i.what, i.verts, 100.0 * i.split_frac, i.rot_deg[0], i.rot_deg[1], i.rot_deg[2],
             i.trans_mm[0], i.trans_mm[1], i.trans_mm[2], i.skin_max, i.skin_mean, i.total_max, i.total_mean,
-            i.flips_before, i.flips_after
+            i.folded, i.visible
         );
     }
     let _ = writeln!(r, "\n## Licence and attribution\n");
