@@ -64,7 +64,8 @@ fn load_source(path: &Path) -> Result<Source> {
         single_index: false,
         ..Default::default()
     };
-    let (models, _) = tobj::load_obj(path, &opts).with_context(|| format!("reading {}", path.display()))?;
+    let (models, _) =
+        tobj::load_obj(path, &opts).with_context(|| format!("reading {}", path.display()))?;
     let mut s = Source {
         pos: vec![],
         tris: vec![],
@@ -74,11 +75,19 @@ fn load_source(path: &Path) -> Result<Source> {
     for m in models {
         let m = m.mesh;
         if m.texcoord_indices.len() != m.indices.len() {
-            bail!("{}: every corner needs a texture coordinate", path.display());
+            bail!(
+                "{}: every corner needs a texture coordinate",
+                path.display()
+            );
         }
         let (po, to) = (s.pos.len() as u32, s.tex.len() as u32);
-        s.pos.extend(m.positions.chunks(3).map(|c| [c[0] as f64, c[1] as f64, c[2] as f64]));
-        s.tex.extend(m.texcoords.chunks(2).map(|c| [c[0] as f64, c[1] as f64]));
+        s.pos.extend(
+            m.positions
+                .chunks(3)
+                .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64]),
+        );
+        s.tex
+            .extend(m.texcoords.chunks(2).map(|c| [c[0] as f64, c[1] as f64]));
         for (f, t) in m.indices.chunks(3).zip(m.texcoord_indices.chunks(3)) {
             s.tris.push([f[0] + po, f[1] + po, f[2] + po]);
             s.tri_tex.push([t[0] + to, t[1] + to, t[2] + to]);
@@ -110,27 +119,52 @@ const SPECS: [ScanSpec; 5] = [
     ScanSpec {
         name: "scan_01",
         what: "jaw open",
-        expr: Expr { jaw: 1.0, smile: 0.0, brow: 0.0, pucker: 0.0 },
+        expr: Expr {
+            jaw: 1.0,
+            smile: 0.0,
+            brow: 0.0,
+            pucker: 0.0,
+        },
     },
     ScanSpec {
         name: "scan_02",
         what: "smile",
-        expr: Expr { jaw: 0.0, smile: 1.0, brow: 0.0, pucker: 0.0 },
+        expr: Expr {
+            jaw: 0.0,
+            smile: 1.0,
+            brow: 0.0,
+            pucker: 0.0,
+        },
     },
     ScanSpec {
         name: "scan_03",
         what: "brow raise",
-        expr: Expr { jaw: 0.0, smile: 0.0, brow: 1.0, pucker: 0.0 },
+        expr: Expr {
+            jaw: 0.0,
+            smile: 0.0,
+            brow: 1.0,
+            pucker: 0.0,
+        },
     },
     ScanSpec {
         name: "scan_04",
         what: "pucker",
-        expr: Expr { jaw: 0.0, smile: 0.0, brow: 0.0, pucker: 1.0 },
+        expr: Expr {
+            jaw: 0.0,
+            smile: 0.0,
+            brow: 0.0,
+            pucker: 1.0,
+        },
     },
     ScanSpec {
         name: "scan_05",
         what: "combination: jaw open 0.7 + smile 0.8 + brow raise 0.8",
-        expr: Expr { jaw: 0.7, smile: 0.8, brow: 0.8, pucker: 0.0 },
+        expr: Expr {
+            jaw: 0.7,
+            smile: 0.8,
+            brow: 0.8,
+            pucker: 0.0,
+        },
     },
 ];
 
@@ -206,10 +240,14 @@ fn main() -> Result<()> {
         ("brow (-x)", lm.brow_l),
         ("brow (+x)", lm.brow_r),
     ] {
-        println!("landmark {n:>18}: ({:8.2}, {:8.2}, {:8.2}) mm", p[0], p[1], p[2]);
+        println!(
+            "landmark {n:>18}: ({:8.2}, {:8.2}, {:8.2}) mm",
+            p[0], p[1], p[2]
+        );
     }
 
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let n = p0.len();
     let neutral = Scan {
         name: "neutral".into(),
@@ -252,7 +290,8 @@ fn main() -> Result<()> {
             sign(&mut rng) * rng.range(1.0, 4.0),
         ];
         let rot = rot_xyz(rot_deg[0], rot_deg[1], rot_deg[2]);
-        let moved = |p: V3| -> V3 { add(add(matvec(rot, sub(p, head_centre)), head_centre), trans_mm) };
+        let moved =
+            |p: V3| -> V3 { add(add(matvec(rot, sub(p, head_centre)), head_centre), trans_mm) };
 
         // Own triangulation: centroid inserted into a random share of triangles.
         let mut npos: Vec<V3> = p0.clone();
@@ -262,7 +301,10 @@ fn main() -> Result<()> {
         let third = [1.0 / 3.0; 3];
         for (ti, t) in src.tris.iter().enumerate() {
             if rng.f64() < split_frac {
-                let c = scale(add(add(p0[t[0] as usize], p0[t[1] as usize]), p0[t[2] as usize]), 1.0 / 3.0);
+                let c = scale(
+                    add(add(p0[t[0] as usize], p0[t[1] as usize]), p0[t[2] as usize]),
+                    1.0 / 3.0,
+                );
                 let ci = npos.len() as u32;
                 npos.push(c);
                 for j in 0..3 {
@@ -276,8 +318,15 @@ fn main() -> Result<()> {
             }
         }
         // Deform on the neutral surface, then move rigidly.
-        let skin: Vec<V3> = npos.iter().map(|&p| face::displacement(&lm, spec.expr, p)).collect();
-        let def: Vec<V3> = npos.iter().zip(&skin).map(|(&p, &d)| moved(add(p, d))).collect();
+        let skin: Vec<V3> = npos
+            .iter()
+            .map(|&p| face::displacement(&lm, spec.expr, p))
+            .collect();
+        let def: Vec<V3> = npos
+            .iter()
+            .zip(&skin)
+            .map(|(&p, &d)| moved(add(p, d)))
+            .collect();
         // Own vertex order.
         let m = npos.len();
         let mut order: Vec<u32> = (0..m as u32).collect();
@@ -292,7 +341,13 @@ fn main() -> Result<()> {
         let pos: Vec<V3> = order.iter().map(|&o| def[o as usize]).collect();
         let tris: Vec<[u32; 3]> = tris
             .iter()
-            .map(|t: &[u32; 3]| [new_of_old[t[0] as usize], new_of_old[t[1] as usize], new_of_old[t[2] as usize]])
+            .map(|t: &[u32; 3]| {
+                [
+                    new_of_old[t[0] as usize],
+                    new_of_old[t[1] as usize],
+                    new_of_old[t[2] as usize],
+                ]
+            })
             .collect();
         let scan = Scan {
             name: spec.name.into(),
@@ -303,15 +358,32 @@ fn main() -> Result<()> {
         };
         // Lighting: global gain and a smooth ±5 % gain over the (moved) surface.
         let gain = rng.range(-0.04, 0.04);
-        let tint = [rng.range(-0.01, 0.01), rng.range(-0.01, 0.01), rng.range(-0.01, 0.01)];
-        let dir1 = unit([rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)]);
-        let dir2 = unit([rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)]);
-        let (ph1, ph2) = (rng.range(0.0, 6.283), rng.range(0.0, 6.283));
+        let tint = [
+            rng.range(-0.01, 0.01),
+            rng.range(-0.01, 0.01),
+            rng.range(-0.01, 0.01),
+        ];
+        let dir1 = unit([
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+        ]);
+        let dir2 = unit([
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+        ]);
+        let (ph1, ph2) = (
+            rng.range(0.0, std::f64::consts::TAU),
+            rng.range(0.0, std::f64::consts::TAU),
+        );
         let (l1, l2) = (rng.range(60.0, 110.0), rng.range(60.0, 110.0));
         let light = Light {
             gain,
             tint,
-            f: Box::new(move |q: V3| 0.05 * (dot(dir1, q) / l1 + ph1).sin() * (dot(dir2, q) / l2 + ph2).cos()),
+            f: Box::new(move |q: V3| {
+                0.05 * (dot(dir1, q) / l1 + ph1).sin() * (dot(dir2, q) / l2 + ph2).cos()
+            }),
         };
         let fl = emit(&args, &src, &tex, &scan, Some(&light))?;
 
@@ -328,7 +400,9 @@ fn main() -> Result<()> {
             t.push(q);
         }
         truth.push(t);
-        let mask: Vec<bool> = (0..n).map(|i| vis0[i] && fl.1[scan.of_ref[i] as usize]).collect();
+        let mask: Vec<bool> = (0..n)
+            .map(|i| vis0[i] && fl.1[scan.of_ref[i] as usize])
+            .collect();
         let visible = mask.iter().filter(|&&v| v).count();
         masks.push(mask);
         let info = ScanInfo {
@@ -360,7 +434,17 @@ fn main() -> Result<()> {
     let bytes = std::fs::read(&lic).with_context(|| format!("reading {}", lic.display()))?;
     uvtrack::fsutil::write_bytes_atomic(&args.out.join("Infinite-Scan_License.txt"), &bytes)?;
     let nvis = vis0.iter().filter(|&&v| v).count();
-    write::readme(&args.out.join("README.md"), &args, s, head_width, &lm, n, neutral.tris.len(), (nf.0, nvis), &infos)?;
+    write::readme(
+        &args.out.join("README.md"),
+        &args,
+        s,
+        head_width,
+        &lm,
+        n,
+        neutral.tris.len(),
+        (nf.0, nvis),
+        &infos,
+    )?;
     println!("done in {:.1} s", t0.elapsed().as_secs_f64());
     Ok(())
 }
@@ -390,7 +474,13 @@ fn bbox(p: &[V3]) -> (V3, V3) {
 /// Lays out, bakes and writes one mesh; returns its folded UV triangle count and, per
 /// vertex, whether it is on the outermost surface seen from the axis (visible in its own
 /// texture: its radius within 1 mm of the winning surface's at its texel).
-fn emit(args: &Args, src: &Source, tex: &uvtrack::image::Image, m: &Scan, light: Option<&Light>) -> Result<(usize, Vec<bool>)> {
+fn emit(
+    args: &Args,
+    src: &Source,
+    tex: &uvtrack::image::Image,
+    m: &Scan,
+    light: Option<&Light>,
+) -> Result<(usize, Vec<bool>)> {
     let lay = layout::cylindrical(&m.pos, &m.tris);
     let (tw, th) = (tex.width, tex.height);
     let at = |ti: usize, b: [f64; 3]| -> V3 {

@@ -10,7 +10,13 @@ const NONE: u32 = u32::MAX;
 /// point with barycentric coordinates `bary` in triangle `tri`. Where UV triangles
 /// overlap, the highest `prio(tri, bary)` wins (the outermost surface), ties to the lower
 /// triangle index. Also returns the winning priority per texel (−∞ where uncovered).
-pub fn bake<P, F>(vt: &[[f64; 2]], tri_vt: &[[u32; 3]], size: usize, prio: P, color: F) -> (Image, Vec<f64>)
+pub fn bake<P, F>(
+    vt: &[[f64; 2]],
+    tri_vt: &[[u32; 3]],
+    size: usize,
+    prio: P,
+    color: F,
+) -> (Image, Vec<f64>)
 where
     P: Fn(usize, [f64; 3]) -> f64,
     F: Fn(usize, [f64; 3]) -> [f32; 3] + Sync,
@@ -29,22 +35,47 @@ where
                 [q[0] * w as f64 - 0.5, (1.0 - q[1]) * h as f64 - 0.5]
             })
             .collect();
-        let d = (p[1][0] - p[0][0]) * (p[2][1] - p[0][1]) - (p[1][1] - p[0][1]) * (p[2][0] - p[0][0]);
+        let d =
+            (p[1][0] - p[0][0]) * (p[2][1] - p[0][1]) - (p[1][1] - p[0][1]) * (p[2][0] - p[0][0]);
         if d.abs() < 1e-14 {
             continue;
         }
-        let x0 = p.iter().map(|q| q[0]).fold(f64::INFINITY, f64::min).floor().max(0.0) as usize;
-        let x1 = p.iter().map(|q| q[0]).fold(f64::NEG_INFINITY, f64::max).ceil().min((w - 1) as f64);
-        let y0 = p.iter().map(|q| q[1]).fold(f64::INFINITY, f64::min).floor().max(0.0) as usize;
-        let y1 = p.iter().map(|q| q[1]).fold(f64::NEG_INFINITY, f64::max).ceil().min((h - 1) as f64);
+        let x0 = p
+            .iter()
+            .map(|q| q[0])
+            .fold(f64::INFINITY, f64::min)
+            .floor()
+            .max(0.0) as usize;
+        let x1 = p
+            .iter()
+            .map(|q| q[0])
+            .fold(f64::NEG_INFINITY, f64::max)
+            .ceil()
+            .min((w - 1) as f64);
+        let y0 = p
+            .iter()
+            .map(|q| q[1])
+            .fold(f64::INFINITY, f64::min)
+            .floor()
+            .max(0.0) as usize;
+        let y1 = p
+            .iter()
+            .map(|q| q[1])
+            .fold(f64::NEG_INFINITY, f64::max)
+            .ceil()
+            .min((h - 1) as f64);
         if x1 < 0.0 || y1 < 0.0 {
             continue;
         }
         for y in y0..=y1 as usize {
             for x in x0..=x1 as usize {
                 let (px, py) = (x as f64, y as f64);
-                let l1 = ((px - p[0][0]) * (p[2][1] - p[0][1]) - (py - p[0][1]) * (p[2][0] - p[0][0])) / d;
-                let l2 = ((p[1][0] - p[0][0]) * (py - p[0][1]) - (p[1][1] - p[0][1]) * (px - p[0][0])) / d;
+                let l1 = ((px - p[0][0]) * (p[2][1] - p[0][1])
+                    - (py - p[0][1]) * (p[2][0] - p[0][0]))
+                    / d;
+                let l2 = ((p[1][0] - p[0][0]) * (py - p[0][1])
+                    - (p[1][1] - p[0][1]) * (px - p[0][0]))
+                    / d;
                 let l0 = 1.0 - l1 - l2;
                 if l0 >= -tol && l1 >= -tol && l2 >= -tol {
                     let b = [l0, l1, l2];
@@ -86,7 +117,16 @@ where
                 }
                 let mut s = [0.0f32; 3];
                 let mut n = 0;
-                for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1), (-1, -1), (1, 1), (-1, 1), (1, -1)] {
+                for (dx, dy) in [
+                    (-1i64, 0i64),
+                    (1, 0),
+                    (0, -1),
+                    (0, 1),
+                    (-1, -1),
+                    (1, 1),
+                    (-1, 1),
+                    (1, -1),
+                ] {
                     let (xx, yy) = (x as i64 + dx, y as i64 + dy);
                     if xx < 0 || yy < 0 || xx >= w as i64 || yy >= h as i64 {
                         continue;
@@ -110,8 +150,8 @@ where
     }
     let mut img = Image::new(w, h, 3);
     for (i, (c, &cov)) in rgb.iter().zip(&covered).enumerate() {
-        for k in 0..3 {
-            img.data[k * w * h + i] = if cov { c[k].clamp(0.0, 1.0) } else { 0.5 };
+        for (k, &ck) in c.iter().enumerate() {
+            img.data[k * w * h + i] = if cov { ck.clamp(0.0, 1.0) } else { 0.5 };
         }
     }
     (img, best)

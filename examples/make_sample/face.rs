@@ -16,16 +16,17 @@ pub struct Landmarks {
 
 /// Finds the landmarks from the geometry (mm, y up, face towards +z).
 pub fn landmarks(pos: &[V3], tris: &[[u32; 3]]) -> Landmarks {
-    let nose_tip = *pos
-        .iter()
-        .max_by(|a, b| a[2].total_cmp(&b[2]))
-        .unwrap();
+    let nose_tip = *pos.iter().max_by(|a, b| a[2].total_cmp(&b[2])).unwrap();
     // Mid-sagittal profile: front-most point per 2 mm height bin near x = nose x.
     let profile = |ylo: f64, yhi: f64| -> Vec<V3> {
         let nb = ((yhi - ylo) / 2.0).ceil() as usize;
         let mut best: Vec<Option<V3>> = vec![None; nb];
         for &p in pos {
-            if (p[0] - nose_tip[0]).abs() < 4.0 && p[1] >= ylo && p[1] < yhi && p[2] > nose_tip[2] - 60.0 {
+            if (p[0] - nose_tip[0]).abs() < 4.0
+                && p[1] >= ylo
+                && p[1] < yhi
+                && p[2] > nose_tip[2] - 60.0
+            {
                 let b = (((p[1] - ylo) / 2.0) as usize).min(nb - 1);
                 if best[b].is_none_or(|q| p[2] > q[2]) {
                     best[b] = Some(p);
@@ -36,7 +37,13 @@ pub fn landmarks(pos: &[V3], tris: &[[u32; 3]]) -> Landmarks {
     };
     let arg = |v: Vec<V3>, max: bool| -> V3 {
         *v.iter()
-            .max_by(|a, b| if max { a[2].total_cmp(&b[2]) } else { b[2].total_cmp(&a[2]) })
+            .max_by(|a, b| {
+                if max {
+                    a[2].total_cmp(&b[2])
+                } else {
+                    b[2].total_cmp(&a[2])
+                }
+            })
             .unwrap()
     };
     let y = nose_tip[1];
@@ -120,7 +127,7 @@ pub fn displacement(l: &Landmarks, e: Expr, p: V3) -> V3 {
             * smoothstep(l.chin[1] - 45.0, l.chin[1] - 15.0, p[1])
             * smoothstep(75.0, 55.0, (p[0] - l.mouth[0]).abs());
         let r = norm(sub(l.chin, hinge));
-        let phi = e.jaw * 12.0 / r; // chin moves ~12 mm at full weight
+        let phi = e.jaw * 11.5 / r; // chin moves ~11.5 mm at full weight
         let (s, c) = phi.sin_cos();
         let q = sub(p, hinge);
         let rq = [q[0], q[1] * c - q[2] * s, q[1] * s + q[2] * c];
@@ -144,10 +151,16 @@ pub fn displacement(l: &Landmarks, e: Expr, p: V3) -> V3 {
     }
     if e.pucker != 0.0 {
         let q = sub(p, l.mouth);
-        let g = (-(q[0] * q[0] / (2.0 * 16.0 * 16.0) + q[1] * q[1] / (2.0 * 11.0 * 11.0) + q[2] * q[2] / (2.0 * 15.0 * 15.0))).exp();
+        let g = (-(q[0] * q[0] / (2.0 * 16.0 * 16.0)
+            + q[1] * q[1] / (2.0 * 11.0 * 11.0)
+            + q[2] * q[2] / (2.0 * 15.0 * 15.0)))
+            .exp();
         d = add(d, scale([0.0, 0.0, 9.0], g * e.pucker));
         for (corner, side) in [(l.mouth_l, -1.0), (l.mouth_r, 1.0)] {
-            d = add(d, scale([-7.0 * side, 0.0, 3.0], gauss(p, corner, 10.0) * e.pucker));
+            d = add(
+                d,
+                scale([-7.0 * side, 0.0, 3.0], gauss(p, corner, 10.0) * e.pucker),
+            );
         }
     }
     d

@@ -102,17 +102,26 @@ impl Cylinder {
         let h = ymax - ymin;
         let slab = |y0: f64, y1: f64| -> Option<([f64; 2], f64)> {
             // (centre in x and z, width in x)
-            let (mut x0, mut x1, mut z0, mut z1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+            let (mut x0, mut x1, mut z0, mut z1) = (
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+            );
             for p in pos.iter().filter(|p| p[1] >= y0 && p[1] < y1) {
                 x0 = x0.min(p[0]);
                 x1 = x1.max(p[0]);
                 z0 = z0.min(p[2]);
                 z1 = z1.max(p[2]);
             }
-            (x1 > x0).then(|| ([0.5 * (x0 + x1), 0.5 * (z0 + z1)], x1 - x0))
+            (x1 > x0).then_some(([0.5 * (x0 + x1), 0.5 * (z0 + z1)], x1 - x0))
         };
-        let cran = slab(ymax - 0.4 * h, ymax + 1.0).expect("cranium has vertices").0;
-        let neck = slab(ymin + 0.25 * h, ymin + 0.30 * h).map(|s| s.0).unwrap_or(cran);
+        let cran = slab(ymax - 0.4 * h, ymax + 1.0)
+            .expect("cranium has vertices")
+            .0;
+        let neck = slab(ymin + 0.25 * h, ymin + 0.30 * h)
+            .map(|s| s.0)
+            .unwrap_or(cran);
         Cylinder {
             cx: cran[0],
             cz: 0.5 * (cran[1] + neck[1]),

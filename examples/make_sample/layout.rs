@@ -19,9 +19,6 @@ pub struct UvLayout {
     pub tri_vt: Vec<[u32; 3]>,
     /// Triangles facing the axis (clockwise in UV): folded over.
     pub folded: usize,
-    /// Pole triangles (around the points where the axis pierces the surface) whose shifted
-    /// u had to be clamped into [0, 1].
-    pub clamped: usize,
     /// The axis used (for the radius that decides overlaps).
     pub cyl: Cylinder,
 }
@@ -117,7 +114,6 @@ pub fn cylindrical(pos: &[V3], tris: &[[u32; 3]]) -> UvLayout {
         vt,
         tri_vt,
         folded,
-        clamped,
         cyl,
     }
 }

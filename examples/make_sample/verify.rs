@@ -17,16 +17,29 @@ fn load(path: &Path) -> Result<Mesh> {
         single_index: false,
         ..Default::default()
     };
-    let (models, _) = tobj::load_obj(path, &opts).with_context(|| format!("reading {}", path.display()))?;
+    let (models, _) =
+        tobj::load_obj(path, &opts).with_context(|| format!("reading {}", path.display()))?;
     if models.len() != 1 {
         bail!("{}: expected one object", path.display());
     }
     let m = &models[0].mesh;
     Ok(Mesh {
-        pos: m.positions.chunks(3).map(|c| [c[0] as f64, c[1] as f64, c[2] as f64]).collect(),
+        pos: m
+            .positions
+            .chunks(3)
+            .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
+            .collect(),
         tris: m.indices.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
-        vt: m.texcoords.chunks(2).map(|c| [c[0] as f64, c[1] as f64]).collect(),
-        tri_vt: m.texcoord_indices.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
+        vt: m
+            .texcoords
+            .chunks(2)
+            .map(|c| [c[0] as f64, c[1] as f64])
+            .collect(),
+        tri_vt: m
+            .texcoord_indices
+            .chunks(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect(),
     })
 }
 
@@ -92,7 +105,11 @@ impl Grid3 {
         for (f, t) in m.tris.iter().enumerate() {
             let ps = t.map(|i| m.pos[i as usize]);
             let c = |k: usize, max: bool| {
-                let v = if max { ps.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max) } else { ps.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min) };
+                let v = if max {
+                    ps.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max)
+                } else {
+                    ps.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min)
+                };
                 (((v - lo[k]) / cell) as usize).min(dims[k] - 1)
             };
             for z in c(2, false)..=c(2, true) {
@@ -103,23 +120,44 @@ impl Grid3 {
                 }
             }
         }
-        Grid3 { cell, lo, dims, cells }
+        Grid3 {
+            cell,
+            lo,
+            dims,
+            cells,
+        }
     }
 
     fn dist(&self, m: &Mesh, p: V3) -> f64 {
         let tri_d = |f: usize| {
             let t = m.tris[f];
-            norm(sub(p, closest_on_tri(p, m.pos[t[0] as usize], m.pos[t[1] as usize], m.pos[t[2] as usize])))
+            norm(sub(
+                p,
+                closest_on_tri(
+                    p,
+                    m.pos[t[0] as usize],
+                    m.pos[t[1] as usize],
+                    m.pos[t[2] as usize],
+                ),
+            ))
         };
         let c = [0, 1, 2].map(|k| ((p[k] - self.lo[k]) / self.cell).floor() as i64);
         let mut best = f64::INFINITY;
         for z in c[2] - 1..=c[2] + 1 {
             for y in c[1] - 1..=c[1] + 1 {
                 for x in c[0] - 1..=c[0] + 1 {
-                    if x < 0 || y < 0 || z < 0 || x >= self.dims[0] as i64 || y >= self.dims[1] as i64 || z >= self.dims[2] as i64 {
+                    if x < 0
+                        || y < 0
+                        || z < 0
+                        || x >= self.dims[0] as i64
+                        || y >= self.dims[1] as i64
+                        || z >= self.dims[2] as i64
+                    {
                         continue;
                     }
-                    for &f in &self.cells[((z as usize) * self.dims[1] + y as usize) * self.dims[0] + x as usize] {
+                    for &f in &self.cells
+                        [((z as usize) * self.dims[1] + y as usize) * self.dims[0] + x as usize]
+                    {
                         best = best.min(tri_d(f as usize));
                     }
                 }
@@ -135,7 +173,11 @@ impl Grid3 {
 
 fn uv_area(m: &Mesh, f: usize) -> f64 {
     let t = m.tri_vt[f];
-    let (a, b, c) = (m.vt[t[0] as usize], m.vt[t[1] as usize], m.vt[t[2] as usize]);
+    let (a, b, c) = (
+        m.vt[t[0] as usize],
+        m.vt[t[1] as usize],
+        m.vt[t[2] as usize],
+    );
     (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 }
 
@@ -152,8 +194,14 @@ impl UvGrid {
             let t = m.tri_vt[f];
             let ps: Vec<[f64; 2]> = t.iter().map(|&k| m.vt[k as usize]).collect();
             let cell = |x: f64| ((x * n as f64).floor().max(0.0) as usize).min(n - 1);
-            let (x0, x1) = (cell(ps.iter().map(|p| p[0]).fold(1.0, f64::min)), cell(ps.iter().map(|p| p[0]).fold(0.0, f64::max)));
-            let (y0, y1) = (cell(ps.iter().map(|p| p[1]).fold(1.0, f64::min)), cell(ps.iter().map(|p| p[1]).fold(0.0, f64::max)));
+            let (x0, x1) = (
+                cell(ps.iter().map(|p| p[0]).fold(1.0, f64::min)),
+                cell(ps.iter().map(|p| p[0]).fold(0.0, f64::max)),
+            );
+            let (y0, y1) = (
+                cell(ps.iter().map(|p| p[1]).fold(1.0, f64::min)),
+                cell(ps.iter().map(|p| p[1]).fold(0.0, f64::max)),
+            );
             for y in y0..=y1 {
                 for x in x0..=x1 {
                     cells[y * n + x].push(f as u32);
@@ -168,7 +216,11 @@ impl UvGrid {
     fn locate_in(m: &Mesh, f: usize, p: [f64; 2]) -> ([f64; 3], f64) {
         let t = m.tri_vt[f];
         let lift = |q: [f64; 2]| [q[0], q[1], 0.0];
-        let (a, b, c) = (lift(m.vt[t[0] as usize]), lift(m.vt[t[1] as usize]), lift(m.vt[t[2] as usize]));
+        let (a, b, c) = (
+            lift(m.vt[t[0] as usize]),
+            lift(m.vt[t[1] as usize]),
+            lift(m.vt[t[2] as usize]),
+        );
         let q = closest_on_tri(lift(p), a, b, c);
         let d = norm(sub(q, lift(p)));
         let d2 = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
@@ -182,7 +234,12 @@ impl UvGrid {
 
     /// The triangle containing p (the outermost by `prio` where several do, as in the baked
     /// texture) or else the nearest one, and p's barycentric coordinates.
-    fn locate(&self, m: &Mesh, p: [f64; 2], prio: &dyn Fn(usize, [f64; 3]) -> f64) -> (usize, [f64; 3], bool) {
+    fn locate(
+        &self,
+        m: &Mesh,
+        p: [f64; 2],
+        prio: &dyn Fn(usize, [f64; 3]) -> f64,
+    ) -> (usize, [f64; 3], bool) {
         let n = self.n;
         let cx = ((p[0] * n as f64).floor().max(0.0) as usize).min(n - 1) as i64;
         let cy = ((p[1] * n as f64).floor().max(0.0) as usize).min(n - 1) as i64;
@@ -236,7 +293,11 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
     let truth: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("truth.json"))?)?;
     let scans = truth["scans"].as_object().context("truth.json: no scans")?;
     let n = neutral.pos.len();
-    if !neutral.vt.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
+    if !neutral
+        .vt
+        .iter()
+        .all(|p| p[0].is_finite() && p[1].is_finite())
+    {
         bail!("neutral.obj: non-finite texture coordinates");
     }
     println!("neutral: {n} vertices, {} triangles", neutral.tris.len());
@@ -263,14 +324,23 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
         let pos = (0..m.tris.len()).filter(|&f| uv_area(m, f) > 0.0).count();
         let neg = (0..m.tris.len()).filter(|&f| uv_area(m, f) < 0.0).count();
         let zero = m.tris.len() - pos - neg;
-        let in_range = m.vt.iter().all(|p| (0.0..=1.0).contains(&p[0]) && (0.0..=1.0).contains(&p[1]));
-        let (u0, u1) = (m.vt.iter().map(|p| p[0]).fold(1.0, f64::min), m.vt.iter().map(|p| p[0]).fold(0.0, f64::max));
-        let (v0, v1) = (m.vt.iter().map(|p| p[1]).fold(1.0, f64::min), m.vt.iter().map(|p| p[1]).fold(0.0, f64::max));
+        let in_range =
+            m.vt.iter()
+                .all(|p| (0.0..=1.0).contains(&p[0]) && (0.0..=1.0).contains(&p[1]));
+        let (u0, u1) = (
+            m.vt.iter().map(|p| p[0]).fold(1.0, f64::min),
+            m.vt.iter().map(|p| p[0]).fold(0.0, f64::max),
+        );
+        let (v0, v1) = (
+            m.vt.iter().map(|p| p[1]).fold(1.0, f64::min),
+            m.vt.iter().map(|p| p[1]).fold(0.0, f64::max),
+        );
         let wide = (0..m.tris.len())
             .filter(|&f| {
                 let t = m.tri_vt[f];
                 let us: Vec<f64> = t.iter().map(|&k| m.vt[k as usize][0]).collect();
-                us.iter().cloned().fold(0.0, f64::max) - us.iter().cloned().fold(1.0, f64::min) > 0.5
+                us.iter().cloned().fold(0.0, f64::max) - us.iter().cloned().fold(1.0, f64::min)
+                    > 0.5
             })
             .count();
         let minority = pos.min(neg);
@@ -298,7 +368,11 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
             .iter()
             .map(|q| {
                 let a = q.as_array().unwrap();
-                [a[0].as_f64().unwrap(), a[1].as_f64().unwrap(), a[2].as_f64().unwrap()]
+                [
+                    a[0].as_f64().unwrap(),
+                    a[1].as_f64().unwrap(),
+                    a[2].as_f64().unwrap(),
+                ]
             })
             .collect();
         if tp.len() != n {
@@ -306,7 +380,10 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
         }
         use rayon::prelude::*;
         let g3 = Grid3::new(m, 5.0);
-        let dmax = tp.par_iter().map(|&p| g3.dist(m, p)).reduce(|| 0.0, f64::max);
+        let dmax = tp
+            .par_iter()
+            .map(|&p| g3.dist(m, p))
+            .reduce(|| 0.0, f64::max);
         let b_ok = dmax < 1e-3;
         ok &= b_ok;
         let grid = UvGrid::new(m, 256);
@@ -333,31 +410,34 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
                 (norm(sub(at(f, b), tp[i])), inside)
             })
             .collect();
-        if let Ok(d) = std::env::var("BASELINE_DUMP") {
-            let mut txt = String::new();
-            for (i, r) in res.iter().enumerate() {
-                let p = meshes[0].1.pos[i];
-                txt.push_str(&format!("{} {} {} {} {}\n", p[0], p[1], p[2], r.0, nuv[i][0]));
-            }
-            std::fs::write(format!("{d}/{name}.txt"), txt)?;
-        }
         let outside = res.iter().filter(|r| !r.1).count();
         let mut e: Vec<f64> = res.iter().map(|r| r.0).collect();
-        let mut ev: Vec<f64> = res.iter().zip(&vis).filter(|(_, &v)| v).map(|(r, _)| r.0).collect();
+        let mut ev: Vec<f64> = res
+            .iter()
+            .zip(&vis)
+            .filter(|(_, &v)| v)
+            .map(|(r, _)| r.0)
+            .collect();
         let mean = e.iter().sum::<f64>() / n as f64;
         let p95 = percentile(&mut e, 0.95);
         let max = e[n - 1];
         let nv = ev.len();
         let vmean = ev.iter().sum::<f64>() / nv as f64;
         let vp95 = percentile(&mut ev, 0.95);
-        println!("(b) {name}: max distance of truth points to the scan surface {dmax:.2e} mm: {}", if b_ok { "ok" } else { "FAIL" });
+        println!(
+            "(b) {name}: max distance of truth points to the scan surface {dmax:.2e} mm: {}",
+            if b_ok { "ok" } else { "FAIL" }
+        );
         println!("(e) {name}: no-flow baseline, all {n} vertices: mean {mean:.3} mm, p95 {p95:.3} mm, max {max:.3} mm; {nv} visible vertices: mean {vmean:.3} mm, p95 {vp95:.3} mm ({outside} reference UVs outside every scan triangle, nearest used)");
     }
     // (d) side-by-side preview of the neutral and scan_01 textures.
     let a = uvtrack::image::load(&dir.join("neutral.jpg"))?;
     let b = uvtrack::image::load(&dir.join("scan_01.jpg"))?;
     let s = 320;
-    let (a, b) = (uvtrack::image::resize(&a, s, s), uvtrack::image::resize(&b, s, s));
+    let (a, b) = (
+        uvtrack::image::resize(&a, s, s),
+        uvtrack::image::resize(&b, s, s),
+    );
     let mut out = uvtrack::image::Image::new(2 * s + 8, s, 3);
     for c in 0..3 {
         for y in 0..s {
@@ -377,7 +457,11 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
         std::fs::create_dir_all(d)?;
     }
     uvtrack::image::save_png(&out, preview)?;
-    println!("(d) wrote {} ({} bytes)", preview.display(), std::fs::metadata(preview)?.len());
+    println!(
+        "(d) wrote {} ({} bytes)",
+        preview.display(),
+        std::fs::metadata(preview)?.len()
+    );
     if !ok {
         bail!("verification failed");
     }

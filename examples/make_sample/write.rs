@@ -13,8 +13,14 @@ use uvtrack::Error;
 
 pub fn obj(dir: &Path, name: &str, pos: &[V3], tris: &[[u32; 3]], lay: &UvLayout) -> Result<()> {
     let mut s = String::with_capacity(pos.len() * 64 + tris.len() * 40);
-    let _ = writeln!(s, "# uvtrack synthetic sample: {name} (units: mm, y up, face towards +z)");
-    let _ = writeln!(s, "# derived from \"Infinite, 3D Head Scan\" by Lee Perry-Smith, CC BY 3.0");
+    let _ = writeln!(
+        s,
+        "# uvtrack synthetic sample: {name} (units: mm, y up, face towards +z)"
+    );
+    let _ = writeln!(
+        s,
+        "# derived from \"Infinite, 3D Head Scan\" by Lee Perry-Smith, CC BY 3.0"
+    );
     let _ = writeln!(s, "mtllib {name}.mtl");
     let _ = writeln!(s, "o {name}");
     for p in pos {
@@ -37,7 +43,8 @@ pub fn obj(dir: &Path, name: &str, pos: &[V3], tris: &[[u32; 3]], lay: &UvLayout
         );
     }
     write_bytes_atomic(&dir.join(format!("{name}.obj")), s.as_bytes())?;
-    let mtl = format!("newmtl skin\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {name}.jpg\n");
+    let mtl =
+        format!("newmtl skin\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {name}.jpg\n");
     write_bytes_atomic(&dir.join(format!("{name}.mtl")), mtl.as_bytes())?;
     Ok(())
 }
@@ -46,14 +53,25 @@ pub fn jpeg(path: &Path, img: &uvtrack::image::Image) -> Result<()> {
     let raw = super::bake::to_rgb8(img);
     write_atomic(path, |w| {
         image::codecs::jpeg::JpegEncoder::new_with_quality(&mut *w, 90)
-            .encode(&raw, img.width as u32, img.height as u32, image::ExtendedColorType::Rgb8)
+            .encode(
+                &raw,
+                img.width as u32,
+                img.height as u32,
+                image::ExtendedColorType::Rgb8,
+            )
             .map_err(|e| Error::format(path, e.to_string()))?;
         w.flush().map_err(|e| Error::io(path, e))
     })?;
     Ok(())
 }
 
-pub fn truth(path: &Path, infos: &[ScanInfo], pts: &[Vec<V3>], vis0: &[bool], masks: &[Vec<bool>]) -> Result<()> {
+pub fn truth(
+    path: &Path,
+    infos: &[ScanInfo],
+    pts: &[Vec<V3>],
+    vis0: &[bool],
+    masks: &[Vec<bool>],
+) -> Result<()> {
     let mut s = String::new();
     s.push_str("{\n  \"units\": \"mm\",\n  \"reference\": \"neutral.obj\",\n  \"scans\": {\n");
     for (k, (info, p)) in infos.iter().zip(pts).enumerate() {
@@ -64,7 +82,12 @@ pub fn truth(path: &Path, infos: &[ScanInfo], pts: &[Vec<V3>], vis0: &[bool], ma
         }
         s.push_str(if k + 1 < infos.len() { "],\n" } else { "]\n" });
     }
-    let bits = |v: &[bool]| v.iter().map(|&b| if b { "1" } else { "0" }).collect::<Vec<_>>().join(",");
+    let bits = |v: &[bool]| {
+        v.iter()
+            .map(|&b| if b { "1" } else { "0" })
+            .collect::<Vec<_>>()
+            .join(",")
+    };
     s.push_str("  },\n");
     let _ = writeln!(s, "  \"visible_reference\": [{}],", bits(vis0));
     s.push_str("  \"visible\": {\n");
@@ -105,36 +128,70 @@ pub fn readme(
         r,
         "A reference scan and five expression scans of one real head, each with its own triangulation,\nvertex order, cylindrical UV layout and baked colour texture, plus the true position of every\nreference vertex on every scan. Made for testing registration (UV optical flow + resampling).\n"
     );
-    let _ = writeln!(r, "## Regenerate\n\n```\ncargo run --release --example make_sample -- --head {} --texture {} --out {} --seed {}\n```\n", args.head.display(), args.texture.display(), args.out.display(), args.seed);
-    let _ = writeln!(r, "Deterministic: the same command gives the same bytes. `--verify` checks an existing folder\n(vertex counts, truth on the scan surfaces, UV orientation and range, no-flow baseline) and\nwrites `docs/sample_textures.png`.\n");
+    let _ = writeln!(r, "## Regenerate\n\n```\ncargo run --release --example make_sample -- --head {} --texture {} --out {} --seed {}\n```\n\nWith the source scan in `meshes/lee_perry_smith/`, the defaults give the same files:\n`cargo run --release --example make_sample`. Check with\n`cargo run --release --example make_sample -- --verify`.\n", args.head.display(), args.texture.display(), args.out.display(), args.seed);
+    let _ = writeln!(r, "Deterministic: the same command gives the same bytes. `--verify` checks an existing folder\n(vertex counts, truth on the scan surfaces, UV orientation and range, no-flow baseline: each\nreference vertex's neutral UV looked up in the scan's UV layout and compared with the truth)\nand writes `docs/sample_textures.png`.\n");
     let _ = writeln!(r, "## Files\n");
     let _ = writeln!(r, "| file | what |\n| --- | --- |");
     let _ = writeln!(r, "| `neutral.obj` `.mtl` `.jpg` | the reference: the source head's own {n} vertices (same order) and {ntris} triangles, in mm; its own cylindrical UV layout; 1024² texture baked from `Map-COL.jpg` |");
     for i in infos {
-        let _ = writeln!(r, "| `{0}.obj` `.mtl` `.jpg` | {1}: {2} vertices, {3} triangles |", i.name, i.what, i.verts, i.tris);
+        let _ = writeln!(
+            r,
+            "| `{0}.obj` `.mtl` `.jpg` | {1}: {2} vertices, {3} triangles |",
+            i.name, i.what, i.verts, i.tris
+        );
     }
     let _ = writeln!(r, "| `truth.json` | per scan, for every reference vertex i (neutral.obj order) its true position on the scan, mm, 4 decimals; `stats` per scan |");
-    let _ = writeln!(r, "| `Infinite-Scan_License.txt` | licence notice of the source scan (verbatim) |\n");
+    let _ = writeln!(
+        r,
+        "| `Infinite-Scan_License.txt` | licence notice of the source scan (verbatim) |\n"
+    );
     let _ = writeln!(r, "## Scale and axes\n");
     let _ = writeln!(r, "In the source `head.obj`, **y is up** (the top of the skull is the highest point) and the face\nlooks towards **+z** (the nose tip is the front-most point); +x is the subject's left. The\nsource bounding box (about 9.1 × 8.4 × 5.5 units) includes the shoulders, so its 9.1-unit width\nis not the head's: the head width is measured on the cranium (vertices in the top 40 % of the\nheight, above the ears): {width:.4} units, scaled to 150 mm, i.e. **{s:.4} mm per unit** (no\ntranslation, no rotation). All files are in millimetres.\n");
     let _ = writeln!(r, "Landmarks located on the neutral mesh (mm):\n");
-    let _ = writeln!(r, "| landmark | x | y | z | how |\n| --- | --- | --- | --- | --- |");
+    let _ = writeln!(
+        r,
+        "| landmark | x | y | z | how |\n| --- | --- | --- | --- | --- |"
+    );
     for (name, p, how) in [
         ("nose tip", lm.nose_tip, "front-most vertex (max z)"),
-        ("nasion", lm.nasion, "deepest point of the mid-line profile 15–50 mm above the nose tip"),
-        ("mouth centre", lm.mouth, "deepest point of the mid-line profile 12–35 mm below the nose tip"),
-        ("mouth corner −x", lm.mouth_l, "lateral end of the lip crease (surface turning inward) at mouth height"),
+        (
+            "nasion",
+            lm.nasion,
+            "deepest point of the mid-line profile 15–50 mm above the nose tip",
+        ),
+        (
+            "mouth centre",
+            lm.mouth,
+            "deepest point of the mid-line profile 12–35 mm below the nose tip",
+        ),
+        (
+            "mouth corner −x",
+            lm.mouth_l,
+            "lateral end of the lip crease (surface turning inward) at mouth height",
+        ),
         ("mouth corner +x", lm.mouth_r, "as above, other side"),
-        ("chin", lm.chin, "front-most point of the mid-line profile 45–80 mm below the nose tip"),
-        ("brow −x", lm.brow_l, "front surface 30 mm lateral and 10 mm above the nasion"),
+        (
+            "chin",
+            lm.chin,
+            "front-most point of the mid-line profile 45–80 mm below the nose tip",
+        ),
+        (
+            "brow −x",
+            lm.brow_l,
+            "front surface 30 mm lateral and 10 mm above the nasion",
+        ),
         ("brow +x", lm.brow_r, "as above, other side"),
     ] {
-        let _ = writeln!(r, "| {name} | {:.2} | {:.2} | {:.2} | {how} |", p[0], p[1], p[2]);
+        let _ = writeln!(
+            r,
+            "| {name} | {:.2} | {:.2} | {:.2} | {how} |",
+            p[0], p[1], p[2]
+        );
     }
     let _ = writeln!(r, "\n## How it was made\n");
-    let _ = writeln!(r, "- **UV layouts** (every mesh its own, computed from its own shape, as a scanner's cylindrical\n  unwrap): u = angle around the vertical axis through the centre of the cranium's bounding box\n  (u = 0.5 at the face front, growing towards +x, seam at the back of the head), v = height\n  normalised to the mesh's own vertical range; a margin keeps every u in [0, 1]. Triangles\n  across the seam get their own texture coordinates (duplicated `vt`, u shifted by one\n  period).\n- **Folds and visibility**: the source mesh is closed and has inward pockets (mouth, eye\n  sockets, nostrils, backs of the ears, the bottom cap under the shoulders). Their triangles\n  face the axis and fold over in the cylindrical projection ({} of {ntris} neutral triangles are\n  clockwise in UV) — surfaces a cylindrical scanner would not see. Where UV triangles overlap,\n  the baker keeps the outermost surface (largest distance from the axis). `truth.json` has\n  `visible_reference` (1 = reference vertex on the outermost surface of neutral.obj: {} of {n})\n  and, per scan, `visible` (1 = visible in neutral and in that scan). Registration can only\n  be expected to recover visible vertices; evaluate on those.", nf.0, nf.1);
+    let _ = writeln!(r, "- **UV layouts** (every mesh its own, computed from its own shape, as a scanner's cylindrical\n  unwrap): u = angle around a vertical axis (u = 0.5 at the face front, growing towards +x,\n  seam at the back of the head), v = height normalised to the mesh's own vertical range; both\n  mapped into [0.02, 0.98] × [0.01, 0.99]. The axis passes through the x-centre of the\n  cranium's bounding box (top 40 % of the height) and, in depth, halfway between the cranium's\n  centre and the neck's (slab at 25–30 % of the height): an axis through the cranium alone runs\n  about a centimetre from the front of the neck, which sits well behind the head. Triangles\n  across the seam get their own texture coordinates (duplicated `vt`, u shifted by one\n  period); the few triangles around the two poles (where the axis pierces the top of the skull\n  and the bottom cap) are clamped into [0, 1].\n- **Folds and visibility**: the source mesh is closed and has inward pockets (mouth, eye\n  sockets, nostrils, backs of the ears, the bottom cap under the shoulders). Their triangles\n  face the axis and fold over in the cylindrical projection ({} of {ntris} neutral triangles are\n  clockwise in UV) — surfaces a cylindrical scanner would not see. Where UV triangles overlap,\n  the baker keeps the outermost surface (largest distance from the axis). `truth.json` has\n  `visible_reference` (1 = reference vertex on the outermost surface of neutral.obj: {} of {n})\n  and, per scan, `visible` (1 = visible in neutral and in that scan). Registration can only\n  be expected to recover visible vertices; evaluate on those.", nf.0, nf.1);
     let _ = writeln!(r, "- **Textures**: 1024², baked per texel: the texel centre's barycentric coordinates in its UV\n  triangle give the point on the source surface (every output triangle lies inside one source\n  triangle), whose atlas UV samples `Map-COL.jpg` bilinearly. Uncovered texels: colours\n  dilated 4 texels outward, the rest grey. JPEG quality 90. Scans also get a lighting change:\n  a global gain, a ±1 % colour tint and a smooth multiplicative gain of up to ±5 % over the\n  (moved) surface.");
-    let _ = writeln!(r, "- **Expressions**: smooth procedural displacement fields on the neutral surface placed by the\n  landmarks above: jaw open (rotation of the lower face about a left-right hinge 95 mm behind\n  the chin, chin moving ~12 mm, faded out on the neck and above the mouth line), smile\n  (Gaussian pulls of the mouth corners up/out/back plus cheek raise), brow raise (Gaussians at\n  the brows and forehead), pucker (lips forward, corners inward); then a small rigid head motion\n  (rotation about the head centre, then translation), different per scan.");
+    let _ = writeln!(r, "- **Expressions**: smooth procedural displacement fields on the neutral surface placed by the\n  landmarks above: jaw open (rotation of the lower face about a left-right hinge 95 mm behind\n  the chin, chin moving ~11.5 mm, faded out on the neck and above the mouth line), smile\n  (Gaussian pulls of the mouth corners up/out/back plus cheek raise), brow raise (Gaussians at\n  the brows and forehead), pucker (lips forward, corners inward); then a small rigid head motion\n  (rotation about the head centre, then translation), different per scan.");
     let _ = writeln!(r, "- **Triangulations**: per scan (own seed), the centroid of a random 20–40 % of the neutral\n  triangles is inserted (1 → 3 split), so vertex counts differ and every scan triangle lies\n  inside one source triangle; then the vertex order is shuffled. The reference vertices are\n  vertices of each scan, so the truth lies exactly on each scan's surface.\n");
     let _ = writeln!(r, "## Scans\n");
     let _ = writeln!(r, "| scan | expression | vertices | split | head rotation (deg, x/y/z) | head translation (mm) | skin motion max / mean (mm) | with head motion max / mean (mm) | folded UV triangles | reference vertices visible in both |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
