@@ -349,6 +349,24 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
         );
         let _ = minority;
         ok &= in_range && wide <= 8;
+        if name == "neutral" {
+            // Orientation where it matters: triangles whose corners are all visible from the
+            // axis (on the outermost surface).
+            let vis: Vec<bool> = truth["visible_reference"]
+                .as_array()
+                .context("truth: no visible_reference")?
+                .iter()
+                .map(|v| v.as_u64() == Some(1))
+                .collect();
+            let vt: Vec<usize> = (0..m.tris.len())
+                .filter(|&f| m.tris[f].iter().all(|&i| vis[i as usize]))
+                .collect();
+            let vneg = vt.iter().filter(|&&f| uv_area(m, f) < 0.0).count();
+            println!(
+                "(c) neutral, triangles with all corners visible from the axis: {} of which {vneg} clockwise",
+                vt.len()
+            );
+        }
     }
     // (b) truth on the scan surfaces; (e) no-flow baseline.
     let ngrid = &meshes[0].1;

@@ -128,7 +128,7 @@ pub fn readme(
         r,
         "A reference scan and five expression scans of one real head, each with its own triangulation,\nvertex order, cylindrical UV layout and baked colour texture, plus the true position of every\nreference vertex on every scan. Made for testing registration (UV optical flow + resampling).\n"
     );
-    let _ = writeln!(r, "## Regenerate\n\n```\ncargo run --release --example make_sample -- --head {} --texture {} --out {} --seed {}\n```\n\nWith the source scan in `meshes/lee_perry_smith/`, the defaults give the same files:\n`cargo run --release --example make_sample`. Check with\n`cargo run --release --example make_sample -- --verify`.\n", args.head.display(), args.texture.display(), args.out.display(), args.seed);
+    let _ = writeln!(r, "## Regenerate\n\n```\ncargo run --release --example make_sample -- --head {} --texture {} --out {} --seed {}\n```\n\nWith the source scan in `meshes/lee_perry_smith/`, the defaults give the same meshes,\ntextures and truth:\n`cargo run --release --example make_sample`. Check with\n`cargo run --release --example make_sample -- --verify`.\n", args.head.display(), args.texture.display(), args.out.display(), args.seed);
     let _ = writeln!(r, "Deterministic: the same command gives the same bytes. `--verify` checks an existing folder\n(vertex counts, truth on the scan surfaces, UV orientation and range, no-flow baseline: each\nreference vertex's neutral UV looked up in the scan's UV layout and compared with the truth)\nand writes `docs/sample_textures.png`.\n");
     let _ = writeln!(r, "## Files\n");
     let _ = writeln!(r, "| file | what |\n| --- | --- |");
