@@ -22,6 +22,9 @@ fn main() {
     let mut spacing = 10.0f32;
     let mut grey = false;
     let mut out: Option<String> = None;
+    if std::env::args().any(|a| a == "hs=true") {
+        p = VariationalParams::horn_schunck();
+    }
     for a in std::env::args().skip(1) {
         let (k, v) = a.split_once('=').unwrap();
         match k {
@@ -47,6 +50,7 @@ fn main() {
             "spacing" => spacing = v.parse().unwrap(),
             "grey" => grey = v.parse().unwrap(),
             "out" => out = Some(v.to_string()),
+            "hs" => {}
             "seqs" => seqs = v.split(',').map(|s| s.to_string()).collect(),
             _ => panic!("unknown {k}"),
         }

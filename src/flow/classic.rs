@@ -2,6 +2,7 @@
 //! the structure tensor. Pixels that fail the test are filled from reliable neighbours.
 
 use super::field::Flow;
+use super::median::{filter_flow, MedianParams, MedianScratch};
 use crate::error::{Error, Result};
 use crate::image::{deriv_x, deriv_y, gaussian_blur_into, resize, warp_into, Image, Pyramid};
 use rayon::prelude::*;
@@ -20,16 +21,19 @@ pub struct LkParams {
     /// A pixel is reliable where the smaller eigenvalue of its windowed structure tensor
     /// (intensities in [0, 1], summed over channels) is at least this.
     pub min_eigenvalue: f32,
+    /// Radius of the plain median applied to the flow after each level (0 = none).
+    pub median_radius: usize,
 }
 
 impl Default for LkParams {
     fn default() -> Self {
         LkParams {
-            window_sigma: 2.5,
-            iterations: 5,
-            ratio: 0.75,
+            window_sigma: 4.0,
+            iterations: 3,
+            ratio: 0.5,
             min_size: 20,
-            min_eigenvalue: 1e-5,
+            min_eigenvalue: 1e-4,
+            median_radius: 2,
         }
     }
 }
@@ -72,6 +76,7 @@ pub fn lucas_kanade(
     let (mut u, mut v) = (Vec::new(), Vec::new());
     let (mut pw, mut ph) = (0, 0);
     let mut filled = 0;
+    let mut scratch = MedianScratch::default();
     for l in (0..nl).rev() {
         let a = &p1.levels[l];
         let b = &p2.levels[l];
@@ -152,6 +157,16 @@ pub fn lucas_kanade(
                 });
         }
         let f = fill_unreliable(&mut u, &mut v, &reliable, w, h);
+        if p.median_radius > 0 {
+            // a plain median after each level keeps single divergent windows from
+            // propagating to the next level
+            let mp = MedianParams {
+                radius: p.median_radius,
+                weighted_radius: 0,
+                ..MedianParams::default()
+            };
+            filter_flow(&mut u, &mut v, a, &mp, false, &mut scratch);
+        }
         if l == 0 {
             filled = f;
         }

@@ -10,7 +10,8 @@ use rayon::prelude::*;
 /// Parameters of the flow median filter.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct MedianParams {
-    /// Radius of the plain median window (2 → 5×5); 0 disables all median filtering.
+    /// Radius of the plain median window (2 → 5×5, at most 3); 0 disables all median
+    /// filtering.
     pub radius: usize,
     /// Radius of the weighted median window near motion boundaries (0 = plain median only).
     pub weighted_radius: usize,
@@ -30,11 +31,11 @@ impl Default for MedianParams {
     fn default() -> Self {
         MedianParams {
             radius: 2,
-            weighted_radius: 5,
+            weighted_radius: 4,
             sigma_space: 7.0,
             sigma_colour: 7.0 / 255.0,
             boundary_threshold: 0.5,
-            weighted_every: 1,
+            weighted_every: 2,
         }
     }
 }
@@ -145,105 +146,180 @@ pub fn filter_flow(
         .collect();
     let lut_scale = COLOUR_LUT_SIZE as f32 / COLOUR_LUT_MAX;
     let (su, sv, edge) = (&s.u, &s.v, &s.edge);
-    let r = p.radius as isize;
     let pr = p.radius;
-    let side = 2 * pr + 1;
+    let net = network(pr);
     u.par_chunks_mut(w)
         .zip(v.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, (ur, vr))| {
-            let mut wu: Vec<f32> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
-            let mut wv: Vec<f32> = Vec::with_capacity(wu.capacity());
+            plain_median_row(su, w, h, y, pr, net, ur);
+            plain_median_row(sv, w, h, y, pr, net, vr);
+            if wr == 0 {
+                return;
+            }
             let mut pu: Vec<(f32, f32)> = Vec::with_capacity(spatial.len());
             let mut pv: Vec<(f32, f32)> = Vec::with_capacity(spatial.len());
             for x in 0..w {
                 let i = y * w + x;
-                if edge[i] != 0 {
-                    pu.clear();
-                    pv.clear();
-                    let rr = wr as isize;
-                    let mut k = 0;
-                    for dy in -rr..=rr {
-                        let yy = y as isize + dy;
-                        for dx in -rr..=rr {
-                            let xx = x as isize + dx;
-                            let ks = k;
-                            k += 1;
-                            if yy < 0 || yy >= h as isize || xx < 0 || xx >= w as isize {
-                                continue;
-                            }
-                            let j = yy as usize * w + xx as usize;
-                            let mut d2 = 0.0;
-                            for c in 0..guide.channels {
-                                let g = guide.data[c * n + i] - guide.data[c * n + j];
-                                d2 += g * g;
-                            }
-                            let t = (d2 * inv2c * lut_scale) as usize;
-                            if t >= COLOUR_LUT_SIZE {
-                                continue;
-                            }
-                            let wt = spatial[ks] * lut[t];
-                            pu.push((su[j], wt));
-                            pv.push((sv[j], wt));
-                        }
-                    }
-                    ur[x] = weighted_median(&mut pu);
-                    vr[x] = weighted_median(&mut pv);
-                } else {
-                    wu.clear();
-                    wv.clear();
-                    if y >= pr && y + pr < h && x >= pr && x + pr < w {
-                        for yy in y - pr..=y + pr {
-                            let o = yy * w + x - pr;
-                            wu.extend_from_slice(&su[o..o + side]);
-                            wv.extend_from_slice(&sv[o..o + side]);
-                        }
-                    } else {
-                        for dy in -r..=r {
-                            let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
-                            for dx in -r..=r {
-                                let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
-                                wu.push(su[yy * w + xx]);
-                                wv.push(sv[yy * w + xx]);
-                            }
-                        }
-                    }
-                    let mid = wu.len() / 2;
-                    ur[x] = select_median(&mut wu, mid);
-                    vr[x] = select_median(&mut wv, mid);
+                if edge[i] == 0 {
+                    continue;
                 }
+                pu.clear();
+                pv.clear();
+                let rr = wr as isize;
+                let mut k = 0;
+                for dy in -rr..=rr {
+                    let yy = y as isize + dy;
+                    for dx in -rr..=rr {
+                        let xx = x as isize + dx;
+                        let ks = k;
+                        k += 1;
+                        if yy < 0 || yy >= h as isize || xx < 0 || xx >= w as isize {
+                            continue;
+                        }
+                        let j = yy as usize * w + xx as usize;
+                        let mut d2 = 0.0;
+                        for c in 0..guide.channels {
+                            let g = guide.data[c * n + i] - guide.data[c * n + j];
+                            d2 += g * g;
+                        }
+                        let t = (d2 * inv2c * lut_scale) as usize;
+                        if t >= COLOUR_LUT_SIZE {
+                            continue;
+                        }
+                        let wt = spatial[ks] * lut[t];
+                        pu.push((su[j], wt));
+                        pv.push((sv[j], wt));
+                    }
+                }
+                ur[x] = weighted_median(&mut pu);
+                vr[x] = weighted_median(&mut pv);
             }
         });
 }
 
-/// The `k`-th smallest value (Hoare quickselect on finite values; the flow is finite).
-#[inline]
-fn select_median(a: &mut [f32], k: usize) -> f32 {
-    let (mut lo, mut hi) = (0usize, a.len() - 1);
-    while lo < hi {
-        let pivot = a[(lo + hi) / 2];
-        let (mut i, mut j) = (lo, hi);
+/// Pixels filtered together by the sorting network (one SIMD register of f32 on AVX).
+const LANES: usize = 8;
+
+/// A sorting network (Batcher's odd-even merge sort) for the next power of two at or above
+/// (2r+1)², with the number of real inputs; padding inputs are +∞, so the median of the
+/// window is at index (2r+1)²/2 of the sorted lanes.
+struct Network {
+    size: usize,
+    inputs: usize,
+    pairs: Vec<(u16, u16)>,
+}
+
+fn batcher(n: usize) -> Vec<(u16, u16)> {
+    // Knuth's formulation of Batcher's merge exchange.
+    let mut pairs = Vec::new();
+    let t = n.trailing_zeros();
+    let mut p = 1usize << (t - 1);
+    while p > 0 {
+        let (mut q, mut r, mut d) = (1usize << (t - 1), 0usize, p);
         loop {
-            while a[i] < pivot {
-                i += 1;
+            for i in 0..n - d {
+                if i & p == r {
+                    pairs.push((i as u16, (i + d) as u16));
+                }
             }
-            while a[j] > pivot {
-                j -= 1;
-            }
-            if i >= j {
+            if q == p {
                 break;
             }
-            a.swap(i, j);
-            i += 1;
-            j -= 1;
+            d = q - p;
+            q >>= 1;
+            r = p;
         }
-        if k <= j {
-            hi = j;
-        } else {
-            lo = j + 1;
-        }
+        p >>= 1;
     }
-    a[k]
+    pairs
+}
+
+fn network(r: usize) -> &'static Network {
+    use std::sync::OnceLock;
+    static NETS: OnceLock<Vec<Network>> = OnceLock::new();
+    let nets = NETS.get_or_init(|| {
+        (0..=MAX_PLAIN_RADIUS)
+            .map(|r| {
+                let inputs = (2 * r + 1) * (2 * r + 1);
+                let size = inputs.next_power_of_two().max(2);
+                Network {
+                    size,
+                    inputs,
+                    pairs: batcher(size),
+                }
+            })
+            .collect()
+    });
+    &nets[r.min(MAX_PLAIN_RADIUS)]
+}
+
+/// Largest supported plain median radius (7×7).
+pub const MAX_PLAIN_RADIUS: usize = 3;
+
+/// Applies the network's comparators to LANES independent columns at once.
+#[inline]
+fn compare_exchange_all(v: &mut [[f32; LANES]], pairs: &[(u16, u16)]) {
+    for &(a, b) in pairs {
+        let (a, b) = (a as usize, b as usize);
+        debug_assert!(a < b && b < v.len());
+        // SAFETY: a < b < v.len() for every comparator of a network of v.len() inputs.
+        let (pa, pb) = unsafe {
+            let p = v.as_mut_ptr();
+            (&mut *p.add(a), &mut *p.add(b))
+        };
+        let (x, y) = (*pa, *pb);
+        let mut lo = [0.0f32; LANES];
+        let mut hi = [0.0f32; LANES];
+        for l in 0..LANES {
+            lo[l] = if x[l] < y[l] { x[l] } else { y[l] };
+            hi[l] = if x[l] < y[l] { y[l] } else { x[l] };
+        }
+        *pa = lo;
+        *pb = hi;
+    }
+}
+
+/// Plain (2r+1)² median of row `y` of `src` into `out`, border clamped, LANES pixels at a
+/// time through the sorting network (branch-free min/max, auto-vectorised).
+fn plain_median_row(
+    src: &[f32],
+    w: usize,
+    h: usize,
+    y: usize,
+    r: usize,
+    net: &Network,
+    out: &mut [f32],
+) {
+    let r = r.min(MAX_PLAIN_RADIUS);
+    let side = 2 * r + 1;
+    let rows: Vec<usize> = (0..side)
+        .map(|k| (y as isize + k as isize - r as isize).clamp(0, h as isize - 1) as usize * w)
+        .collect();
+    let mut v = vec![[f32::INFINITY; LANES]; net.size];
+    let mut x0 = 0;
+    while x0 < w {
+        let lanes = LANES.min(w - x0);
+        for slot in v.iter_mut().skip(net.inputs) {
+            *slot = [f32::INFINITY; LANES];
+        }
+        let mut k = 0;
+        for &ro in &rows {
+            for dx in 0..side {
+                let lane = &mut v[k];
+                for (l, item) in lane.iter_mut().enumerate().take(lanes) {
+                    let xx = (x0 + l + dx) as isize - r as isize;
+                    let xx = xx.clamp(0, w as isize - 1) as usize;
+                    *item = src[ro + xx];
+                }
+                k += 1;
+            }
+        }
+        compare_exchange_all(&mut v, &net.pairs);
+        let mid = net.inputs / 2;
+        out[x0..x0 + lanes].copy_from_slice(&v[mid][..lanes]);
+        x0 += lanes;
+    }
 }
 
 /// The weighted median of (value, weight) pairs (reorders them): the smallest value whose
@@ -343,21 +419,33 @@ mod tests {
     }
 
     #[test]
-    fn quickselect_finds_the_median() {
-        let mut s = 99u32;
-        for n in [1usize, 2, 9, 25, 26] {
-            for _ in 0..100 {
-                let mut a: Vec<f32> = (0..n)
-                    .map(|_| {
-                        s ^= s << 13;
-                        s ^= s >> 17;
-                        s ^= s << 5;
-                        (s % 7) as f32
-                    })
-                    .collect();
-                let mut b = a.clone();
-                b.sort_by(|x, y| x.total_cmp(y));
-                assert_eq!(select_median(&mut a, n / 2), b[n / 2]);
+    fn sorting_network_median_equals_the_sorted_median() {
+        let (w, h) = (29, 11);
+        let mut s = 7u32;
+        let src: Vec<f32> = (0..w * h)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                (s % 50) as f32 * 0.1
+            })
+            .collect();
+        for r in 1..=MAX_PLAIN_RADIUS {
+            for y in 0..h {
+                let mut out = vec![0.0; w];
+                plain_median_row(&src, w, h, y, r, network(r), &mut out);
+                for x in 0..w {
+                    let mut win = Vec::new();
+                    for dy in -(r as isize)..=r as isize {
+                        for dx in -(r as isize)..=r as isize {
+                            let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+                            let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+                            win.push(src[yy * w + xx]);
+                        }
+                    }
+                    win.sort_by(|a, b| a.total_cmp(b));
+                    assert_eq!(out[x], win[win.len() / 2], "r {r} ({x}, {y})");
+                }
             }
         }
     }
