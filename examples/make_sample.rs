@@ -524,10 +524,9 @@ fn emit(
         }
         c
     });
-    write::obj(&args.out, &m.name, &m.pos, &m.tris, &lay)?;
     write::jpeg(&args.out.join(format!("{}.jpg", m.name)), &img)?;
     let sz = args.size;
-    let vis = (0..m.pos.len())
+    let vis: Vec<bool> = (0..m.pos.len())
         .map(|j| {
             let p = lay.vt[j];
             let x = ((p[0] * sz as f64 - 0.5).round().max(0.0) as usize).min(sz - 1);
@@ -535,5 +534,24 @@ fn emit(
             lay.cyl.radius(m.pos[j]) >= best[y * sz + x] - 1.0
         })
         .collect();
+    if light.is_some() {
+        // A scan holds what a cylindrical scanner sees: only triangles on the outermost
+        // surface (all corners visible from the axis, not folded in UV). The reference keeps
+        // its whole topology, pockets included.
+        let keep: Vec<usize> = (0..m.tris.len())
+            .filter(|&f| {
+                let t = m.tris[f];
+                let tv = lay.tri_vt[f];
+                let (a, b, c) = (lay.vt[tv[0] as usize], lay.vt[tv[1] as usize], lay.vt[tv[2] as usize]);
+                let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+                area > 0.0 && t.iter().all(|&v| vis[v as usize])
+            })
+            .collect();
+        let tris: Vec<[u32; 3]> = keep.iter().map(|&f| m.tris[f]).collect();
+        let tri_vt: Vec<[u32; 3]> = keep.iter().map(|&f| lay.tri_vt[f]).collect();
+        write::obj(&args.out, &m.name, &m.pos, &tris, &lay.vt, &tri_vt)?;
+    } else {
+        write::obj(&args.out, &m.name, &m.pos, &m.tris, &lay.vt, &lay.tri_vt)?;
+    }
     Ok((lay.folded, vis))
 }

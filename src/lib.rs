@@ -10,6 +10,7 @@ pub mod fsutil;
 pub mod geom;
 pub mod image;
 pub mod mesh;
+pub mod register;
 pub mod uv;
 
 pub use error::{Error, Result};

@@ -2,7 +2,6 @@
 
 use super::face::Landmarks;
 use super::geo::V3;
-use super::layout::UvLayout;
 use super::{Args, ScanInfo};
 use anyhow::Result;
 use std::fmt::Write as _;
@@ -11,7 +10,14 @@ use std::path::Path;
 use uvtrack::fsutil::{write_atomic, write_bytes_atomic};
 use uvtrack::Error;
 
-pub fn obj(dir: &Path, name: &str, pos: &[V3], tris: &[[u32; 3]], lay: &UvLayout) -> Result<()> {
+pub fn obj(
+    dir: &Path,
+    name: &str,
+    pos: &[V3],
+    tris: &[[u32; 3]],
+    vt: &[[f64; 2]],
+    tri_vt: &[[u32; 3]],
+) -> Result<()> {
     let mut s = String::with_capacity(pos.len() * 64 + tris.len() * 40);
     let _ = writeln!(
         s,
@@ -26,11 +32,11 @@ pub fn obj(dir: &Path, name: &str, pos: &[V3], tris: &[[u32; 3]], lay: &UvLayout
     for p in pos {
         let _ = writeln!(s, "v {:.4} {:.4} {:.4}", p[0], p[1], p[2]);
     }
-    for t in &lay.vt {
+    for t in vt {
         let _ = writeln!(s, "vt {:.6} {:.6}", t[0], t[1]);
     }
     let _ = writeln!(s, "usemtl skin");
-    for (t, tv) in tris.iter().zip(&lay.tri_vt) {
+    for (t, tv) in tris.iter().zip(tri_vt) {
         let _ = writeln!(
             s,
             "f {}/{} {}/{} {}/{}",

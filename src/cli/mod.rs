@@ -8,6 +8,7 @@ mod flips;
 mod flow;
 mod flow_eval;
 mod mesh_arg;
+mod register;
 mod warp;
 
 /// uvtrack: dense correspondence for 3D facial capture via Laplacian-mesh optical flow
@@ -33,6 +34,8 @@ pub enum Command {
     FlowEval(flow_eval::FlowEvalArgs),
     /// Backward-warp an image by a flow: OUT(x) = IMAGE(x + w(x)).
     Warp(warp::WarpArgs),
+    /// Register a scan sequence into the reference topology through UV-map flow.
+    Register(register::RegisterArgs),
     /// Check a mesh's UV layout for degenerate, flipped and overlapping triangles.
     Flips(flips::FlipsArgs),
 }
@@ -50,6 +53,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::FlowEval(a) => flow_eval::run(a),
         Command::Warp(a) => warp::run(a),
         Command::Flips(a) => flips::run(a, quiet),
+        Command::Register(a) => register::run(a, quiet),
     }
 }
 

@@ -255,6 +255,19 @@ impl Reference {
         init: Option<&Flow>,
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Flow> {
+        self.flow_to_masked(target, None, init, progress)
+    }
+
+    /// [`Reference::flow_to`] with a data weight on the target (0..1 per target pixel, e.g.
+    /// the texels inside the scan's UV charts): the data term at x is weighted by the
+    /// reference mask at x and the target mask at x + w(x).
+    pub fn flow_to_masked(
+        &self,
+        target: &Image,
+        target_mask: Option<&[f32]>,
+        init: Option<&Flow>,
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<Flow> {
         let (w0, h0) = self.size();
         let c0 = self.levels[0].img.channels;
         if target.width != w0 || target.height != h0 {
@@ -279,6 +292,12 @@ impl Reference {
                 ));
             }
         }
+        if let Some(m) = target_mask {
+            if m.len() != w0 * h0 {
+                return Err(Error::invalid("target mask size differs from the image size"));
+            }
+        }
+        let tmask_img = target_mask.map(|m| Image::from_planes(w0, h0, 1, m.to_vec()));
         let p = &self.params;
         let tp = Pyramid::new(
             target,
@@ -313,7 +332,8 @@ impl Reference {
                 u = fu.data.into_iter().map(|x| x * sx).collect();
                 v = fv.data.into_iter().map(|x| x * sy).collect();
             }
-            let mut solver = LevelSolver::new(rl, &tp.levels[l], p);
+            let tmask = tmask_img.as_ref().map(|m| if l == 0 { m.data.clone() } else { resize(m, w, h).data });
+            let mut solver = LevelSolver::new(rl, &tp.levels[l], tmask, p);
             solver.run(&mut u, &mut v);
             (pw, ph) = (w, h);
             progress(nl - l, nl);
@@ -344,6 +364,9 @@ struct LevelSolver<'a> {
     nc: usize,
     warped: Image,
     warped_s: Image,
+    /// Target data weight at this level, and warped by the current flow.
+    tmask: Option<Vec<f32>>,
+    tmask_w: Vec<f32>,
     outside: Vec<u8>,
     // per channel planes: Ix Iy Iz Ixx Ixy Iyy Ixz Iyz
     d: Vec<f32>,
@@ -375,7 +398,7 @@ fn psi_deriv(s2: f32, eps2: f32, penalty: Penalty) -> f32 {
 }
 
 impl<'a> LevelSolver<'a> {
-    fn new(rl: &'a RefLevel, i2: &'a Image, p: &'a VariationalParams) -> Self {
+    fn new(rl: &'a RefLevel, i2: &'a Image, tmask: Option<Vec<f32>>, p: &'a VariationalParams) -> Self {
         let (w, h, nc) = (rl.img.width, rl.img.height, rl.img.channels);
         let n = w * h;
         let z = || vec![0.0f32; n];
@@ -388,6 +411,8 @@ impl<'a> LevelSolver<'a> {
             nc,
             warped: Image::new(w, h, nc),
             warped_s: Image::new(w, h, nc),
+            tmask_w: if tmask.is_some() { vec![1.0; n] } else { Vec::new() },
+            tmask,
             outside: vec![0; n],
             d: vec![0.0; 8 * n * nc],
             tmp: z(),
@@ -477,6 +502,14 @@ impl<'a> LevelSolver<'a> {
         let n = w * h;
         warp_into(self.i2, u, v, &mut self.warped, Some(&mut self.outside));
         gaussian_blur_into(&self.warped, self.p.presmooth, &mut self.warped_s);
+        if let Some(tm) = &self.tmask {
+            self.tmask_w.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+                for (x, t) in row.iter_mut().enumerate() {
+                    let i = y * w + x;
+                    *t = crate::image::sample_bilinear(tm, w, h, x as f32 + u[i], y as f32 + v[i]);
+                }
+            });
+        }
         for c in 0..nc {
             let i1 = self.rl.smooth.plane(c);
             let i2w = self.warped_s.plane(c);
@@ -518,6 +551,7 @@ impl<'a> LevelSolver<'a> {
         let dv = &self.dv;
         let outside = &self.outside;
         let mask = self.rl.mask.as_deref();
+        let tmask = if self.tmask.is_some() { Some(&self.tmask_w[..]) } else { None };
         let gamma = p.gamma;
         let penalty = p.penalty;
         // data term
@@ -534,7 +568,7 @@ impl<'a> LevelSolver<'a> {
                 let mw = if outside[i] != 0 {
                     0.0
                 } else {
-                    mask.map_or(1.0, |m| m[i])
+                    mask.map_or(1.0, |m| m[i]) * tmask.map_or(1.0, |m| m[i])
                 };
                 if mw <= 0.0 {
                     *a11 = 0.0;

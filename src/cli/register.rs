@@ -1,0 +1,118 @@
+//! `uvtrack register --reference REF SCAN... --out DIR`
+
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+use uvtrack::flow::Method;
+use uvtrack::register::report::{write_html, write_json, RunInfo};
+use uvtrack::register::sequence::{register_sequence, select_shard, SequenceOptions};
+use uvtrack::register::{Mode, PreparedReference, RegisterConfig};
+
+#[derive(Args, Debug)]
+pub struct RegisterArgs {
+    /// The reference (neutral) scan: OBJ, glTF or GLB with a texture.
+    #[arg(long)]
+    pub reference: PathBuf,
+    /// The scans, in sequence order.
+    #[arg(required = true)]
+    pub scans: Vec<PathBuf>,
+    /// Output directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// direct: each scan on its own; tracked: initialised from the previous scan; chain:
+    /// consecutive flows concatenated (drift accumulates).
+    #[arg(long, value_enum, default_value_t = Mode::Direct)]
+    pub mode: Mode,
+    /// UV map width in texels (default: the reference texture's).
+    #[arg(long)]
+    pub resolution: Option<usize>,
+    /// Flow method.
+    #[arg(long, value_enum, default_value_t = Method::Laplacian)]
+    pub method: Method,
+    /// Data mask in the reference UV layout (grey image; dark texels carry no data term).
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Recompute scans whose outputs are newer than their inputs.
+    #[arg(long)]
+    pub force: bool,
+    /// Process every N-th scan starting at I (0-based), e.g. --shard 3/16.
+    #[arg(long)]
+    pub shard: Option<String>,
+}
+
+fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
+    let (i, n) = s
+        .split_once('/')
+        .ok_or_else(|| anyhow::anyhow!("--shard {s}: expected I/N, e.g. 0/4"))?;
+    let (i, n): (usize, usize) = (i.trim().parse()?, n.trim().parse()?);
+    if n == 0 || i >= n {
+        anyhow::bail!("--shard {s}: need 0 ≤ I < N");
+    }
+    Ok((i, n))
+}
+
+pub fn run(a: RegisterArgs, quiet: bool) -> anyhow::Result<ExitCode> {
+    let t0 = Instant::now();
+    let shard = a.shard.as_deref().map(parse_shard).transpose()?;
+    let mut cfg = RegisterConfig::new(a.method);
+    cfg.resolution = a.resolution;
+    if let Some(m) = &a.mask {
+        cfg.mask = Some(uvtrack::image::load(m)?);
+    }
+    let reference = PreparedReference::new(&a.reference, &cfg)?;
+    let hidden = reference.hidden.iter().filter(|h| **h).count();
+    let todo = select_shard(&a.scans, shard).len();
+    let pb = super::progress_bar(todo as u64, "register", quiet);
+    let opts = SequenceOptions {
+        mode: a.mode,
+        out_dir: a.out.clone(),
+        force: a.force,
+        shard,
+        picture_size: 512,
+    };
+    let results = register_sequence(&reference, &a.scans, &opts, &mut |r| {
+        let line = match r.status.as_str() {
+            "ok" => format!(
+                "{}: {:.2} s, residual {:.4} → {:.4}, MI {:.3} → {:.3}, folds {}, outside {}",
+                r.name, r.seconds, r.before.data_residual, r.after.data_residual, r.before.mi, r.after.mi, r.folds, r.outside
+            ),
+            "skipped" => format!("{}: up to date, skipped (--force to recompute)", r.name),
+            _ => format!("{}: FAILED: {}", r.name, r.error.as_deref().unwrap_or("")),
+        };
+        if !quiet {
+            if pb.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                pb.println(line);
+            }
+        }
+        pb.inc(1);
+    })?;
+    pb.finish_and_clear();
+    let info = RunInfo {
+        reference: a.reference.display().to_string(),
+        mode: format!("{:?}", a.mode).to_lowercase(),
+        method: a.method.name().into(),
+        width: reference.width,
+        height: reference.height,
+        reference_vertices: reference.scan.positions().len(),
+        hidden_reference_vertices: hidden,
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    write_json(&a.out, &info, &results)?;
+    write_html(&a.out, &info, &results)?;
+    let failed = results.iter().filter(|r| r.status == "failed").count();
+    if !quiet {
+        eprintln!(
+            "registered {} of {} scans ({} skipped, {} failed) in {:.1} s -> {}",
+            results.iter().filter(|r| r.status == "ok").count(),
+            results.len(),
+            results.iter().filter(|r| r.status == "skipped").count(),
+            failed,
+            info.seconds,
+            a.out.join("report.html").display()
+        );
+    }
+    Ok(if failed > 0 { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}

@@ -1,0 +1,524 @@
+//! Registration: every scan resampled into the reference topology through the flow between
+//! their UV texture maps.
+//!
+//! For each scan: both textures are brought to one UV map size; the flow from the reference
+//! UV map to the scan UV map is computed with the reference's own UV layout as the
+//! Laplacian mesh and a data term only on texels inside both layouts' charts (and the user
+//! mask). Then each reference vertex's UV point p follows the flow to p + w(p), which is
+//! located among the scan's UV triangles; the scan's 3D positions interpolated there with
+//! the barycentric coordinates give the registered vertex.
+//!
+//! Folded (flipped) and degenerate UV triangles are left out of the Laplacian mesh and of
+//! point location: a folded part of a layout is not visible in its texture (a cylindrical
+//! unwrap folds over pockets such as the mouth or the nostrils).
+
+pub mod report;
+pub mod sequence;
+pub mod truth;
+
+use crate::error::{Error, Result};
+use crate::flow::field::Flow;
+use crate::flow::metrics::{mutual_information, ncc};
+use crate::flow::{FlowConfig, Method, Reference};
+use crate::geom::TriMesh2;
+use crate::image::{gaussian_blur, resize, sample_bilinear, warp, Image};
+use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
+use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
+use std::path::{Path, PathBuf};
+
+/// How a sequence is registered.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Each scan on its own, from the reference.
+    Direct,
+    /// Scan t from the reference, with the flow initialised from scan t−1's flow.
+    Tracked,
+    /// Flows between consecutive scans concatenated back to the reference (drift
+    /// accumulates; kept for comparison with the seed paper).
+    Chain,
+}
+
+/// Registration settings.
+#[derive(Clone, Debug)]
+pub struct RegisterConfig {
+    /// UV map width (height follows the reference texture's aspect); `None` = the
+    /// reference texture's size.
+    pub resolution: Option<usize>,
+    /// Flow method and parameters.
+    pub flow: FlowConfig,
+    /// Optional data mask in the reference UV layout (grey image, any size; texels ≤ 0.5
+    /// carry no data term), e.g. eyes and mouth interior.
+    pub mask: Option<Image>,
+    /// Largest texture accepted, in pixels.
+    pub max_texture_pixels: u64,
+}
+
+impl RegisterConfig {
+    /// Defaults for `method`: the registration flow differs from the Middlebury defaults in
+    /// one respect, no weighted median (faces have no motion boundaries between objects, and
+    /// it costs a third of the time at 1024²).
+    pub fn new(method: Method) -> Self {
+        let mut flow = FlowConfig::new(method);
+        flow.variational.median.weighted_radius = 0;
+        RegisterConfig {
+            resolution: None,
+            flow,
+            mask: None,
+            max_texture_pixels: crate::image::DEFAULT_MAX_PIXELS,
+        }
+    }
+}
+
+/// Loads a scan with its texture (required), naming the file in errors.
+pub fn load_textured(path: &Path, max_texture_pixels: u64) -> Result<Scan> {
+    let opts = LoadOptions {
+        require_texture: true,
+        max_texture_pixels,
+        ..LoadOptions::default()
+    };
+    let scan = load_scan(path, &opts)?;
+    if scan.uvs().is_empty() || scan.uv_tris().len() != scan.tris().len() {
+        return Err(Error::format(path, "mesh has no texture coordinates (UVs)"));
+    }
+    if scan.texture().is_none() {
+        return Err(Error::format(path, "mesh has no texture"));
+    }
+    Ok(scan)
+}
+
+/// A texture brought to `w × h` (blurred before down-sampling).
+pub fn uv_map(texture: &Image, w: usize, h: usize) -> Image {
+    if texture.width == w && texture.height == h {
+        return texture.clone();
+    }
+    let s = (texture.width as f32 / w as f32).max(texture.height as f32 / h as f32);
+    let src = if s > 1.0 {
+        gaussian_blur(texture, 0.5 * (s * s - 1.0).sqrt())
+    } else {
+        texture.clone()
+    };
+    resize(&src, w, h)
+}
+
+/// Triangles of a layout that are neither flipped nor degenerate in UV.
+fn good_triangles(uvs: &[[f32; 2]], uv_tris: &[[u32; 3]], res: usize) -> Result<Vec<bool>> {
+    let fr = analyse_flips(
+        uvs,
+        uv_tris,
+        &FlipParams {
+            resolution: res.clamp(16, 512),
+            ..FlipParams::default()
+        },
+    )?;
+    let mut good = vec![true; uv_tris.len()];
+    for &f in fr.flipped_faces.iter().chain(&fr.degenerate_faces) {
+        good[f as usize] = false;
+    }
+    Ok(good)
+}
+
+/// Coverage of a layout's good triangles at `w × h` (1 inside, 0 outside).
+fn coverage(uvs: &[[f32; 2]], uv_tris: &[[u32; 3]], good: &[bool], w: usize, h: usize) -> Result<Vec<f32>> {
+    let tris: Vec<[u32; 3]> = uv_tris.iter().zip(good).filter(|(_, g)| **g).map(|(t, _)| *t).collect();
+    let r = rasterise(uvs, &tris, w, h)?;
+    Ok(r.hits.iter().map(|h| if h.tri == u32::MAX { 0.0 } else { 1.0 }).collect())
+}
+
+/// A scan's UV map with its chart mask and point locator.
+pub struct PreparedScan {
+    pub scan: Scan,
+    pub map: Image,
+    pub mask: Vec<f32>,
+    good: Vec<bool>,
+    good_index: Vec<u32>,
+    locator: UvLocator,
+}
+
+impl PreparedScan {
+    /// Brings `scan`'s texture to `w × h` and prepares its chart mask and locator.
+    pub fn new(scan: Scan, w: usize, h: usize) -> Result<Self> {
+        let tex = scan.texture().ok_or_else(|| Error::invalid("scan has no texture"))?;
+        let map = uv_map(tex, w, h);
+        let good = good_triangles(scan.uvs(), scan.uv_tris(), w)?;
+        let mask = coverage(scan.uvs(), scan.uv_tris(), &good, w, h)?;
+        let good_index: Vec<u32> = (0..good.len() as u32).filter(|&t| good[t as usize]).collect();
+        let tris: Vec<[u32; 3]> = good_index.iter().map(|&t| scan.uv_tris()[t as usize]).collect();
+        if tris.is_empty() {
+            return Err(Error::invalid("scan has no usable (unfolded, non-degenerate) UV triangle"));
+        }
+        let locator = UvLocator::new(scan.uvs(), &tris)?;
+        Ok(PreparedScan {
+            scan,
+            map,
+            mask,
+            good,
+            good_index,
+            locator,
+        })
+    }
+
+    /// The 3D point of the scan at UV `uv` and whether it was inside a chart.
+    pub fn point_at_uv(&self, uv: [f32; 2]) -> Option<([f32; 3], bool)> {
+        let loc = self.locator.locate(uv)?;
+        let t = self.good_index[loc.tri as usize] as usize;
+        let tri = self.scan.tris()[t];
+        let pos = self.scan.positions();
+        let mut p = [0.0f32; 3];
+        for k in 0..3 {
+            let b = loc.bary[k].clamp(0.0, 1.0);
+            for (c, pc) in p.iter_mut().enumerate() {
+                *pc += b * pos[tri[k] as usize][c];
+            }
+        }
+        let s = loc.bary.iter().map(|b| b.clamp(0.0, 1.0)).sum::<f32>().max(1e-12);
+        Some((p.map(|x| x / s), loc.is_inside()))
+    }
+
+    /// Fraction of the scan's triangles that are usable in UV.
+    pub fn usable_fraction(&self) -> f64 {
+        self.good.iter().filter(|g| **g).count() as f64 / self.good.len().max(1) as f64
+    }
+}
+
+/// The reference prepared once for a whole sequence.
+pub struct PreparedReference {
+    pub scan: Scan,
+    pub path: PathBuf,
+    pub width: usize,
+    pub height: usize,
+    pub map: Image,
+    /// Data mask in the reference layout (charts × user mask).
+    pub mask: Vec<f32>,
+    pub flow: Reference,
+    pub config: RegisterConfig,
+    /// Per vertex: its distinct UV indices.
+    pub vertex_uvs: Vec<Vec<u32>>,
+    /// Per triangle: usable (not folded, not degenerate) in the reference layout.
+    pub good: Vec<bool>,
+    /// Vertices none of whose triangles is usable (in a fold of the layout: not visible).
+    pub hidden: Vec<bool>,
+}
+
+impl PreparedReference {
+    /// Loads and prepares the reference scan.
+    pub fn new(path: &Path, config: &RegisterConfig) -> Result<Self> {
+        let scan = load_textured(path, config.max_texture_pixels)?;
+        Self::from_scan(scan, path, config)
+    }
+
+    /// Prepares an already loaded reference scan.
+    pub fn from_scan(scan: Scan, path: &Path, config: &RegisterConfig) -> Result<Self> {
+        let tex = scan.texture().ok_or_else(|| Error::format(path, "mesh has no texture"))?;
+        let (width, height) = match config.resolution {
+            Some(r) if r >= 16 => (r, ((r as f64 * tex.height as f64 / tex.width as f64).round() as usize).max(16)),
+            Some(r) => return Err(Error::invalid(format!("--resolution {r} is too small (at least 16)"))),
+            None => (tex.width, tex.height),
+        };
+        let map = uv_map(tex, width, height);
+        let good = good_triangles(scan.uvs(), scan.uv_tris(), width)?;
+        let mut mask = coverage(scan.uvs(), scan.uv_tris(), &good, width, height)?;
+        if let Some(m) = &config.mask {
+            let m = uv_map(&m.to_grey(), width, height);
+            for (a, b) in mask.iter_mut().zip(&m.data) {
+                if *b <= 0.5 {
+                    *a = 0.0;
+                }
+            }
+        }
+        let good_tris: Vec<[u32; 3]> = scan
+            .uv_tris()
+            .iter()
+            .zip(&good)
+            .filter(|(_, g)| **g)
+            .map(|(t, _)| *t)
+            .collect();
+        let mesh = if good_tris.is_empty() {
+            return Err(Error::format(path, "no usable (unfolded, non-degenerate) UV triangle"));
+        } else {
+            let m = crate::uv::texel_mesh(scan.uvs(), &good_tris, width, height)?;
+            TriMesh2 {
+                verts: m.verts,
+                tris: m.tris,
+            }
+        };
+        let mut cfg = config.flow.clone();
+        cfg.mesh = crate::flow::MeshSpec::Mesh(mesh);
+        let flow = crate::flow::prepare_reference(&map, Some(&mask), &cfg)?;
+        let nv = scan.positions().len();
+        let mut vertex_uvs: Vec<Vec<u32>> = vec![Vec::new(); nv];
+        let mut hidden = vec![true; nv];
+        for (f, (t, ut)) in scan.tris().iter().zip(scan.uv_tris()).enumerate() {
+            for k in 0..3 {
+                let v = t[k] as usize;
+                if !vertex_uvs[v].contains(&ut[k]) {
+                    vertex_uvs[v].push(ut[k]);
+                }
+                if good[f] {
+                    hidden[v] = false;
+                }
+            }
+        }
+        Ok(PreparedReference {
+            scan,
+            path: path.to_path_buf(),
+            width,
+            height,
+            map,
+            mask,
+            flow,
+            config: config.clone(),
+            vertex_uvs,
+            good,
+            hidden,
+        })
+    }
+
+    /// Flow from the reference UV map to a prepared scan's UV map.
+    pub fn flow_to(&self, target: &PreparedScan, init: Option<&Flow>) -> Result<Flow> {
+        if self.config.flow.method == Method::Lk {
+            let r = crate::flow::lucas_kanade(&self.map, &target.map, &self.config.flow.lk, &mut |_, _| {})?;
+            return Ok(r.flow);
+        }
+        self.flow.flow_to_masked(&target.map, Some(&target.mask), init, &mut |_, _| {})
+    }
+
+    /// Resamples the scan through `flow` into the reference topology.
+    pub fn resample(&self, target: &PreparedScan, flow: &Flow) -> Result<Registered> {
+        let (w, h) = (self.width, self.height);
+        let uvs = self.scan.uvs();
+        let nv = self.scan.positions().len();
+        let mut positions = vec![[0.0f32; 3]; nv];
+        let mut outside = 0usize;
+        let mut no_uv = 0usize;
+        let mut seam_max = 0.0f64;
+        let mut seam_sum = 0.0f64;
+        let mut seam_n = 0usize;
+        let mut mapped_uv = vec![[0.0f32; 2]; uvs.len()];
+        for (k, uv) in uvs.iter().enumerate() {
+            let t = texel_from_uv([uv[0] as f64, uv[1] as f64], [0.0, 0.0], w, h);
+            let (tx, ty) = (t[0] as f32, t[1] as f32);
+            let du = sample_bilinear(&flow.u, w, h, tx, ty);
+            let dv = sample_bilinear(&flow.v, w, h, tx, ty);
+            let q = uv_from_texel([(tx + du) as f64, (ty + dv) as f64], [0.0, 0.0], w, h);
+            mapped_uv[k] = [q[0] as f32, q[1] as f32];
+        }
+        for v in 0..nv {
+            let ks = &self.vertex_uvs[v];
+            if ks.is_empty() {
+                positions[v] = self.scan.positions()[v];
+                no_uv += 1;
+                continue;
+            }
+            let mut pts: Vec<[f32; 3]> = Vec::with_capacity(ks.len());
+            let mut inside_any = false;
+            for &k in ks {
+                if let Some((p, inside)) = target.point_at_uv(mapped_uv[k as usize]) {
+                    pts.push(p);
+                    inside_any |= inside;
+                }
+            }
+            if pts.is_empty() {
+                positions[v] = self.scan.positions()[v];
+                outside += 1;
+                continue;
+            }
+            if !inside_any {
+                outside += 1;
+            }
+            let n = pts.len() as f32;
+            let mean = [0, 1, 2].map(|c| pts.iter().map(|p| p[c]).sum::<f32>() / n);
+            if pts.len() > 1 {
+                let d = pts
+                    .iter()
+                    .map(|p| dist(p, &mean) as f64)
+                    .fold(0.0, f64::max);
+                seam_max = seam_max.max(d);
+                seam_sum += d;
+                seam_n += 1;
+            }
+            positions[v] = mean;
+        }
+        // folds: usable reference triangles whose flow-mapped UV triangle changed orientation
+        let mut folds = Vec::new();
+        for (f, ut) in self.scan.uv_tris().iter().enumerate() {
+            if !self.good[f] {
+                continue;
+            }
+            let a0 = area2(uvs[ut[0] as usize], uvs[ut[1] as usize], uvs[ut[2] as usize]);
+            let a1 = area2(mapped_uv[ut[0] as usize], mapped_uv[ut[1] as usize], mapped_uv[ut[2] as usize]);
+            if a0 * a1 <= 0.0 {
+                folds.push(f as u32);
+            }
+        }
+        Ok(Registered {
+            positions,
+            outside,
+            no_uv,
+            seam_disagreement_mean: if seam_n > 0 { seam_sum / seam_n as f64 } else { 0.0 },
+            seam_disagreement_max: seam_max,
+            folds,
+        })
+    }
+
+    /// Alignment metrics between the reference map and a target map warped by `flow`
+    /// (identity flow for "before"), over the reference mask.
+    pub fn alignment(&self, target: &PreparedScan, flow: &Flow) -> Alignment {
+        let warped = warp(&target.map, &flow.u, &flow.v);
+        let mask: Vec<bool> = self.mask.iter().map(|m| *m > 0.5).collect();
+        let a = self.map.to_grey();
+        let b = warped.to_grey();
+        let mut res = 0.0f64;
+        let mut n = 0usize;
+        for i in 0..mask.len() {
+            if mask[i] {
+                res += (a.data[i] - b.data[i]).abs() as f64;
+                n += 1;
+            }
+        }
+        Alignment {
+            data_residual: if n > 0 { res / n as f64 } else { 0.0 },
+            mi: mutual_information(&a.data, &b.data, Some(&mask)),
+            ncc: ncc(&a.data, &b.data, Some(&mask)),
+            warped,
+        }
+    }
+
+    /// A scan in the reference topology: the reference's faces and UVs with `positions`
+    /// and `texture` (the scan's UV map resampled into the reference layout).
+    pub fn registered_scan(&self, positions: Vec<[f32; 3]>, texture: Image, source: &Path) -> Result<Scan> {
+        let r = &self.scan;
+        Scan::new(ScanParts {
+            positions,
+            tris: r.tris().to_vec(),
+            uvs: r.uvs().to_vec(),
+            uv_tris: r.uv_tris().to_vec(),
+            normals: Vec::new(),
+            normal_tris: Vec::new(),
+            face_material: Vec::new(),
+            material_names: Vec::new(),
+            texture: Some(texture),
+            texture_path: None,
+            source: Some(source.to_path_buf()),
+            source_vertex: None,
+        })
+    }
+}
+
+fn dist(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+fn area2(a: [f32; 2], b: [f32; 2], c: [f32; 2]) -> f64 {
+    ((b[0] - a[0]) as f64) * ((c[1] - a[1]) as f64) - ((b[1] - a[1]) as f64) * ((c[0] - a[0]) as f64)
+}
+
+/// The resampled scan and what went wrong where.
+#[derive(Clone, Debug)]
+pub struct Registered {
+    /// One position per reference vertex (the reference's vertex order).
+    pub positions: Vec<[f32; 3]>,
+    /// Vertices whose flow-mapped UV point fell outside every usable scan triangle (the
+    /// nearest one was used).
+    pub outside: usize,
+    /// Reference vertices without texture coordinates (kept at the reference position).
+    pub no_uv: usize,
+    /// Seam vertices: mean and largest distance between the positions their UV points give.
+    pub seam_disagreement_mean: f64,
+    pub seam_disagreement_max: f64,
+    /// Usable reference triangles whose flow-mapped UV triangle flipped orientation.
+    pub folds: Vec<u32>,
+}
+
+/// Alignment of the reference UV map and a warped scan UV map.
+#[derive(Clone, Debug)]
+pub struct Alignment {
+    /// Mean absolute grey difference over the reference mask.
+    pub data_residual: f64,
+    /// Mutual information (bits, 64 bins) over the mask.
+    pub mi: f64,
+    /// Normalised cross-correlation over the mask.
+    pub ncc: f64,
+    /// The scan map warped into the reference layout.
+    pub warped: Image,
+}
+
+/// Composes flows: `a` from the reference to frame t−1, `b` from frame t−1 to frame t;
+/// the result maps the reference to frame t: w(x) = a(x) + b(x + a(x)).
+pub fn compose(a: &Flow, b: &Flow) -> Flow {
+    let (w, h) = (a.width, a.height);
+    let mut out = Flow::zeros(w, h);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let (px, py) = (x as f32 + a.u[i], y as f32 + a.v[i]);
+            out.u[i] = a.u[i] + sample_bilinear(&b.u, w, h, px, py);
+            out.v[i] = a.v[i] + sample_bilinear(&b.v, w, h, px, py);
+        }
+    }
+    out
+}
+
+/// Vertex errors against ground truth over the vertices where `valid` holds.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct VertexError {
+    pub mean: f64,
+    pub p95: f64,
+    pub max: f64,
+    pub vertices: usize,
+}
+
+/// Mean, 95th percentile and maximum distance between `est` and `truth`.
+pub fn vertex_error(est: &[[f32; 3]], truth: &[[f32; 3]], valid: Option<&[bool]>) -> VertexError {
+    let mut d: Vec<f64> = est
+        .iter()
+        .zip(truth)
+        .enumerate()
+        .filter(|(i, _)| valid.is_none_or(|v| v[*i]))
+        .map(|(_, (a, b))| dist(a, b) as f64)
+        .collect();
+    d.sort_by(|a, b| a.total_cmp(b));
+    let n = d.len();
+    if n == 0 {
+        return VertexError {
+            mean: 0.0,
+            p95: 0.0,
+            max: 0.0,
+            vertices: 0,
+        };
+    }
+    VertexError {
+        mean: d.iter().sum::<f64>() / n as f64,
+        p95: d[((n as f64 * 0.95).ceil() as usize).clamp(1, n) - 1],
+        max: d[n - 1],
+        vertices: n,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn composing_with_zero_is_identity_and_translations_add() {
+        let mut a = Flow::zeros(8, 6);
+        a.u.iter_mut().for_each(|u| *u = 1.5);
+        let mut b = Flow::zeros(8, 6);
+        b.v.iter_mut().for_each(|v| *v = -0.5);
+        let c = compose(&a, &Flow::zeros(8, 6));
+        assert_eq!(c, a);
+        let c = compose(&a, &b);
+        assert!(c.u.iter().all(|u| (*u - 1.5).abs() < 1e-6));
+        assert!(c.v.iter().all(|v| (*v + 0.5).abs() < 1e-6));
+    }
+
+    #[test]
+    fn vertex_error_statistics() {
+        let est: Vec<[f32; 3]> = (0..100).map(|i| [i as f32, 0.0, 0.0]).collect();
+        let truth = vec![[0.0f32; 3]; 100];
+        let e = vertex_error(&est, &truth, None);
+        assert!((e.mean - 49.5).abs() < 1e-9);
+        assert_eq!(e.p95, 94.0);
+        assert_eq!(e.max, 99.0);
+    }
+}

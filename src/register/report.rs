@@ -1,0 +1,111 @@
+//! report.json and report.html of a registration run.
+
+use super::sequence::ScanResult;
+use crate::error::Result;
+use crate::fsutil::write_bytes_atomic;
+use std::path::Path;
+
+/// Settings recorded in the report.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RunInfo {
+    pub reference: String,
+    pub mode: String,
+    pub method: String,
+    pub width: usize,
+    pub height: usize,
+    pub reference_vertices: usize,
+    pub hidden_reference_vertices: usize,
+    pub seconds: f64,
+}
+
+/// Writes DIR/report.json.
+pub fn write_json(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<()> {
+    let j = serde_json::json!({ "run": info, "scans": results });
+    let text = serde_json::to_string_pretty(&j).map_err(|e| crate::Error::invalid(e.to_string()))?;
+    write_bytes_atomic(&dir.join("report.json"), text.as_bytes())
+}
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+/// Writes DIR/report.html: per scan the maps, the warped scan, the differences before and
+/// after, the flow colour map and the folds, with the figures.
+pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<()> {
+    let mut h = String::new();
+    h.push_str("<!doctype html><html><head><meta charset=\"utf-8\"><title>uvtrack registration report</title>");
+    h.push_str("<style>body{font-family:sans-serif;margin:2em;background:#fafafa}table{border-collapse:collapse}td,th{padding:3px 8px;border-bottom:1px solid #ddd;text-align:right}th{background:#eee}.scan{margin:2em 0;padding:1em;background:#fff;border:1px solid #ddd}.pics{display:flex;flex-wrap:wrap;gap:8px}.pics figure{margin:0}.pics img{width:256px;height:auto;display:block}figcaption{font-size:80%;text-align:center}.failed{color:#b00}</style></head><body>");
+    h.push_str(&format!(
+        "<h1>Registration report</h1><p>Reference <code>{}</code>: {} vertices ({} in folds of its UV layout, not visible in its texture); UV map {}×{}; method <b>{}</b>, mode <b>{}</b>; {:.1} s in all.</p>",
+        esc(&info.reference),
+        info.reference_vertices,
+        info.hidden_reference_vertices,
+        info.width,
+        info.height,
+        esc(&info.method),
+        esc(&info.mode),
+        info.seconds
+    ));
+    h.push_str("<table><tr><th>scan</th><th>status</th><th>time (s)</th><th>residual before → after</th><th>MI before → after</th><th>NCC before → after</th><th>folds</th><th>outside</th><th>seam mean / max</th></tr>");
+    for r in results {
+        h.push_str(&format!(
+            "<tr><td><a href=\"#{n}\">{n}</a></td><td class=\"{st}\">{st}</td><td>{:.2}</td><td>{:.4} → {:.4}</td><td>{:.3} → {:.3}</td><td>{:.3} → {:.3}</td><td>{}</td><td>{}</td><td>{:.3} / {:.3}</td></tr>",
+            r.seconds,
+            r.before.data_residual,
+            r.after.data_residual,
+            r.before.mi,
+            r.after.mi,
+            r.before.ncc,
+            r.after.ncc,
+            r.folds,
+            r.outside,
+            r.seam_disagreement_mean,
+            r.seam_disagreement_max,
+            n = esc(&r.name),
+            st = esc(&r.status)
+        ));
+    }
+    h.push_str("</table>");
+    for r in results {
+        h.push_str(&format!("<div class=\"scan\" id=\"{0}\"><h2>{0}</h2>", esc(&r.name)));
+        if let Some(e) = &r.error {
+            h.push_str(&format!("<p class=\"failed\">{}</p></div>", esc(e)));
+            continue;
+        }
+        if r.status != "ok" {
+            h.push_str("<p>Outputs were up to date; not recomputed.</p></div>");
+            continue;
+        }
+        h.push_str("<div class=\"pics\">");
+        let pics = [
+            ("reference.png", "reference UV map"),
+            (&format!("{}_scan.png", r.name) as &str, "scan UV map"),
+            (&format!("{}_warped.png", r.name), "scan warped into the reference layout"),
+            (&format!("{}_diff_before.png", r.name), "difference before"),
+            (&format!("{}_diff_after.png", r.name), "difference after"),
+            (&format!("{}_flow.png", r.name), "flow (Middlebury colours)"),
+            (&format!("{}_folds.png", r.name), "reference layout, folds in red"),
+        ];
+        for (f, cap) in pics {
+            h.push_str(&format!(
+                "<figure><img src=\"report/{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
+                esc(f),
+                esc(cap),
+                esc(cap)
+            ));
+        }
+        h.push_str(&format!(
+            "</div><p>Time {:.2} s (flow {:.2} s); largest flow {:.1} texels; folds {}; vertices outside the scan's charts {}; seam disagreement mean {:.4}, max {:.4}; usable scan UV triangles {:.1} %.</p></div>",
+            r.seconds,
+            r.flow_seconds,
+            r.max_flow,
+            r.folds,
+            r.outside,
+            r.seam_disagreement_mean,
+            r.seam_disagreement_max,
+            100.0 * r.usable_scan_triangles
+        ));
+    }
+    h.push_str("</body></html>\n");
+    write_bytes_atomic(&dir.join("report.html"), h.as_bytes())
+}

@@ -1,0 +1,312 @@
+//! A scan sequence through registration: modes, outputs, skipping of finished scans,
+//! sharding and per-scan failure handling.
+
+use super::{compose, Mode, PreparedReference, PreparedScan};
+use crate::error::{Error, Result};
+use crate::flow::field::Flow;
+use crate::image::{resize, Image};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// How a sequence run behaves.
+#[derive(Clone, Debug)]
+pub struct SequenceOptions {
+    pub mode: Mode,
+    pub out_dir: PathBuf,
+    /// Recompute scans whose outputs are newer than their inputs.
+    pub force: bool,
+    /// Process every `n`-th scan starting at `i` (`(i, n)`), for batch systems.
+    pub shard: Option<(usize, usize)>,
+    /// Largest side of the pictures written for report.html.
+    pub picture_size: usize,
+}
+
+/// Alignment figures of one scan (before = identity flow, after = estimated flow).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct AlignmentFigures {
+    pub data_residual: f64,
+    pub mi: f64,
+    pub ncc: f64,
+}
+
+/// What happened to one scan.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ScanResult {
+    pub name: String,
+    pub input: PathBuf,
+    /// "ok", "skipped" (outputs up to date) or "failed".
+    pub status: String,
+    pub error: Option<String>,
+    pub seconds: f64,
+    pub flow_seconds: f64,
+    pub before: AlignmentFigures,
+    pub after: AlignmentFigures,
+    pub folds: usize,
+    pub outside: usize,
+    pub no_uv: usize,
+    pub seam_disagreement_mean: f64,
+    pub seam_disagreement_max: f64,
+    pub usable_scan_triangles: f64,
+    pub output: Option<PathBuf>,
+    /// Flow magnitude (max, pixels of the UV map).
+    pub max_flow: f32,
+    #[serde(skip)]
+    pub positions: Option<Vec<[f32; 3]>>,
+}
+
+impl ScanResult {
+    fn failed(name: String, input: PathBuf, e: String) -> Self {
+        ScanResult {
+            name,
+            input,
+            status: "failed".into(),
+            error: Some(e),
+            seconds: 0.0,
+            flow_seconds: 0.0,
+            before: AlignmentFigures::default(),
+            after: AlignmentFigures::default(),
+            folds: 0,
+            outside: 0,
+            no_uv: 0,
+            seam_disagreement_mean: 0.0,
+            seam_disagreement_max: 0.0,
+            usable_scan_triangles: 0.0,
+            output: None,
+            max_flow: 0.0,
+            positions: None,
+        }
+    }
+}
+
+/// The output stem of a scan path.
+pub fn stem_of(p: &Path) -> String {
+    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scan".into())
+}
+
+fn mtime(p: &Path) -> Option<std::time::SystemTime> {
+    std::fs::metadata(p).and_then(|m| m.modified()).ok()
+}
+
+/// The scans a shard processes, in order.
+pub fn select_shard(scans: &[PathBuf], shard: Option<(usize, usize)>) -> Vec<PathBuf> {
+    match shard {
+        None => scans.to_vec(),
+        Some((i, n)) => scans.iter().skip(i).step_by(n.max(1)).cloned().collect(),
+    }
+}
+
+/// Registers `scans` (in the order given) to the prepared reference. Per-scan failures are
+/// recorded in the results and the others go on; `on_done` is called after each scan.
+pub fn register_sequence(
+    reference: &PreparedReference,
+    scans: &[PathBuf],
+    opts: &SequenceOptions,
+    on_done: &mut dyn FnMut(&ScanResult),
+) -> Result<Vec<ScanResult>> {
+    if let Some((i, n)) = opts.shard {
+        if n == 0 || i >= n {
+            return Err(Error::invalid(format!("--shard {i}/{n}: need 0 ≤ I < N")));
+        }
+        if opts.mode != Mode::Direct {
+            return Err(Error::invalid(
+                "--shard needs --mode direct: tracked and chain modes depend on the previous scan",
+            ));
+        }
+    }
+    if !opts.out_dir.is_dir() {
+        std::fs::create_dir_all(&opts.out_dir).map_err(|e| Error::io(&opts.out_dir, e))?;
+    }
+    let pics = opts.out_dir.join("report");
+    std::fs::create_dir_all(&pics).map_err(|e| Error::io(&pics, e))?;
+    let mut seen = std::collections::HashSet::new();
+    for s in scans {
+        if !seen.insert(stem_of(s)) {
+            return Err(Error::invalid(format!(
+                "two scans share the output name {}: rename one ({})",
+                stem_of(s),
+                s.display()
+            )));
+        }
+        if s.canonicalize().ok() == reference.path.canonicalize().ok() && reference.path.exists() {
+            // registering the reference to itself is allowed; its outputs go to DIR
+        }
+    }
+    let scans = select_shard(scans, opts.shard);
+    save_picture(&reference.map, &pics.join("reference.png"), opts.picture_size)?;
+    let mut results = Vec::with_capacity(scans.len());
+    // previous scan's state for tracked and chain modes
+    let mut prev_flow: Option<Flow> = None;
+    let mut prev_scan: Option<PreparedScan> = None;
+    for path in &scans {
+        let name = stem_of(path);
+        let t0 = Instant::now();
+        let r = (|| -> Result<ScanResult> {
+            let obj = opts.out_dir.join(format!("{name}.obj"));
+            let flo = opts.out_dir.join(format!("{name}.flo"));
+            crate::fsutil::ensure_not_input(&obj, &[path.as_path(), reference.path.as_path()])?;
+            let newest_input = [mtime(path), mtime(&reference.path)].into_iter().flatten().max();
+            let up_to_date = !opts.force
+                && match (mtime(&obj), mtime(&flo), newest_input) {
+                    (Some(a), Some(b), Some(i)) => a >= i && b >= i,
+                    _ => false,
+                };
+            if up_to_date && opts.mode == Mode::Direct {
+                let mut res = ScanResult::failed(name.clone(), path.clone(), String::new());
+                res.status = "skipped".into();
+                res.error = None;
+                res.output = Some(obj);
+                return Ok(res);
+            }
+            let scan = super::load_textured(path, reference.config.max_texture_pixels)?;
+            let target = PreparedScan::new(scan, reference.width, reference.height)
+                .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+            let tf = Instant::now();
+            let flow = if up_to_date {
+                Flow::read_flo(&flo)?
+            } else {
+                match (opts.mode, &prev_flow, &prev_scan) {
+                    (Mode::Tracked, Some(pf), _) => reference.flow_to(&target, Some(pf))?,
+                    (Mode::Chain, Some(pf), Some(ps)) => {
+                        let step = chain_step(reference, ps, &target)?;
+                        compose(pf, &step)
+                    }
+                    _ => reference.flow_to(&target, None)?,
+                }
+            };
+            let flow_seconds = tf.elapsed().as_secs_f64();
+            let reg = reference.resample(&target, &flow)?;
+            let before = reference.alignment(&target, &Flow::zeros(reference.width, reference.height));
+            let after = reference.alignment(&target, &flow);
+            let out_scan = reference.registered_scan(reg.positions.clone(), after.warped.clone(), path)?;
+            crate::mesh::write_obj(&out_scan, &obj)?;
+            flow.write_flo(&flo)?;
+            write_pictures(reference, &target, &flow, &before.warped, &after.warped, &reg.folds, &pics, &name, opts.picture_size)?;
+            let res = ScanResult {
+                name: name.clone(),
+                input: path.clone(),
+                status: "ok".into(),
+                error: None,
+                seconds: 0.0,
+                flow_seconds,
+                before: AlignmentFigures {
+                    data_residual: before.data_residual,
+                    mi: before.mi,
+                    ncc: before.ncc,
+                },
+                after: AlignmentFigures {
+                    data_residual: after.data_residual,
+                    mi: after.mi,
+                    ncc: after.ncc,
+                },
+                folds: reg.folds.len(),
+                outside: reg.outside,
+                no_uv: reg.no_uv,
+                seam_disagreement_mean: reg.seam_disagreement_mean,
+                seam_disagreement_max: reg.seam_disagreement_max,
+                usable_scan_triangles: target.usable_fraction(),
+                output: Some(obj),
+                max_flow: flow.max_magnitude(),
+                positions: Some(reg.positions),
+            };
+            prev_flow = Some(flow);
+            prev_scan = Some(target);
+            Ok(res)
+        })();
+        let mut res = match r {
+            Ok(r) => r,
+            Err(e) => {
+                // a failed scan breaks the chain: the next one starts from the reference
+                prev_flow = None;
+                prev_scan = None;
+                ScanResult::failed(name, path.clone(), format!("{e}"))
+            }
+        };
+        res.seconds = t0.elapsed().as_secs_f64();
+        on_done(&res);
+        results.push(res);
+    }
+    Ok(results)
+}
+
+/// The flow from the previous scan's UV map to this scan's (chain mode), with the previous
+/// scan's own layout as the Laplacian mesh.
+fn chain_step(reference: &PreparedReference, prev: &PreparedScan, target: &PreparedScan) -> Result<Flow> {
+    let (w, h) = (reference.width, reference.height);
+    let mut cfg = reference.config.flow.clone();
+    let good: Vec<[u32; 3]> = prev
+        .scan
+        .uv_tris()
+        .iter()
+        .zip(&prev.good)
+        .filter(|(_, g)| **g)
+        .map(|(t, _)| *t)
+        .collect();
+    cfg.mesh = crate::flow::MeshSpec::Mesh(crate::uv::texel_mesh(prev.scan.uvs(), &good, w, h)?);
+    let r = crate::flow::prepare_reference(&prev.map, Some(&prev.mask), &cfg)?;
+    r.flow_to_masked(&target.map, Some(&target.mask), None, &mut |_, _| {})
+}
+
+fn scaled(img: &Image, max_side: usize) -> Image {
+    let s = max_side as f32 / img.width.max(img.height) as f32;
+    if s >= 1.0 {
+        return img.clone();
+    }
+    let (w, h) = (((img.width as f32 * s).round() as usize).max(1), ((img.height as f32 * s).round() as usize).max(1));
+    super::uv_map(img, w, h)
+}
+
+fn save_picture(img: &Image, path: &Path, max_side: usize) -> Result<()> {
+    crate::image::save_png(&scaled(img, max_side), path)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_pictures(
+    reference: &PreparedReference,
+    target: &PreparedScan,
+    flow: &Flow,
+    before: &Image,
+    after: &Image,
+    folds: &[u32],
+    dir: &Path,
+    name: &str,
+    max_side: usize,
+) -> Result<()> {
+    save_picture(&target.map, &dir.join(format!("{name}_scan.png")), max_side)?;
+    save_picture(after, &dir.join(format!("{name}_warped.png")), max_side)?;
+    let diff = |img: &Image| {
+        let a = reference.map.to_grey();
+        let b = img.to_grey();
+        let d: Vec<f32> = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .zip(&reference.mask)
+            .map(|((x, y), m)| if *m > 0.5 { (0.5 + 4.0 * (y - x)).clamp(0.0, 1.0) } else { 0.0 })
+            .collect();
+        Image::from_planes(a.width, a.height, 1, d)
+    };
+    save_picture(&diff(before), &dir.join(format!("{name}_diff_before.png")), max_side)?;
+    save_picture(&diff(after), &dir.join(format!("{name}_diff_after.png")), max_side)?;
+    let fs = max_side.min(flow.width.max(flow.height));
+    let small = {
+        let s = fs as f32 / flow.width.max(flow.height) as f32;
+        let (w, h) = (((flow.width as f32 * s) as usize).max(1), ((flow.height as f32 * s) as usize).max(1));
+        let u = resize(&Image::from_planes(flow.width, flow.height, 1, flow.u.clone()), w, h);
+        let v = resize(&Image::from_planes(flow.width, flow.height, 1, flow.v.clone()), w, h);
+        Flow {
+            width: w,
+            height: h,
+            u: u.data,
+            v: v.data,
+        }
+    };
+    small.write_color_png(&dir.join(format!("{name}_flow.png")), None)?;
+    // folds drawn in red over the reference layout
+    let r = &reference.scan;
+    let mut report = crate::uv::analyse_flips(r.uvs(), r.uv_tris(), &crate::uv::FlipParams { resolution: 256, ..Default::default() })?;
+    report.flipped_faces = folds.to_vec();
+    report.flipped = folds.len();
+    report.overlapping_texels = 0;
+    let pic = crate::uv::draw_uv_layout(r.uvs(), r.uv_tris(), &report, Some(&scaled(&reference.map, max_side)), max_side)?;
+    crate::image::save_png(&pic, &dir.join(format!("{name}_folds.png")))
+}

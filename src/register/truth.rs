@@ -1,0 +1,44 @@
+//! Ground-truth correspondence files (the sample generator's `truth.json`) and evaluation.
+
+use super::{vertex_error, VertexError};
+use crate::error::{Error, Result};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Ground truth: per scan, the true position of every reference vertex, and which
+/// reference vertices are visible (on the outer surface) in the reference and the scan.
+#[derive(Clone, Debug, serde::Deserialize)]
+pub struct Truth {
+    pub units: String,
+    pub scans: BTreeMap<String, Vec<[f32; 3]>>,
+    #[serde(default)]
+    pub visible: BTreeMap<String, Vec<u8>>,
+}
+
+impl Truth {
+    /// Reads a truth.json.
+    pub fn read(path: &Path) -> Result<Truth> {
+        let bytes = crate::fsutil::read(path)?;
+        serde_json::from_slice(&bytes).map_err(|e| Error::format(path, format!("not a truth file: {e}")))
+    }
+
+    /// Vertex errors of `positions` (one per reference vertex) for scan `name`, over the
+    /// visible vertices and over all.
+    pub fn evaluate(&self, name: &str, positions: &[[f32; 3]]) -> Result<(VertexError, VertexError)> {
+        let t = self
+            .scans
+            .get(name)
+            .ok_or_else(|| Error::invalid(format!("no ground truth for scan {name}")))?;
+        if t.len() != positions.len() {
+            return Err(Error::invalid(format!(
+                "ground truth of {name} has {} vertices, the registration {}",
+                t.len(),
+                positions.len()
+            )));
+        }
+        let vis: Option<Vec<bool>> = self.visible.get(name).map(|v| v.iter().map(|x| *x != 0).collect());
+        let visible = vertex_error(positions, t, vis.as_deref());
+        let all = vertex_error(positions, t, None);
+        Ok((visible, all))
+    }
+}
