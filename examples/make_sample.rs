@@ -542,7 +542,11 @@ fn emit(
             .filter(|&f| {
                 let t = m.tris[f];
                 let tv = lay.tri_vt[f];
-                let (a, b, c) = (lay.vt[tv[0] as usize], lay.vt[tv[1] as usize], lay.vt[tv[2] as usize]);
+                let (a, b, c) = (
+                    lay.vt[tv[0] as usize],
+                    lay.vt[tv[1] as usize],
+                    lay.vt[tv[2] as usize],
+                );
                 let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
                 area > 0.0 && t.iter().all(|&v| vis[v as usize])
             })

@@ -12,7 +12,11 @@ use uvtrack::register::{Mode, PreparedReference, PreparedScan, RegisterConfig};
 fn main() -> anyhow::Result<()> {
     let dir = Path::new("meshes/sample");
     let truth = Truth::read(&dir.join("truth.json"))?;
-    let scans: Vec<PathBuf> = truth.scans.keys().map(|k| dir.join(format!("{k}.obj"))).collect();
+    let scans: Vec<PathBuf> = truth
+        .scans
+        .keys()
+        .map(|k| dir.join(format!("{k}.obj")))
+        .collect();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let runs: Vec<(Method, Mode)> = if args.is_empty() {
         vec![
@@ -25,30 +29,76 @@ fn main() -> anyhow::Result<()> {
     } else {
         vec![(Method::Laplacian, Mode::Direct)]
     };
-    println!("| method | mode | mean error (mm) | p95 (mm) | max (mm) | mean, all vertices | folds | s / scan |");
-    println!("|---|---|---|---|---|---|---|---|");
+    // The face region: visible reference vertices within FACE_RADIUS_MM of the nose tip (the
+    // front-most neutral vertex, +z is forward in the sample).
+    const FACE_RADIUS_MM: f32 = 90.0;
+    let neutral = uvtrack::mesh::load_scan(
+        &dir.join("neutral.obj"),
+        &uvtrack::mesh::LoadOptions::geometry_only(),
+    )?;
+    let nose = *neutral
+        .positions()
+        .iter()
+        .max_by(|a, b| a[2].total_cmp(&b[2]))
+        .ok_or_else(|| anyhow::anyhow!("empty reference"))?;
+    let face: Vec<bool> = neutral
+        .positions()
+        .iter()
+        .map(|p| {
+            ((p[0] - nose[0]).powi(2) + (p[1] - nose[1]).powi(2) + (p[2] - nose[2]).powi(2)).sqrt()
+                < FACE_RADIUS_MM
+        })
+        .collect();
+    let face_err = |name: &str, pos: &[[f32; 3]]| -> anyhow::Result<(f64, f64)> {
+        let t = &truth.scans[name];
+        let vis = &truth.visible[name];
+        let valid: Vec<bool> = (0..t.len()).map(|i| face[i] && vis[i] != 0).collect();
+        let e = uvtrack::register::vertex_error(pos, t, Some(&valid));
+        Ok((e.mean, e.p95))
+    };
+    println!("| method | mode | face: mean (mm) | face: p95 (mm) | visible: mean (mm) | visible: p95 (mm) | all: mean (mm) | folds | s / scan |");
+    println!("|---|---|---|---|---|---|---|---|---|");
     // no-flow baseline
     {
         let cfg = RegisterConfig::new(Method::Laplacian);
         let r = PreparedReference::new(&dir.join("neutral.obj"), &cfg)?;
-        let (mut m, mut p, mut mx, mut a) = (0.0, 0.0, 0.0f64, 0.0);
+        let (mut m, mut p, mut a, mut fm, mut fp) = (0.0, 0.0, 0.0, 0.0, 0.0);
         for s in &scans {
             let scan = uvtrack::register::load_textured(s, u64::MAX)?;
             let t = PreparedScan::new(scan, r.width, r.height)?;
             let reg = r.resample(&t, &Flow::zeros(r.width, r.height))?;
             let name = s.file_stem().unwrap().to_string_lossy().into_owned();
             let (vis, all) = truth.evaluate(&name, &reg.positions)?;
+            let (f1, f2) = face_err(&name, &reg.positions)?;
             m += vis.mean;
             p += vis.p95;
-            mx = mx.max(vis.max);
             a += all.mean;
+            fm += f1;
+            fp += f2;
         }
         let n = scans.len() as f64;
-        println!("| no flow | – | {:.3} | {:.3} | {:.2} | {:.3} | – | – |", m / n, p / n, mx, a / n);
+        println!(
+            "| no flow | – | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | – | – |",
+            fm / n,
+            fp / n,
+            m / n,
+            p / n,
+            a / n
+        );
     }
     for (method, mode) in runs {
         let out = std::env::temp_dir().join(format!("uvtrack_eval_{}_{:?}", method.name(), mode));
-        let cfg = RegisterConfig::new(method);
+        let mut cfg = RegisterConfig::new(method);
+        // tuning overrides (documented in README: UVT_ALPHA, UVT_ZETA, UVT_GAMMA)
+        if let Ok(v) = std::env::var("UVT_ALPHA") {
+            cfg.flow.variational.alpha = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_ZETA") {
+            cfg.flow.variational.zeta = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_GAMMA") {
+            cfg.flow.variational.gamma = v.parse()?;
+        }
         let r = PreparedReference::new(&dir.join("neutral.obj"), &cfg)?;
         let opts = SequenceOptions {
             mode,
@@ -60,25 +110,42 @@ fn main() -> anyhow::Result<()> {
         let t = Instant::now();
         let res = register_sequence(&r, &scans, &opts, &mut |_| {})?;
         let secs = t.elapsed().as_secs_f64() / scans.len() as f64;
-        let (mut m, mut p, mut mx, mut a, mut folds) = (0.0, 0.0, 0.0f64, 0.0, 0);
+        let (mut m, mut p, mut a, mut fm, mut fp, mut folds) = (0.0, 0.0, 0.0, 0.0, 0.0, 0);
         for x in &res {
-            let pos = x.positions.as_ref().ok_or_else(|| anyhow::anyhow!("{} failed: {:?}", x.name, x.error))?;
+            let pos = x
+                .positions
+                .as_ref()
+                .ok_or_else(|| anyhow::anyhow!("{} failed: {:?}", x.name, x.error))?;
             let (vis, all) = truth.evaluate(&x.name, pos)?;
-            eprintln!("{} {:?} {}: mean {:.3} p95 {:.3} max {:.2} (all {:.3}) folds {}", method.name(), mode, x.name, vis.mean, vis.p95, vis.max, all.mean, x.folds);
+            let (f1, f2) = face_err(&x.name, pos)?;
+            eprintln!(
+                "{} {:?} {}: face {:.3}/{:.3}, visible mean {:.3} p95 {:.3} (all {:.3}) folds {}",
+                method.name(),
+                mode,
+                x.name,
+                f1,
+                f2,
+                vis.mean,
+                vis.p95,
+                all.mean,
+                x.folds
+            );
             m += vis.mean;
             p += vis.p95;
-            mx = mx.max(vis.max);
             a += all.mean;
+            fm += f1;
+            fp += f2;
             folds += x.folds;
         }
         let n = res.len() as f64;
         println!(
-            "| {} | {:?} | {:.3} | {:.3} | {:.2} | {:.3} | {} | {:.2} |",
+            "| {} | {:?} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.2} |",
             method.name(),
             mode,
+            fm / n,
+            fp / n,
             m / n,
             p / n,
-            mx,
             a / n,
             folds,
             secs

@@ -4,6 +4,10 @@
 //! the Laplacian mesh energy) → [`mesh`] and [`uv`] (textured scans and UV-space geometry)
 //! → registration. The CLI in `main.rs` is a thin layer over these modules.
 
+// Stencil and pixel loops index several planes with one pixel index; iterator chains there
+// read worse than the index.
+#![allow(clippy::needless_range_loop)]
+
 pub mod error;
 pub mod flow;
 pub mod fsutil;

@@ -75,7 +75,14 @@ pub fn run(a: RegisterArgs, quiet: bool) -> anyhow::Result<ExitCode> {
         let line = match r.status.as_str() {
             "ok" => format!(
                 "{}: {:.2} s, residual {:.4} → {:.4}, MI {:.3} → {:.3}, folds {}, outside {}",
-                r.name, r.seconds, r.before.data_residual, r.after.data_residual, r.before.mi, r.after.mi, r.folds, r.outside
+                r.name,
+                r.seconds,
+                r.before.data_residual,
+                r.after.data_residual,
+                r.before.mi,
+                r.after.mi,
+                r.folds,
+                r.outside
             ),
             "skipped" => format!("{}: up to date, skipped (--force to recompute)", r.name),
             _ => format!("{}: FAILED: {}", r.name, r.error.as_deref().unwrap_or("")),
@@ -114,5 +121,9 @@ pub fn run(a: RegisterArgs, quiet: bool) -> anyhow::Result<ExitCode> {
             a.out.join("report.html").display()
         );
     }
-    Ok(if failed > 0 { ExitCode::from(1) } else { ExitCode::SUCCESS })
+    Ok(if failed > 0 {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }

@@ -35,7 +35,7 @@ impl Default for MedianParams {
             sigma_space: 7.0,
             sigma_colour: 7.0 / 255.0,
             boundary_threshold: 0.5,
-            weighted_every: 2,
+            weighted_every: 3,
         }
     }
 }

@@ -111,7 +111,7 @@ pub fn prepare_reference(i1: &Image, mask: Option<&[f32]>, cfg: &FlowConfig) -> 
     let mesh = match (&cfg.mesh, cfg.method) {
         (_, m) if m != Method::Laplacian => None,
         (MeshSpec::Grid(s), _) => {
-            if !(*s >= 1.0) {
+            if s.is_nan() || *s < 1.0 {
                 return Err(crate::Error::invalid(format!(
                     "grid spacing must be at least 1 pixel, got {s}"
                 )));

@@ -294,7 +294,9 @@ impl Reference {
         }
         if let Some(m) = target_mask {
             if m.len() != w0 * h0 {
-                return Err(Error::invalid("target mask size differs from the image size"));
+                return Err(Error::invalid(
+                    "target mask size differs from the image size",
+                ));
             }
         }
         let tmask_img = target_mask.map(|m| Image::from_planes(w0, h0, 1, m.to_vec()));
@@ -332,7 +334,13 @@ impl Reference {
                 u = fu.data.into_iter().map(|x| x * sx).collect();
                 v = fv.data.into_iter().map(|x| x * sy).collect();
             }
-            let tmask = tmask_img.as_ref().map(|m| if l == 0 { m.data.clone() } else { resize(m, w, h).data });
+            let tmask = tmask_img.as_ref().map(|m| {
+                if l == 0 {
+                    m.data.clone()
+                } else {
+                    resize(m, w, h).data
+                }
+            });
             let mut solver = LevelSolver::new(rl, &tp.levels[l], tmask, p);
             solver.run(&mut u, &mut v);
             (pw, ph) = (w, h);
@@ -398,7 +406,12 @@ fn psi_deriv(s2: f32, eps2: f32, penalty: Penalty) -> f32 {
 }
 
 impl<'a> LevelSolver<'a> {
-    fn new(rl: &'a RefLevel, i2: &'a Image, tmask: Option<Vec<f32>>, p: &'a VariationalParams) -> Self {
+    fn new(
+        rl: &'a RefLevel,
+        i2: &'a Image,
+        tmask: Option<Vec<f32>>,
+        p: &'a VariationalParams,
+    ) -> Self {
         let (w, h, nc) = (rl.img.width, rl.img.height, rl.img.channels);
         let n = w * h;
         let z = || vec![0.0f32; n];
@@ -411,7 +424,11 @@ impl<'a> LevelSolver<'a> {
             nc,
             warped: Image::new(w, h, nc),
             warped_s: Image::new(w, h, nc),
-            tmask_w: if tmask.is_some() { vec![1.0; n] } else { Vec::new() },
+            tmask_w: if tmask.is_some() {
+                vec![1.0; n]
+            } else {
+                Vec::new()
+            },
             tmask,
             outside: vec![0; n],
             d: vec![0.0; 8 * n * nc],
@@ -503,12 +520,21 @@ impl<'a> LevelSolver<'a> {
         warp_into(self.i2, u, v, &mut self.warped, Some(&mut self.outside));
         gaussian_blur_into(&self.warped, self.p.presmooth, &mut self.warped_s);
         if let Some(tm) = &self.tmask {
-            self.tmask_w.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-                for (x, t) in row.iter_mut().enumerate() {
-                    let i = y * w + x;
-                    *t = crate::image::sample_bilinear(tm, w, h, x as f32 + u[i], y as f32 + v[i]);
-                }
-            });
+            self.tmask_w
+                .par_chunks_mut(w)
+                .enumerate()
+                .for_each(|(y, row)| {
+                    for (x, t) in row.iter_mut().enumerate() {
+                        let i = y * w + x;
+                        *t = crate::image::sample_bilinear(
+                            tm,
+                            w,
+                            h,
+                            x as f32 + u[i],
+                            y as f32 + v[i],
+                        );
+                    }
+                });
         }
         for c in 0..nc {
             let i1 = self.rl.smooth.plane(c);
@@ -551,7 +577,11 @@ impl<'a> LevelSolver<'a> {
         let dv = &self.dv;
         let outside = &self.outside;
         let mask = self.rl.mask.as_deref();
-        let tmask = if self.tmask.is_some() { Some(&self.tmask_w[..]) } else { None };
+        let tmask = if self.tmask.is_some() {
+            Some(&self.tmask_w[..])
+        } else {
+            None
+        };
         let gamma = p.gamma;
         let penalty = p.penalty;
         // data term

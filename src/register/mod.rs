@@ -39,6 +39,9 @@ pub enum Mode {
     Chain,
 }
 
+/// Smoothness weight of the registration flow (see [`RegisterConfig::new`]).
+pub const REGISTER_ALPHA: f32 = 0.05;
+
 /// Registration settings.
 #[derive(Clone, Debug)]
 pub struct RegisterConfig {
@@ -55,12 +58,18 @@ pub struct RegisterConfig {
 }
 
 impl RegisterConfig {
-    /// Defaults for `method`: the registration flow differs from the Middlebury defaults in
-    /// one respect, no weighted median (faces have no motion boundaries between objects, and
-    /// it costs a third of the time at 1024²).
+    /// Defaults for `method`. The registration flow differs from the Middlebury defaults in
+    /// two respects: no weighted median (a face has no motion boundaries between objects, and
+    /// it costs a third of the time at 1024²), and a stronger smoothness weight for the
+    /// variational methods (α = 0.05: skin maps have far less texture than Middlebury
+    /// scenes; measured on the shipped sample, it cut the folds from about 1,000 to 31 and
+    /// the mean vertex error from 2.6 to 2.1 mm; α = 0.2 over-smooths, 6.7 mm).
     pub fn new(method: Method) -> Self {
         let mut flow = FlowConfig::new(method);
         flow.variational.median.weighted_radius = 0;
+        if method != Method::Hs && method != Method::Lk {
+            flow.variational.alpha = REGISTER_ALPHA;
+        }
         RegisterConfig {
             resolution: None,
             flow,
@@ -119,10 +128,24 @@ fn good_triangles(uvs: &[[f32; 2]], uv_tris: &[[u32; 3]], res: usize) -> Result<
 }
 
 /// Coverage of a layout's good triangles at `w × h` (1 inside, 0 outside).
-fn coverage(uvs: &[[f32; 2]], uv_tris: &[[u32; 3]], good: &[bool], w: usize, h: usize) -> Result<Vec<f32>> {
-    let tris: Vec<[u32; 3]> = uv_tris.iter().zip(good).filter(|(_, g)| **g).map(|(t, _)| *t).collect();
+fn coverage(
+    uvs: &[[f32; 2]],
+    uv_tris: &[[u32; 3]],
+    good: &[bool],
+    w: usize,
+    h: usize,
+) -> Result<Vec<f32>> {
+    let tris: Vec<[u32; 3]> = uv_tris
+        .iter()
+        .zip(good)
+        .filter(|(_, g)| **g)
+        .map(|(t, _)| *t)
+        .collect();
     let r = rasterise(uvs, &tris, w, h)?;
-    Ok(r.hits.iter().map(|h| if h.tri == u32::MAX { 0.0 } else { 1.0 }).collect())
+    Ok(r.hits
+        .iter()
+        .map(|h| if h.tri == u32::MAX { 0.0 } else { 1.0 })
+        .collect())
 }
 
 /// A scan's UV map with its chart mask and point locator.
@@ -138,14 +161,23 @@ pub struct PreparedScan {
 impl PreparedScan {
     /// Brings `scan`'s texture to `w × h` and prepares its chart mask and locator.
     pub fn new(scan: Scan, w: usize, h: usize) -> Result<Self> {
-        let tex = scan.texture().ok_or_else(|| Error::invalid("scan has no texture"))?;
+        let tex = scan
+            .texture()
+            .ok_or_else(|| Error::invalid("scan has no texture"))?;
         let map = uv_map(tex, w, h);
         let good = good_triangles(scan.uvs(), scan.uv_tris(), w)?;
         let mask = coverage(scan.uvs(), scan.uv_tris(), &good, w, h)?;
-        let good_index: Vec<u32> = (0..good.len() as u32).filter(|&t| good[t as usize]).collect();
-        let tris: Vec<[u32; 3]> = good_index.iter().map(|&t| scan.uv_tris()[t as usize]).collect();
+        let good_index: Vec<u32> = (0..good.len() as u32)
+            .filter(|&t| good[t as usize])
+            .collect();
+        let tris: Vec<[u32; 3]> = good_index
+            .iter()
+            .map(|&t| scan.uv_tris()[t as usize])
+            .collect();
         if tris.is_empty() {
-            return Err(Error::invalid("scan has no usable (unfolded, non-degenerate) UV triangle"));
+            return Err(Error::invalid(
+                "scan has no usable (unfolded, non-degenerate) UV triangle",
+            ));
         }
         let locator = UvLocator::new(scan.uvs(), &tris)?;
         Ok(PreparedScan {
@@ -171,7 +203,12 @@ impl PreparedScan {
                 *pc += b * pos[tri[k] as usize][c];
             }
         }
-        let s = loc.bary.iter().map(|b| b.clamp(0.0, 1.0)).sum::<f32>().max(1e-12);
+        let s = loc
+            .bary
+            .iter()
+            .map(|b| b.clamp(0.0, 1.0))
+            .sum::<f32>()
+            .max(1e-12);
         Some((p.map(|x| x / s), loc.is_inside()))
     }
 
@@ -209,10 +246,19 @@ impl PreparedReference {
 
     /// Prepares an already loaded reference scan.
     pub fn from_scan(scan: Scan, path: &Path, config: &RegisterConfig) -> Result<Self> {
-        let tex = scan.texture().ok_or_else(|| Error::format(path, "mesh has no texture"))?;
+        let tex = scan
+            .texture()
+            .ok_or_else(|| Error::format(path, "mesh has no texture"))?;
         let (width, height) = match config.resolution {
-            Some(r) if r >= 16 => (r, ((r as f64 * tex.height as f64 / tex.width as f64).round() as usize).max(16)),
-            Some(r) => return Err(Error::invalid(format!("--resolution {r} is too small (at least 16)"))),
+            Some(r) if r >= 16 => (
+                r,
+                ((r as f64 * tex.height as f64 / tex.width as f64).round() as usize).max(16),
+            ),
+            Some(r) => {
+                return Err(Error::invalid(format!(
+                    "--resolution {r} is too small (at least 16)"
+                )))
+            }
             None => (tex.width, tex.height),
         };
         let map = uv_map(tex, width, height);
@@ -234,7 +280,10 @@ impl PreparedReference {
             .map(|(t, _)| *t)
             .collect();
         let mesh = if good_tris.is_empty() {
-            return Err(Error::format(path, "no usable (unfolded, non-degenerate) UV triangle"));
+            return Err(Error::format(
+                path,
+                "no usable (unfolded, non-degenerate) UV triangle",
+            ));
         } else {
             let m = crate::uv::texel_mesh(scan.uvs(), &good_tris, width, height)?;
             TriMesh2 {
@@ -277,10 +326,16 @@ impl PreparedReference {
     /// Flow from the reference UV map to a prepared scan's UV map.
     pub fn flow_to(&self, target: &PreparedScan, init: Option<&Flow>) -> Result<Flow> {
         if self.config.flow.method == Method::Lk {
-            let r = crate::flow::lucas_kanade(&self.map, &target.map, &self.config.flow.lk, &mut |_, _| {})?;
+            let r = crate::flow::lucas_kanade(
+                &self.map,
+                &target.map,
+                &self.config.flow.lk,
+                &mut |_, _| {},
+            )?;
             return Ok(r.flow);
         }
-        self.flow.flow_to_masked(&target.map, Some(&target.mask), init, &mut |_, _| {})
+        self.flow
+            .flow_to_masked(&target.map, Some(&target.mask), init, &mut |_, _| {})
     }
 
     /// Resamples the scan through `flow` into the reference topology.
@@ -345,8 +400,16 @@ impl PreparedReference {
             if !self.good[f] {
                 continue;
             }
-            let a0 = area2(uvs[ut[0] as usize], uvs[ut[1] as usize], uvs[ut[2] as usize]);
-            let a1 = area2(mapped_uv[ut[0] as usize], mapped_uv[ut[1] as usize], mapped_uv[ut[2] as usize]);
+            let a0 = area2(
+                uvs[ut[0] as usize],
+                uvs[ut[1] as usize],
+                uvs[ut[2] as usize],
+            );
+            let a1 = area2(
+                mapped_uv[ut[0] as usize],
+                mapped_uv[ut[1] as usize],
+                mapped_uv[ut[2] as usize],
+            );
             if a0 * a1 <= 0.0 {
                 folds.push(f as u32);
             }
@@ -355,7 +418,11 @@ impl PreparedReference {
             positions,
             outside,
             no_uv,
-            seam_disagreement_mean: if seam_n > 0 { seam_sum / seam_n as f64 } else { 0.0 },
+            seam_disagreement_mean: if seam_n > 0 {
+                seam_sum / seam_n as f64
+            } else {
+                0.0
+            },
             seam_disagreement_max: seam_max,
             folds,
         })
@@ -386,7 +453,12 @@ impl PreparedReference {
 
     /// A scan in the reference topology: the reference's faces and UVs with `positions`
     /// and `texture` (the scan's UV map resampled into the reference layout).
-    pub fn registered_scan(&self, positions: Vec<[f32; 3]>, texture: Image, source: &Path) -> Result<Scan> {
+    pub fn registered_scan(
+        &self,
+        positions: Vec<[f32; 3]>,
+        texture: Image,
+        source: &Path,
+    ) -> Result<Scan> {
         let r = &self.scan;
         Scan::new(ScanParts {
             positions,
@@ -410,7 +482,8 @@ fn dist(a: &[f32; 3], b: &[f32; 3]) -> f32 {
 }
 
 fn area2(a: [f32; 2], b: [f32; 2], c: [f32; 2]) -> f64 {
-    ((b[0] - a[0]) as f64) * ((c[1] - a[1]) as f64) - ((b[1] - a[1]) as f64) * ((c[0] - a[0]) as f64)
+    ((b[0] - a[0]) as f64) * ((c[1] - a[1]) as f64)
+        - ((b[1] - a[1]) as f64) * ((c[0] - a[0]) as f64)
 }
 
 /// The resampled scan and what went wrong where.

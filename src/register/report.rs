@@ -21,12 +21,16 @@ pub struct RunInfo {
 /// Writes DIR/report.json.
 pub fn write_json(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<()> {
     let j = serde_json::json!({ "run": info, "scans": results });
-    let text = serde_json::to_string_pretty(&j).map_err(|e| crate::Error::invalid(e.to_string()))?;
+    let text =
+        serde_json::to_string_pretty(&j).map_err(|e| crate::Error::invalid(e.to_string()))?;
     write_bytes_atomic(&dir.join("report.json"), text.as_bytes())
 }
 
 fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 /// Writes DIR/report.html: per scan the maps, the warped scan, the differences before and
@@ -67,7 +71,10 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
     }
     h.push_str("</table>");
     for r in results {
-        h.push_str(&format!("<div class=\"scan\" id=\"{0}\"><h2>{0}</h2>", esc(&r.name)));
+        h.push_str(&format!(
+            "<div class=\"scan\" id=\"{0}\"><h2>{0}</h2>",
+            esc(&r.name)
+        ));
         if let Some(e) = &r.error {
             h.push_str(&format!("<p class=\"failed\">{}</p></div>", esc(e)));
             continue;
@@ -76,15 +83,24 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
             h.push_str("<p>Outputs were up to date; not recomputed.</p></div>");
             continue;
         }
-        h.push_str("<div class=\"pics\">");
+        h.push_str(&format!(
+            "<p><img src=\"report/{}_strip.png\" alt=\"summary strip\" style=\"max-width:100%\"></p><div class=\"pics\">",
+            esc(&r.name)
+        ));
         let pics = [
             ("reference.png", "reference UV map"),
             (&format!("{}_scan.png", r.name) as &str, "scan UV map"),
-            (&format!("{}_warped.png", r.name), "scan warped into the reference layout"),
+            (
+                &format!("{}_warped.png", r.name),
+                "scan warped into the reference layout",
+            ),
             (&format!("{}_diff_before.png", r.name), "difference before"),
             (&format!("{}_diff_after.png", r.name), "difference after"),
             (&format!("{}_flow.png", r.name), "flow (Middlebury colours)"),
-            (&format!("{}_folds.png", r.name), "reference layout, folds in red"),
+            (
+                &format!("{}_folds.png", r.name),
+                "reference layout, folds in red",
+            ),
         ];
         for (f, cap) in pics {
             h.push_str(&format!(

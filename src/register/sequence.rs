@@ -80,7 +80,9 @@ impl ScanResult {
 
 /// The output stem of a scan path.
 pub fn stem_of(p: &Path) -> String {
-    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scan".into())
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "scan".into())
 }
 
 fn mtime(p: &Path) -> Option<std::time::SystemTime> {
@@ -132,7 +134,11 @@ pub fn register_sequence(
         }
     }
     let scans = select_shard(scans, opts.shard);
-    save_picture(&reference.map, &pics.join("reference.png"), opts.picture_size)?;
+    save_picture(
+        &reference.map,
+        &pics.join("reference.png"),
+        opts.picture_size,
+    )?;
     let mut results = Vec::with_capacity(scans.len());
     // previous scan's state for tracked and chain modes
     let mut prev_flow: Option<Flow> = None;
@@ -144,7 +150,10 @@ pub fn register_sequence(
             let obj = opts.out_dir.join(format!("{name}.obj"));
             let flo = opts.out_dir.join(format!("{name}.flo"));
             crate::fsutil::ensure_not_input(&obj, &[path.as_path(), reference.path.as_path()])?;
-            let newest_input = [mtime(path), mtime(&reference.path)].into_iter().flatten().max();
+            let newest_input = [mtime(path), mtime(&reference.path)]
+                .into_iter()
+                .flatten()
+                .max();
             let up_to_date = !opts.force
                 && match (mtime(&obj), mtime(&flo), newest_input) {
                     (Some(a), Some(b), Some(i)) => a >= i && b >= i,
@@ -175,12 +184,24 @@ pub fn register_sequence(
             };
             let flow_seconds = tf.elapsed().as_secs_f64();
             let reg = reference.resample(&target, &flow)?;
-            let before = reference.alignment(&target, &Flow::zeros(reference.width, reference.height));
+            let before =
+                reference.alignment(&target, &Flow::zeros(reference.width, reference.height));
             let after = reference.alignment(&target, &flow);
-            let out_scan = reference.registered_scan(reg.positions.clone(), after.warped.clone(), path)?;
+            let out_scan =
+                reference.registered_scan(reg.positions.clone(), after.warped.clone(), path)?;
             crate::mesh::write_obj(&out_scan, &obj)?;
             flow.write_flo(&flo)?;
-            write_pictures(reference, &target, &flow, &before.warped, &after.warped, &reg.folds, &pics, &name, opts.picture_size)?;
+            write_pictures(
+                reference,
+                &target,
+                &flow,
+                &before.warped,
+                &after.warped,
+                &reg.folds,
+                &pics,
+                &name,
+                opts.picture_size,
+            )?;
             let res = ScanResult {
                 name: name.clone(),
                 input: path.clone(),
@@ -230,7 +251,11 @@ pub fn register_sequence(
 
 /// The flow from the previous scan's UV map to this scan's (chain mode), with the previous
 /// scan's own layout as the Laplacian mesh.
-fn chain_step(reference: &PreparedReference, prev: &PreparedScan, target: &PreparedScan) -> Result<Flow> {
+fn chain_step(
+    reference: &PreparedReference,
+    prev: &PreparedScan,
+    target: &PreparedScan,
+) -> Result<Flow> {
     let (w, h) = (reference.width, reference.height);
     let mut cfg = reference.config.flow.clone();
     let good: Vec<[u32; 3]> = prev
@@ -251,8 +276,32 @@ fn scaled(img: &Image, max_side: usize) -> Image {
     if s >= 1.0 {
         return img.clone();
     }
-    let (w, h) = (((img.width as f32 * s).round() as usize).max(1), ((img.height as f32 * s).round() as usize).max(1));
+    let (w, h) = (
+        ((img.width as f32 * s).round() as usize).max(1),
+        ((img.height as f32 * s).round() as usize).max(1),
+    );
     super::uv_map(img, w, h)
+}
+
+/// Images side by side (top-aligned, 4-pixel white gaps), three channels.
+fn strip(parts: &[Image]) -> Image {
+    let gap = 4;
+    let h = parts.iter().map(|p| p.height).max().unwrap_or(1);
+    let w = parts.iter().map(|p| p.width).sum::<usize>() + gap * parts.len().saturating_sub(1);
+    let mut out = Image::from_planes(w, h, 3, vec![1.0; w * h * 3]);
+    let mut x0 = 0;
+    for p in parts {
+        for c in 0..3 {
+            let pc = c.min(p.channels - 1);
+            for y in 0..p.height {
+                for x in 0..p.width {
+                    out.data[(c * h + y) * w + x0 + x] = p.get(pc, x, y);
+                }
+            }
+        }
+        x0 += p.width + gap;
+    }
+    out
 }
 
 fn save_picture(img: &Image, path: &Path, max_side: usize) -> Result<()> {
@@ -281,18 +330,43 @@ fn write_pictures(
             .iter()
             .zip(&b.data)
             .zip(&reference.mask)
-            .map(|((x, y), m)| if *m > 0.5 { (0.5 + 4.0 * (y - x)).clamp(0.0, 1.0) } else { 0.0 })
+            .map(|((x, y), m)| {
+                if *m > 0.5 {
+                    (0.5 + 4.0 * (y - x)).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                }
+            })
             .collect();
         Image::from_planes(a.width, a.height, 1, d)
     };
-    save_picture(&diff(before), &dir.join(format!("{name}_diff_before.png")), max_side)?;
-    save_picture(&diff(after), &dir.join(format!("{name}_diff_after.png")), max_side)?;
+    save_picture(
+        &diff(before),
+        &dir.join(format!("{name}_diff_before.png")),
+        max_side,
+    )?;
+    save_picture(
+        &diff(after),
+        &dir.join(format!("{name}_diff_after.png")),
+        max_side,
+    )?;
     let fs = max_side.min(flow.width.max(flow.height));
     let small = {
         let s = fs as f32 / flow.width.max(flow.height) as f32;
-        let (w, h) = (((flow.width as f32 * s) as usize).max(1), ((flow.height as f32 * s) as usize).max(1));
-        let u = resize(&Image::from_planes(flow.width, flow.height, 1, flow.u.clone()), w, h);
-        let v = resize(&Image::from_planes(flow.width, flow.height, 1, flow.v.clone()), w, h);
+        let (w, h) = (
+            ((flow.width as f32 * s) as usize).max(1),
+            ((flow.height as f32 * s) as usize).max(1),
+        );
+        let u = resize(
+            &Image::from_planes(flow.width, flow.height, 1, flow.u.clone()),
+            w,
+            h,
+        );
+        let v = resize(
+            &Image::from_planes(flow.width, flow.height, 1, flow.v.clone()),
+            w,
+            h,
+        );
         Flow {
             width: w,
             height: h,
@@ -301,12 +375,60 @@ fn write_pictures(
         }
     };
     small.write_color_png(&dir.join(format!("{name}_flow.png")), None)?;
+    // one strip for people: reference, scan, warped scan, difference before, after, flow
+    let side = 256;
+    let colour = |img: &Image| {
+        let g = scaled(img, side);
+        if g.channels == 3 {
+            g
+        } else {
+            Image::from_planes(
+                g.width,
+                g.height,
+                3,
+                [g.data.clone(), g.data.clone(), g.data].concat(),
+            )
+        }
+    };
+    let flow_img = {
+        let rgb = small.to_color(None);
+        let n = small.width * small.height;
+        let mut data = vec![0.0f32; 3 * n];
+        for i in 0..n {
+            for c in 0..3 {
+                data[c * n + i] = rgb[3 * i + c] as f32 / 255.0;
+            }
+        }
+        Image::from_planes(small.width, small.height, 3, data)
+    };
+    let parts = [
+        colour(&reference.map),
+        colour(&target.map),
+        colour(after),
+        colour(&diff(before)),
+        colour(&diff(after)),
+        colour(&flow_img),
+    ];
+    crate::image::save_png(&strip(&parts), &dir.join(format!("{name}_strip.png")))?;
     // folds drawn in red over the reference layout
     let r = &reference.scan;
-    let mut report = crate::uv::analyse_flips(r.uvs(), r.uv_tris(), &crate::uv::FlipParams { resolution: 256, ..Default::default() })?;
+    let mut report = crate::uv::analyse_flips(
+        r.uvs(),
+        r.uv_tris(),
+        &crate::uv::FlipParams {
+            resolution: 256,
+            ..Default::default()
+        },
+    )?;
     report.flipped_faces = folds.to_vec();
     report.flipped = folds.len();
     report.overlapping_texels = 0;
-    let pic = crate::uv::draw_uv_layout(r.uvs(), r.uv_tris(), &report, Some(&scaled(&reference.map, max_side)), max_side)?;
+    let pic = crate::uv::draw_uv_layout(
+        r.uvs(),
+        r.uv_tris(),
+        &report,
+        Some(&scaled(&reference.map, max_side)),
+        max_side,
+    )?;
     crate::image::save_png(&pic, &dir.join(format!("{name}_folds.png")))
 }

@@ -19,12 +19,17 @@ impl Truth {
     /// Reads a truth.json.
     pub fn read(path: &Path) -> Result<Truth> {
         let bytes = crate::fsutil::read(path)?;
-        serde_json::from_slice(&bytes).map_err(|e| Error::format(path, format!("not a truth file: {e}")))
+        serde_json::from_slice(&bytes)
+            .map_err(|e| Error::format(path, format!("not a truth file: {e}")))
     }
 
     /// Vertex errors of `positions` (one per reference vertex) for scan `name`, over the
     /// visible vertices and over all.
-    pub fn evaluate(&self, name: &str, positions: &[[f32; 3]]) -> Result<(VertexError, VertexError)> {
+    pub fn evaluate(
+        &self,
+        name: &str,
+        positions: &[[f32; 3]],
+    ) -> Result<(VertexError, VertexError)> {
         let t = self
             .scans
             .get(name)
@@ -36,7 +41,10 @@ impl Truth {
                 positions.len()
             )));
         }
-        let vis: Option<Vec<bool>> = self.visible.get(name).map(|v| v.iter().map(|x| *x != 0).collect());
+        let vis: Option<Vec<bool>> = self
+            .visible
+            .get(name)
+            .map(|v| v.iter().map(|x| *x != 0).collect());
         let visible = vertex_error(positions, t, vis.as_deref());
         let all = vertex_error(positions, t, None);
         Ok((visible, all))

@@ -1,0 +1,126 @@
+//! `uvtrack register` through the binary: outputs, reports, failure of one scan, reruns,
+//! and (release mode) accuracy on the shipped sample against its ground truth.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use uvtrack::register::truth::Truth;
+
+fn sample(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("meshes/sample")
+        .join(name)
+}
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_uvtrack"))
+}
+
+#[test]
+#[cfg_attr(
+    debug_assertions,
+    ignore = "registers 1024² UV maps: run with cargo test --release"
+)]
+fn register_sample_scan_writes_outputs_beats_baseline_and_survives_a_bad_scan() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    // a scan whose texture is missing: reported, the others go on, exit status 1
+    let bad = dir.path().join("bad.obj");
+    std::fs::copy(sample("scan_04.obj"), &bad).unwrap();
+    // bad.obj refers to scan_04.mtl, which here names a texture that does not exist
+    std::fs::write(
+        dir.path().join("scan_04.mtl"),
+        "newmtl skin\nmap_Kd missing.jpg\n",
+    )
+    .unwrap();
+    let o = bin()
+        .args(["register", "--reference"])
+        .arg(sample("neutral.obj"))
+        .arg(sample("scan_04.obj"))
+        .arg(&bad)
+        .arg("--out")
+        .arg(&out)
+        .arg("--quiet")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    for f in [
+        "scan_04.obj",
+        "scan_04.mtl",
+        "scan_04.png",
+        "scan_04.flo",
+        "report.json",
+        "report.html",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    assert!(!out.join("bad.obj").exists());
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let scans = report["scans"].as_array().unwrap();
+    assert_eq!(scans[0]["status"], "ok");
+    assert_eq!(scans[1]["status"], "failed");
+    assert!(scans[1]["error"].as_str().unwrap().contains("missing.jpg"));
+    assert!(
+        scans[0]["after"]["ncc"].as_f64().unwrap() > scans[0]["before"]["ncc"].as_f64().unwrap()
+    );
+    // vertex i of the output is reference vertex i: same count, same faces
+    let reg = uvtrack::mesh::load_scan(
+        &out.join("scan_04.obj"),
+        &uvtrack::mesh::LoadOptions::geometry_only(),
+    )
+    .unwrap();
+    let refm = uvtrack::mesh::load_scan(
+        &sample("neutral.obj"),
+        &uvtrack::mesh::LoadOptions::geometry_only(),
+    )
+    .unwrap();
+    assert_eq!(reg.positions().len(), refm.positions().len());
+    assert_eq!(reg.tris(), refm.tris());
+    // accuracy against ground truth, far below the no-flow baseline (8.5 mm mean on scan_04)
+    let truth = Truth::read(&sample("truth.json")).unwrap();
+    let (vis, _) = truth.evaluate("scan_04", reg.positions()).unwrap();
+    eprintln!("scan_04: mean {:.3} mm, p95 {:.3} mm", vis.mean, vis.p95);
+    assert!(vis.mean < 1.5, "mean vertex error {}", vis.mean);
+    // a rerun skips the finished scan
+    let o = bin()
+        .args(["register", "--reference"])
+        .arg(sample("neutral.obj"))
+        .arg(sample("scan_04.obj"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("skipped"));
+}
+
+#[test]
+fn register_bad_arguments_are_clean_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = bin()
+        .args([
+            "register",
+            "--reference",
+            "/no/such/ref.obj",
+            "x.obj",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(err.contains("/no/such/ref.obj"), "{err}");
+    let o = bin()
+        .args(["register", "--reference"])
+        .arg(sample("neutral.obj"))
+        .arg(sample("scan_01.obj"))
+        .args(["--shard", "3/2", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("shard"));
+}
