@@ -96,6 +96,12 @@ fn main() -> anyhow::Result<()> {
         if let Ok(v) = std::env::var("UVT_ZETA") {
             cfg.flow.variational.zeta = v.parse()?;
         }
+        if let Ok(v) = std::env::var("UVT_WARPS") {
+            cfg.flow.variational.warps = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_SOR") {
+            cfg.flow.variational.sor_iters = v.parse()?;
+        }
         if let Ok(v) = std::env::var("UVT_GAMMA") {
             cfg.flow.variational.gamma = v.parse()?;
         }

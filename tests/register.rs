@@ -78,11 +78,13 @@ fn register_sample_scan_writes_outputs_beats_baseline_and_survives_a_bad_scan() 
     .unwrap();
     assert_eq!(reg.positions().len(), refm.positions().len());
     assert_eq!(reg.tris(), refm.tris());
-    // accuracy against ground truth, far below the no-flow baseline (8.5 mm mean on scan_04)
+    // accuracy against ground truth, far below the no-flow baseline (8.5 mm mean on scan_04;
+    // measured 0.30 mm mean, 0.93 mm p95 over its visible vertices)
     let truth = Truth::read(&sample("truth.json")).unwrap();
     let (vis, _) = truth.evaluate("scan_04", reg.positions()).unwrap();
     eprintln!("scan_04: mean {:.3} mm, p95 {:.3} mm", vis.mean, vis.p95);
-    assert!(vis.mean < 1.5, "mean vertex error {}", vis.mean);
+    assert!(vis.mean < 0.45, "mean vertex error {}", vis.mean);
+    assert!(vis.p95 < 1.3, "p95 vertex error {}", vis.p95);
     // a rerun skips the finished scan
     let o = bin()
         .args(["register", "--reference"])

@@ -41,6 +41,14 @@ pub enum Mode {
 
 /// Smoothness weight of the registration flow (see [`RegisterConfig::new`]).
 pub const REGISTER_ALPHA: f32 = 0.05;
+/// Gradient-constancy weight of the registration flow.
+pub const REGISTER_GAMMA: f32 = 10.0;
+/// Mesh-term weight of the registration flow (`laplacian`).
+pub const REGISTER_ZETA: f32 = 0.5;
+/// Warps per pyramid level of the registration flow.
+pub const REGISTER_WARPS: usize = 4;
+/// SOR sweeps per fixed-point iteration of the registration flow.
+pub const REGISTER_SOR_ITERS: usize = 10;
 
 /// Registration settings.
 #[derive(Clone, Debug)]
@@ -58,17 +66,29 @@ pub struct RegisterConfig {
 }
 
 impl RegisterConfig {
-    /// Defaults for `method`. The registration flow differs from the Middlebury defaults in
-    /// two respects: no weighted median (a face has no motion boundaries between objects, and
-    /// it costs a third of the time at 1024²), and a stronger smoothness weight for the
-    /// variational methods (α = 0.05: skin maps have far less texture than Middlebury
-    /// scenes; measured on the shipped sample, it cut the folds from about 1,000 to 31 and
-    /// the mean vertex error from 2.6 to 2.1 mm; α = 0.2 over-smooths, 6.7 mm).
+    /// Defaults for `method`. The registration flow differs from the Middlebury defaults,
+    /// for reasons that hold for UV texture maps of skin in general, with values measured
+    /// on the shipped sample (README, "Registration"):
+    /// - no weighted median: a face has no motion boundaries between objects, and it costs a
+    ///   third of the time at 1024²;
+    /// - a stronger gradient-constancy weight (γ = 10): captures differ in lighting, and the
+    ///   gradient term is blind to additive changes (face-region mean error 0.80 → 0.19 mm);
+    /// - a stronger smoothness weight (α = 0.05): skin has far less texture than Middlebury
+    ///   scenes (folds about 1,000 → 31 at γ = 1);
+    /// - a stronger mesh term (ζ = 0.5): fewer folds (80 → 60 at γ = 10) at equal error;
+    /// - 4 warps a level and 10 SOR sweeps (instead of 5 and 15): the same error within
+    ///   0.01 mm, a fifth less time at 1024².
     pub fn new(method: Method) -> Self {
         let mut flow = FlowConfig::new(method);
         flow.variational.median.weighted_radius = 0;
-        if method != Method::Hs && method != Method::Lk {
+        flow.variational.warps = REGISTER_WARPS;
+        flow.variational.sor_iters = REGISTER_SOR_ITERS;
+        if method == Method::Laplacian || method == Method::Brox {
             flow.variational.alpha = REGISTER_ALPHA;
+            flow.variational.gamma = REGISTER_GAMMA;
+        }
+        if method == Method::Laplacian {
+            flow.variational.zeta = REGISTER_ZETA;
         }
         RegisterConfig {
             resolution: None,
