@@ -430,6 +430,16 @@ fn main() -> Result<()> {
         infos.push(info);
     }
     write::truth(&args.out.join("truth.json"), &infos, &truth, &vis0, &masks)?;
+    // Some scans ship as binary glTF (texture embedded), written by uvtrack's own GLB writer
+    // from the OBJ just made, so that registration is exercised on both formats.
+    for name in GLB_SCANS {
+        let obj = args.out.join(format!("{name}.obj"));
+        let scan = uvtrack::mesh::load_scan(&obj, &uvtrack::mesh::LoadOptions::default())?;
+        uvtrack::mesh::write_glb(&scan, &args.out.join(format!("{name}.glb")))?;
+        for ext in ["obj", "mtl", "jpg"] {
+            std::fs::remove_file(args.out.join(format!("{name}.{ext}")))?;
+        }
+    }
     let lic = args.head.with_file_name("Infinite-Scan_License.txt");
     let bytes = std::fs::read(&lic).with_context(|| format!("reading {}", lic.display()))?;
     uvtrack::fsutil::write_bytes_atomic(&args.out.join("Infinite-Scan_License.txt"), &bytes)?;
@@ -448,6 +458,9 @@ fn main() -> Result<()> {
     println!("done in {:.1} s", t0.elapsed().as_secs_f64());
     Ok(())
 }
+
+/// Scans written as .glb instead of .obj + .mtl + .jpg.
+pub const GLB_SCANS: [&str; 2] = ["scan_04", "scan_05"];
 
 struct Light {
     gain: f64,

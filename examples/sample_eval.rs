@@ -15,7 +15,15 @@ fn main() -> anyhow::Result<()> {
     let scans: Vec<PathBuf> = truth
         .scans
         .keys()
-        .map(|k| dir.join(format!("{k}.obj")))
+        .map(|k| {
+            // each scan ships as OBJ or GLB
+            let obj = dir.join(format!("{k}.obj"));
+            if obj.exists() {
+                obj
+            } else {
+                dir.join(format!("{k}.glb"))
+            }
+        })
         .collect();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let runs: Vec<(Method, Mode)> = if args.is_empty() {

@@ -1,5 +1,6 @@
 //! `uvtrack register` through the binary: outputs, reports, failure of one scan, reruns,
-//! and (release mode) accuracy on the shipped sample against its ground truth.
+//! and (release mode) accuracy on the shipped sample against its ground truth, with a scan
+//! in binary glTF.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -25,17 +26,17 @@ fn register_sample_scan_writes_outputs_beats_baseline_and_survives_a_bad_scan() 
     let out = dir.path().join("out");
     // a scan whose texture is missing: reported, the others go on, exit status 1
     let bad = dir.path().join("bad.obj");
-    std::fs::copy(sample("scan_04.obj"), &bad).unwrap();
-    // bad.obj refers to scan_04.mtl, which here names a texture that does not exist
+    std::fs::copy(sample("scan_02.obj"), &bad).unwrap();
+    // bad.obj refers to scan_02.mtl, which here names a texture that does not exist
     std::fs::write(
-        dir.path().join("scan_04.mtl"),
+        dir.path().join("scan_02.mtl"),
         "newmtl skin\nmap_Kd missing.jpg\n",
     )
     .unwrap();
     let o = bin()
         .args(["register", "--reference"])
         .arg(sample("neutral.obj"))
-        .arg(sample("scan_04.obj"))
+        .arg(sample("scan_04.glb"))
         .arg(&bad)
         .arg("--out")
         .arg(&out)
@@ -89,7 +90,7 @@ fn register_sample_scan_writes_outputs_beats_baseline_and_survives_a_bad_scan() 
     let o = bin()
         .args(["register", "--reference"])
         .arg(sample("neutral.obj"))
-        .arg(sample("scan_04.obj"))
+        .arg(sample("scan_04.glb"))
         .arg("--out")
         .arg(&out)
         .output()

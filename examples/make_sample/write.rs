@@ -140,10 +140,15 @@ pub fn readme(
     let _ = writeln!(r, "| file | what |\n| --- | --- |");
     let _ = writeln!(r, "| `neutral.obj` `.mtl` `.jpg` | the reference: the source head's own {n} vertices (same order) and {ntris} triangles, in mm; its own cylindrical UV layout; 1024² texture baked from `Map-COL.jpg` |");
     for i in infos {
+        let files = if super::GLB_SCANS.contains(&i.name.as_str()) {
+            format!("`{}.glb` (binary glTF, texture embedded; written from the OBJ by uvtrack's GLB writer)", i.name)
+        } else {
+            format!("`{}.obj` `.mtl` `.jpg`", i.name)
+        };
         let _ = writeln!(
             r,
-            "| `{0}.obj` `.mtl` `.jpg` | {1}: {2} vertices, {3} triangles |",
-            i.name, i.what, i.verts, i.tris
+            "| {0} | {1}: {2} vertices, {3} triangles |",
+            files, i.what, i.verts, i.tris
         );
     }
     let _ = writeln!(r, "| `truth.json` | per scan, for every reference vertex i (neutral.obj order) its true position on the scan, mm, 4 decimals; `stats` per scan |");
