@@ -110,6 +110,12 @@ fn main() -> anyhow::Result<()> {
         if let Ok(v) = std::env::var("UVT_SOR") {
             cfg.flow.variational.sor_iters = v.parse()?;
         }
+        if let Ok(v) = std::env::var("UVT_MESH_LEVELS") {
+            cfg.flow.variational.mesh_levels = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_PRE") {
+            cfg.flow.variational.presmooth = v.parse()?;
+        }
         if let Ok(v) = std::env::var("UVT_GAMMA") {
             cfg.flow.variational.gamma = v.parse()?;
         }
