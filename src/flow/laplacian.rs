@@ -120,24 +120,7 @@ pub struct MeshOperator {
     pub support: Vec<u32>,
 }
 
-/// The four pixels and bilinear weights of a texel point, border clamped.
-#[inline]
-pub fn bilinear_stencil(x: f32, y: f32, w: usize, h: usize) -> [(u32, f32); 4] {
-    let x = x.clamp(0.0, (w - 1) as f32);
-    let y = y.clamp(0.0, (h - 1) as f32);
-    let x0 = (x as usize).min(w.saturating_sub(2));
-    let y0 = (y as usize).min(h.saturating_sub(2));
-    let fx = x - x0 as f32;
-    let fy = y - y0 as f32;
-    let x1 = (x0 + 1).min(w - 1);
-    let y1 = (y0 + 1).min(h - 1);
-    [
-        ((y0 * w + x0) as u32, (1.0 - fx) * (1.0 - fy)),
-        ((y0 * w + x1) as u32, fx * (1.0 - fy)),
-        ((y1 * w + x0) as u32, (1.0 - fx) * fy),
-        ((y1 * w + x1) as u32, fx * fy),
-    ]
-}
+pub use crate::image::bilinear_stencil;
 
 impl MeshOperator {
     /// Builds the operator for `mesh` laid on a `width × height` image. Weights are taken at

@@ -3,9 +3,10 @@
 use super::Image;
 use rayon::prelude::*;
 
-/// Bilinear sample of one plane at (x, y), border clamped.
+/// The four pixel indices and bilinear weights of the point (x, y) in a `w × h` plane,
+/// border clamped (the pixels and weights that [`sample_bilinear`] combines).
 #[inline]
-pub fn sample_bilinear(p: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
+pub fn bilinear_stencil(x: f32, y: f32, w: usize, h: usize) -> [(u32, f32); 4] {
     let x = x.clamp(0.0, (w - 1) as f32);
     let y = y.clamp(0.0, (h - 1) as f32);
     let x0 = (x as usize).min(w.saturating_sub(2));
@@ -14,13 +15,21 @@ pub fn sample_bilinear(p: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
     let fy = y - y0 as f32;
     let x1 = (x0 + 1).min(w - 1);
     let y1 = (y0 + 1).min(h - 1);
-    let a = p[y0 * w + x0];
-    let b = p[y0 * w + x1];
-    let c = p[y1 * w + x0];
-    let d = p[y1 * w + x1];
-    let top = a + fx * (b - a);
-    let bot = c + fx * (d - c);
-    top + fy * (bot - top)
+    [
+        ((y0 * w + x0) as u32, (1.0 - fx) * (1.0 - fy)),
+        ((y0 * w + x1) as u32, fx * (1.0 - fy)),
+        ((y1 * w + x0) as u32, (1.0 - fx) * fy),
+        ((y1 * w + x1) as u32, fx * fy),
+    ]
+}
+
+/// Bilinear sample of one plane at (x, y), border clamped.
+#[inline]
+pub fn sample_bilinear(p: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
+    bilinear_stencil(x, y, w, h)
+        .iter()
+        .map(|&(i, b)| b * p[i as usize])
+        .sum()
 }
 
 #[inline]
