@@ -152,6 +152,17 @@ fn bad_inputs_are_clean_errors_naming_the_file() {
         &f.p("nouv.obj"),
     ]);
     assert_clean_failure(&o, "nouv.obj");
+    // an image above the pixel limit is refused, naming the flag that raises it
+    let o = run(&[
+        "flow",
+        &f.p("a.png"),
+        &f.p("b.png"),
+        "-o",
+        &out,
+        "--max-pixels",
+        "100",
+    ]);
+    assert_clean_failure(&o, "--max-pixels");
     // an output that is an input is refused
     let o = run(&["flow", &f.p("a.png"), &f.p("b.png"), "-o", &f.p("a.png")]);
     assert_clean_failure(&o, "a.png");

@@ -36,11 +36,12 @@ pub struct FlipsArgs {
     pub texture: Option<PathBuf>,
 }
 
-pub fn run(args: FlipsArgs, quiet: bool) -> anyhow::Result<ExitCode> {
+pub fn run(args: FlipsArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCode> {
     let opts = LoadOptions {
         load_texture: args.uv_image.is_some(),
         mtl_override: args.mtl.clone(),
         texture_override: args.texture.clone(),
+        max_texture_pixels: max_pixels,
         ..Default::default()
     };
     let scan = load_scan(&args.mesh, &opts)?;

@@ -36,14 +36,14 @@ pub struct FlowArgs {
     pub json: bool,
 }
 
-pub fn run(a: FlowArgs, quiet: bool) -> anyhow::Result<ExitCode> {
+pub fn run(a: FlowArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCode> {
     let inputs = [a.from.as_path(), a.to.as_path()];
     ensure_not_input(&a.output, &inputs)?;
     if let Some(v) = &a.viz {
         ensure_not_input(v, &inputs)?;
     }
-    let i1 = image::load(&a.from)?;
-    let i2 = image::load(&a.to)?;
+    let i1 = image::load_with_limit(&a.from, max_pixels)?;
+    let i2 = image::load_with_limit(&a.to, max_pixels)?;
     if (i1.width, i1.height) != (i2.width, i2.height) {
         anyhow::bail!(
             "image sizes differ: {} is {}×{}, {} is {}×{}",

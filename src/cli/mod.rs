@@ -22,6 +22,10 @@ pub struct Cli {
     /// Worker threads (default: all cores).
     #[arg(long, global = true)]
     pub threads: Option<usize>,
+    /// Largest image or texture accepted, in pixels (default 256 Mpx, 16384²); larger ones
+    /// are refused instead of exhausting memory.
+    #[arg(long, global = true, default_value_t = uvtrack::image::DEFAULT_MAX_PIXELS)]
+    pub max_pixels: u64,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -49,11 +53,11 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     }
     let quiet = cli.quiet;
     match cli.command {
-        Command::Flow(a) => flow::run(a, quiet),
+        Command::Flow(a) => flow::run(a, quiet, cli.max_pixels),
         Command::FlowEval(a) => flow_eval::run(a),
-        Command::Warp(a) => warp::run(a),
-        Command::Flips(a) => flips::run(a, quiet),
-        Command::Register(a) => register::run(a, quiet),
+        Command::Warp(a) => warp::run(a, cli.max_pixels),
+        Command::Flips(a) => flips::run(a, quiet, cli.max_pixels),
+        Command::Register(a) => register::run(a, quiet, cli.max_pixels),
     }
 }
 

@@ -18,9 +18,9 @@ pub struct WarpArgs {
     pub output: PathBuf,
 }
 
-pub fn run(a: WarpArgs) -> anyhow::Result<ExitCode> {
+pub fn run(a: WarpArgs, max_pixels: u64) -> anyhow::Result<ExitCode> {
     ensure_not_input(&a.output, &[a.image.as_path(), a.flow.as_path()])?;
-    let img = image::load(&a.image)?;
+    let img = image::load_with_limit(&a.image, max_pixels)?;
     let flow = Flow::read_flo(&a.flow)?;
     if (flow.width, flow.height) != (img.width, img.height) {
         anyhow::bail!(

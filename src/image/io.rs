@@ -39,7 +39,7 @@ fn decode(bytes: &[u8], max_pixels: u64) -> std::result::Result<Image, String> {
     }
     if (w as u64) * (h as u64) > max_pixels {
         return Err(format!(
-            "image is {w}×{h} = {} pixels, above the limit of {max_pixels} pixels",
+            "image is {w}×{h} = {} pixels, above the limit of {max_pixels} pixels (raise it with --max-pixels)",
             w as u64 * h as u64
         ));
     }
