@@ -235,6 +235,37 @@ fn batcher(n: usize) -> Vec<(u16, u16)> {
     pairs
 }
 
+/// Drops the comparators of a sorting network that cannot change output `out` when inputs
+/// `inputs..size` are +∞: comparators whose upper input is a known +∞ (no-ops), then,
+/// backwards from `out`, those that feed no kept comparator.
+fn prune(pairs: &[(u16, u16)], size: usize, inputs: usize, out: usize) -> Vec<(u16, u16)> {
+    let mut inf: Vec<bool> = (0..size).map(|i| i >= inputs).collect();
+    let mut forward = Vec::with_capacity(pairs.len());
+    for &(a, b) in pairs {
+        let (ai, bi) = (a as usize, b as usize);
+        if inf[bi] {
+            continue; // min(x, ∞) = x stays below, ∞ stays above
+        }
+        if inf[ai] {
+            inf[ai] = false; // the finite value moves down, ∞ up
+            inf[bi] = true;
+        }
+        forward.push((a, b));
+    }
+    let mut needed = vec![false; size];
+    needed[out] = true;
+    let mut kept = Vec::with_capacity(forward.len());
+    for &(a, b) in forward.iter().rev() {
+        if needed[a as usize] || needed[b as usize] {
+            needed[a as usize] = true;
+            needed[b as usize] = true;
+            kept.push((a, b));
+        }
+    }
+    kept.reverse();
+    kept
+}
+
 fn network(r: usize) -> &'static Network {
     use std::sync::OnceLock;
     static NETS: OnceLock<Vec<Network>> = OnceLock::new();
@@ -246,7 +277,7 @@ fn network(r: usize) -> &'static Network {
                 Network {
                     size,
                     inputs,
-                    pairs: batcher(size),
+                    pairs: prune(&batcher(size), size, inputs, inputs / 2),
                 }
             })
             .collect()
@@ -416,6 +447,14 @@ mod tests {
                 assert_eq!(weighted_median(&mut p), want.unwrap().0);
             }
         }
+    }
+
+    #[test]
+    fn pruning_keeps_fewer_comparators() {
+        let full = batcher(32).len();
+        let pruned = network(2).pairs.len();
+        eprintln!("5×5 median network: {pruned} of {full} comparators");
+        assert!(pruned < full, "{pruned} of {full}");
     }
 
     #[test]
