@@ -127,3 +127,39 @@ fn register_bad_arguments_are_clean_errors() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("shard"));
 }
+
+#[test]
+#[cfg_attr(
+    debug_assertions,
+    ignore = "registers 1024² UV maps: run with cargo test --release"
+)]
+fn tracked_and_chain_modes_register_a_two_scan_sequence() {
+    let truth = Truth::read(&sample("truth.json")).unwrap();
+    for (mode, bound) in [("tracked", 0.45), ("chain", 0.8)] {
+        let dir = tempfile::tempdir().unwrap();
+        let o = bin()
+            .args(["register", "--quiet", "--mode", mode, "--reference"])
+            .arg(sample("neutral.obj"))
+            .arg(sample("scan_04.glb"))
+            .arg(sample("scan_05.glb"))
+            .arg("--out")
+            .arg(dir.path())
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{mode}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        for name in ["scan_04", "scan_05"] {
+            let reg = uvtrack::mesh::load_scan(
+                &dir.path().join(format!("{name}.obj")),
+                &uvtrack::mesh::LoadOptions::geometry_only(),
+            )
+            .unwrap();
+            let (vis, _) = truth.evaluate(name, reg.positions()).unwrap();
+            eprintln!("{mode} {name}: mean {:.3} mm", vis.mean);
+            assert!(vis.mean < bound, "{mode} {name}: mean {}", vis.mean);
+        }
+    }
+}

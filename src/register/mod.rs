@@ -20,7 +20,6 @@ use crate::error::{Error, Result};
 use crate::flow::field::Flow;
 use crate::flow::metrics::{mutual_information, ncc};
 use crate::flow::{FlowConfig, Method, Reference};
-use crate::geom::TriMesh2;
 use crate::image::{gaussian_blur, resize, sample_bilinear, warp, Image};
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
@@ -299,18 +298,13 @@ impl PreparedReference {
             .filter(|(_, g)| **g)
             .map(|(t, _)| *t)
             .collect();
-        let mesh = if good_tris.is_empty() {
+        if good_tris.is_empty() {
             return Err(Error::format(
                 path,
                 "no usable (unfolded, non-degenerate) UV triangle",
             ));
-        } else {
-            let m = crate::uv::texel_mesh(scan.uvs(), &good_tris, width, height)?;
-            TriMesh2 {
-                verts: m.verts,
-                tris: m.tris,
-            }
-        };
+        }
+        let mesh = crate::uv::texel_mesh(scan.uvs(), &good_tris, width, height)?;
         let mut cfg = config.flow.clone();
         cfg.mesh = crate::flow::MeshSpec::Mesh(mesh);
         let flow = crate::flow::prepare_reference(&map, Some(&mask), &cfg)?;

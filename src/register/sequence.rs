@@ -129,9 +129,6 @@ pub fn register_sequence(
                 s.display()
             )));
         }
-        if s.canonicalize().ok() == reference.path.canonicalize().ok() && reference.path.exists() {
-            // registering the reference to itself is allowed; its outputs go to DIR
-        }
     }
     let scans = select_shard(scans, opts.shard);
     save_picture(
