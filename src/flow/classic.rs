@@ -4,7 +4,7 @@
 use super::field::Flow;
 use super::median::{filter_flow, MedianParams, MedianScratch};
 use crate::error::{Error, Result};
-use crate::image::{deriv_x, deriv_y, gaussian_blur_into, resize, warp_into, Image, Pyramid};
+use crate::image::{deriv_x, deriv_y, gaussian_blur_into, warp_into, Image, Pyramid};
 use rayon::prelude::*;
 
 /// Parameters of the Lucas-Kanade method.
@@ -92,17 +92,14 @@ pub fn lucas_kanade(
             u = vec![0.0; n];
             v = vec![0.0; n];
         } else {
-            let (sx, sy) = (w as f32 / pw as f32, h as f32 / ph as f32);
-            u = resize(&Image::from_planes(pw, ph, 1, std::mem::take(&mut u)), w, h)
-                .data
-                .into_iter()
-                .map(|x| x * sx)
-                .collect();
-            v = resize(&Image::from_planes(pw, ph, 1, std::mem::take(&mut v)), w, h)
-                .data
-                .into_iter()
-                .map(|x| x * sy)
-                .collect();
+            let up = Flow {
+                width: pw,
+                height: ph,
+                u: std::mem::take(&mut u),
+                v: std::mem::take(&mut v),
+            }
+            .resized(w, h);
+            (u, v) = (up.u, up.v);
         }
         // gradients of the reference and the windowed structure tensor
         let mut gx = vec![0.0f32; n * nc];

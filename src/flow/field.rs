@@ -106,6 +106,29 @@ impl Flow {
         })
     }
 
+    /// The field resampled to `width × height` (bilinear, pixel centres aligned) with its
+    /// vectors scaled to the new size: the flow of one pyramid level carried to another.
+    pub fn resized(&self, width: usize, height: usize) -> Flow {
+        let (sx, sy) = (
+            width as f32 / self.width as f32,
+            height as f32 / self.height as f32,
+        );
+        let plane = |p: &[f32], s: f32| -> Vec<f32> {
+            let img = crate::image::Image::from_planes(self.width, self.height, 1, p.to_vec());
+            crate::image::resize(&img, width, height)
+                .data
+                .into_iter()
+                .map(|x| x * s)
+                .collect()
+        };
+        Flow {
+            width,
+            height,
+            u: plane(&self.u, sx),
+            v: plane(&self.v, sy),
+        }
+    }
+
     /// Largest flow magnitude over known pixels.
     pub fn max_magnitude(&self) -> f32 {
         (0..self.u.len())
@@ -256,6 +279,17 @@ mod tests {
         let mut b = Flow::zeros(1, 1).to_flo_bytes();
         b[4..8].copy_from_slice(&(-5i32).to_le_bytes());
         assert!(Flow::parse_flo(&b).is_err());
+    }
+
+    #[test]
+    fn resizing_scales_vectors_with_the_grid() {
+        let mut f = Flow::zeros(8, 4);
+        f.u.iter_mut().for_each(|u| *u = 2.0);
+        f.v.iter_mut().for_each(|v| *v = -1.0);
+        let g = f.resized(4, 8);
+        assert_eq!((g.width, g.height), (4, 8));
+        assert!(g.u.iter().all(|u| (*u - 1.0).abs() < 1e-6));
+        assert!(g.v.iter().all(|v| (*v + 2.0).abs() < 1e-6));
     }
 
     #[test]

@@ -317,22 +317,20 @@ impl Reference {
             if l == nl - 1 {
                 (u, v) = match init {
                     Some(f) => {
-                        let fu = resize(&Image::from_planes(w0, h0, 1, f.u.clone()), w, h);
-                        let fv = resize(&Image::from_planes(w0, h0, 1, f.v.clone()), w, h);
-                        let (sx, sy) = (w as f32 / w0 as f32, h as f32 / h0 as f32);
-                        (
-                            fu.data.iter().map(|x| x * sx).collect(),
-                            fv.data.iter().map(|x| x * sy).collect(),
-                        )
+                        let g = f.resized(w, h);
+                        (g.u, g.v)
                     }
                     None => (vec![0.0; w * h], vec![0.0; w * h]),
                 };
             } else {
-                let fu = resize(&Image::from_planes(pw, ph, 1, std::mem::take(&mut u)), w, h);
-                let fv = resize(&Image::from_planes(pw, ph, 1, std::mem::take(&mut v)), w, h);
-                let (sx, sy) = (w as f32 / pw as f32, h as f32 / ph as f32);
-                u = fu.data.into_iter().map(|x| x * sx).collect();
-                v = fv.data.into_iter().map(|x| x * sy).collect();
+                let g = Flow {
+                    width: pw,
+                    height: ph,
+                    u: std::mem::take(&mut u),
+                    v: std::mem::take(&mut v),
+                }
+                .resized(w, h);
+                (u, v) = (g.u, g.v);
             }
             let tmask = tmask_img.as_ref().map(|m| {
                 if l == 0 {

@@ -4,7 +4,7 @@
 use super::{compose, Mode, PreparedReference, PreparedScan};
 use crate::error::{Error, Result};
 use crate::flow::field::Flow;
-use crate::image::{resize, Image};
+use crate::image::Image;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -350,26 +350,10 @@ fn write_pictures(
     let fs = max_side.min(flow.width.max(flow.height));
     let small = {
         let s = fs as f32 / flow.width.max(flow.height) as f32;
-        let (w, h) = (
+        flow.resized(
             ((flow.width as f32 * s) as usize).max(1),
             ((flow.height as f32 * s) as usize).max(1),
-        );
-        let u = resize(
-            &Image::from_planes(flow.width, flow.height, 1, flow.u.clone()),
-            w,
-            h,
-        );
-        let v = resize(
-            &Image::from_planes(flow.width, flow.height, 1, flow.v.clone()),
-            w,
-            h,
-        );
-        Flow {
-            width: w,
-            height: h,
-            u: u.data,
-            v: v.data,
-        }
+        )
     };
     small.write_color_png(&dir.join(format!("{name}_flow.png")), None)?;
     // one strip for people: reference, scan, warped scan, difference before, after, flow
