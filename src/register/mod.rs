@@ -146,21 +146,19 @@ fn good_triangles(uvs: &[[f32; 2]], uv_tris: &[[u32; 3]], res: usize) -> Result<
     Ok(good)
 }
 
-/// Coverage of a layout's good triangles at `w × h` (1 inside, 0 outside).
-fn coverage(
-    uvs: &[[f32; 2]],
-    uv_tris: &[[u32; 3]],
-    good: &[bool],
-    w: usize,
-    h: usize,
-) -> Result<Vec<f32>> {
-    let tris: Vec<[u32; 3]> = uv_tris
+/// The UV triangles whose `good` flag is set, in order.
+pub(crate) fn usable(uv_tris: &[[u32; 3]], good: &[bool]) -> Vec<[u32; 3]> {
+    uv_tris
         .iter()
         .zip(good)
         .filter(|(_, g)| **g)
         .map(|(t, _)| *t)
-        .collect();
-    let r = rasterise(uvs, &tris, w, h)?;
+        .collect()
+}
+
+/// Coverage of the UV triangles `tris` at `w × h` (1 inside, 0 outside).
+fn coverage(uvs: &[[f32; 2]], tris: &[[u32; 3]], w: usize, h: usize) -> Result<Vec<f32>> {
+    let r = rasterise(uvs, tris, w, h)?;
     Ok(r.hits
         .iter()
         .map(|h| if h.tri == u32::MAX { 0.0 } else { 1.0 })
@@ -185,13 +183,10 @@ impl PreparedScan {
             .ok_or_else(|| Error::invalid("scan has no texture"))?;
         let map = uv_map(tex, w, h);
         let good = good_triangles(scan.uvs(), scan.uv_tris(), w)?;
-        let mask = coverage(scan.uvs(), scan.uv_tris(), &good, w, h)?;
+        let tris = usable(scan.uv_tris(), &good);
+        let mask = coverage(scan.uvs(), &tris, w, h)?;
         let good_index: Vec<u32> = (0..good.len() as u32)
             .filter(|&t| good[t as usize])
-            .collect();
-        let tris: Vec<[u32; 3]> = good_index
-            .iter()
-            .map(|&t| scan.uv_tris()[t as usize])
             .collect();
         if tris.is_empty() {
             return Err(Error::invalid(
@@ -282,7 +277,8 @@ impl PreparedReference {
         };
         let map = uv_map(tex, width, height);
         let good = good_triangles(scan.uvs(), scan.uv_tris(), width)?;
-        let mut mask = coverage(scan.uvs(), scan.uv_tris(), &good, width, height)?;
+        let good_tris = usable(scan.uv_tris(), &good);
+        let mut mask = coverage(scan.uvs(), &good_tris, width, height)?;
         if let Some(m) = &config.mask {
             let m = uv_map(&m.to_grey(), width, height);
             for (a, b) in mask.iter_mut().zip(&m.data) {
@@ -291,13 +287,6 @@ impl PreparedReference {
                 }
             }
         }
-        let good_tris: Vec<[u32; 3]> = scan
-            .uv_tris()
-            .iter()
-            .zip(&good)
-            .filter(|(_, g)| **g)
-            .map(|(t, _)| *t)
-            .collect();
         if good_tris.is_empty() {
             return Err(Error::format(
                 path,

@@ -255,14 +255,7 @@ fn chain_step(
 ) -> Result<Flow> {
     let (w, h) = (reference.width, reference.height);
     let mut cfg = reference.config.flow.clone();
-    let good: Vec<[u32; 3]> = prev
-        .scan
-        .uv_tris()
-        .iter()
-        .zip(&prev.good)
-        .filter(|(_, g)| **g)
-        .map(|(t, _)| *t)
-        .collect();
+    let good = super::usable(prev.scan.uv_tris(), &prev.good);
     cfg.mesh = crate::flow::MeshSpec::Mesh(crate::uv::texel_mesh(prev.scan.uvs(), &good, w, h)?);
     let r = crate::flow::prepare_reference(&prev.map, Some(&prev.mask), &cfg)?;
     r.flow_to_masked(&target.map, Some(&target.mask), None, &mut |_, _| {})
