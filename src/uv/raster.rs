@@ -277,6 +277,32 @@ pub fn rasterise(
     rasterise_tile(uvs, tris, None, [0, 0], width, height)
 }
 
+/// Validates a layout and raster size and prepares the triangles of one tile (all of them,
+/// or the ascending indices in `subset`) for [`rasterise_tile`] and [`coverage_count`].
+fn prepare_tile(
+    uvs: &[[f32; 2]],
+    tris: &[[u32; 3]],
+    subset: Option<&[u32]>,
+    tile: [i32; 2],
+    width: usize,
+    height: usize,
+) -> Result<(Vec<Prep>, usize)> {
+    check_layout(uvs, tris)?;
+    check_size(width, height)?;
+    let t = [tile[0] as f64, tile[1] as f64];
+    Ok(match subset {
+        Some(s) => prepare(
+            uvs,
+            tris,
+            s.iter().copied().filter(|&i| (i as usize) < tris.len()),
+            t,
+            width,
+            height,
+        ),
+        None => prepare(uvs, tris, 0..tris.len() as u32, t, width, height),
+    })
+}
+
 /// Rasterises the tile whose lower-left corner is `tile` (UDIM-style tiles: u in
 /// `tile[0]..tile[0]+1`), optionally only the triangles `subset` (ascending indices).
 pub fn rasterise_tile(
@@ -287,20 +313,7 @@ pub fn rasterise_tile(
     width: usize,
     height: usize,
 ) -> Result<UvRaster> {
-    check_layout(uvs, tris)?;
-    check_size(width, height)?;
-    let t = [tile[0] as f64, tile[1] as f64];
-    let (preps, skipped) = match subset {
-        Some(s) => prepare(
-            uvs,
-            tris,
-            s.iter().copied().filter(|&i| (i as usize) < tris.len()),
-            t,
-            width,
-            height,
-        ),
-        None => prepare(uvs, tris, 0..tris.len() as u32, t, width, height),
-    };
+    let (preps, skipped) = prepare_tile(uvs, tris, subset, tile, width, height)?;
     let mut hits = vec![UvHit::NONE; width * height];
     for_each_covered(&preps, width, height, &mut hits, |p, x, y, h| {
         if h.tri == u32::MAX {
@@ -329,20 +342,7 @@ pub fn coverage_count(
     width: usize,
     height: usize,
 ) -> Result<Vec<u8>> {
-    check_layout(uvs, tris)?;
-    check_size(width, height)?;
-    let t = [tile[0] as f64, tile[1] as f64];
-    let (preps, _) = match subset {
-        Some(s) => prepare(
-            uvs,
-            tris,
-            s.iter().copied().filter(|&i| (i as usize) < tris.len()),
-            t,
-            width,
-            height,
-        ),
-        None => prepare(uvs, tris, 0..tris.len() as u32, t, width, height),
-    };
+    let (preps, _) = prepare_tile(uvs, tris, subset, tile, width, height)?;
     let mut count = vec![0u8; width * height];
     for_each_covered(&preps, width, height, &mut count, |_, _, _, c| {
         *c = c.saturating_add(1)
