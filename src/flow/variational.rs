@@ -395,6 +395,19 @@ struct LevelSolver<'a> {
     median: MedianScratch,
 }
 
+/// The gradient-constancy planes (Ixx, Ixy, Iyy, Ixz, Iyz) of one channel at pixel offset
+/// `o` of the derivative buffer (eight planes of `n` pixels per channel).
+#[inline]
+fn grad_terms(d: &[f32], o: usize, n: usize) -> [f32; 5] {
+    [
+        d[o + 3 * n],
+        d[o + 4 * n],
+        d[o + 5 * n],
+        d[o + 6 * n],
+        d[o + 7 * n],
+    ]
+}
+
 #[inline]
 fn psi_deriv(s2: f32, eps2: f32, penalty: Penalty) -> f32 {
     match penalty {
@@ -614,13 +627,7 @@ impl<'a> LevelSolver<'a> {
                     let r = iz + ix * dui + iy * dvi;
                     s0 += r * r;
                     if gamma > 0.0 {
-                        let (ixx, ixy, iyy, ixz, iyz) = (
-                            d[o + 3 * n],
-                            d[o + 4 * n],
-                            d[o + 5 * n],
-                            d[o + 6 * n],
-                            d[o + 7 * n],
-                        );
+                        let [ixx, ixy, iyy, ixz, iyz] = grad_terms(d, o, n);
                         let rx = ixz + ixx * dui + ixy * dvi;
                         let ry = iyz + ixy * dui + iyy * dvi;
                         s1 += rx * rx + ry * ry;
@@ -642,13 +649,7 @@ impl<'a> LevelSolver<'a> {
                     c1 -= pd * ix * iz;
                     c2 -= pd * iy * iz;
                     if pg > 0.0 {
-                        let (ixx, ixy, iyy, ixz, iyz) = (
-                            d[o + 3 * n],
-                            d[o + 4 * n],
-                            d[o + 5 * n],
-                            d[o + 6 * n],
-                            d[o + 7 * n],
-                        );
+                        let [ixx, ixy, iyy, ixz, iyz] = grad_terms(d, o, n);
                         c11 += pg * (ixx * ixx + ixy * ixy);
                         c12 += pg * (ixx * ixy + ixy * iyy);
                         c22 += pg * (ixy * ixy + iyy * iyy);
