@@ -36,12 +36,14 @@ pub struct FlipsArgs {
     pub texture: Option<PathBuf>,
 }
 
-pub fn run(args: FlipsArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCode> {
+pub fn run(args: FlipsArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<ExitCode> {
+    let max_pixels = limits.max_pixels;
     let opts = LoadOptions {
         load_texture: args.uv_image.is_some(),
         mtl_override: args.mtl.clone(),
         texture_override: args.texture.clone(),
         max_texture_pixels: max_pixels,
+        max_vertices: limits.max_vertices,
         ..Default::default()
     };
     let scan = load_scan(&args.mesh, &opts)?;

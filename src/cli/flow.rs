@@ -36,7 +36,8 @@ pub struct FlowArgs {
     pub json: bool,
 }
 
-pub fn run(a: FlowArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCode> {
+pub fn run(a: FlowArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<ExitCode> {
+    let max_pixels = limits.max_pixels;
     let inputs = [a.from.as_path(), a.to.as_path()];
     ensure_not_input(&a.output, &inputs)?;
     if let Some(v) = &a.viz {
@@ -67,7 +68,10 @@ pub fn run(a: FlowArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCode
     }
     if let Some(m) = &a.mesh {
         cfg.mesh = MeshSpec::Mesh(super::mesh_arg::texel_mesh_from_file(
-            m, i1.width, i1.height,
+            m,
+            i1.width,
+            i1.height,
+            limits.max_vertices,
         )?);
     }
     let pb = super::progress_bar(1, &format!("flow ({})", a.method.name()), quiet);

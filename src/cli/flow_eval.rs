@@ -16,9 +16,9 @@ pub struct FlowEvalArgs {
     pub json: bool,
 }
 
-pub fn run(a: FlowEvalArgs) -> anyhow::Result<ExitCode> {
-    let est = Flow::read_flo(&a.estimate)?;
-    let gt = Flow::read_flo(&a.ground_truth)?;
+pub fn run(a: FlowEvalArgs, max_pixels: u64) -> anyhow::Result<ExitCode> {
+    let est = Flow::read_flo_with_limit(&a.estimate, max_pixels)?;
+    let gt = Flow::read_flo_with_limit(&a.ground_truth, max_pixels)?;
     if (est.width, est.height) != (gt.width, gt.height) {
         anyhow::bail!(
             "flow sizes differ: {} is {}×{}, {} is {}×{}",

@@ -7,8 +7,17 @@ use uvtrack::mesh::{load_scan, LoadOptions};
 
 /// Loads the UV layout of a mesh file (OBJ, glTF, GLB) as a mesh in texel coordinates of a
 /// `w × h` image: UV (0, 0) is the bottom-left corner of the image and (1, 1) the top-right.
-pub fn texel_mesh_from_file(path: &Path, w: usize, h: usize) -> anyhow::Result<TriMesh2> {
-    let scan = load_scan(path, &LoadOptions::geometry_only())?;
+pub fn texel_mesh_from_file(
+    path: &Path,
+    w: usize,
+    h: usize,
+    max_vertices: u64,
+) -> anyhow::Result<TriMesh2> {
+    let opts = LoadOptions {
+        max_vertices,
+        ..LoadOptions::geometry_only()
+    };
+    let scan = load_scan(path, &opts)?;
     if scan.uvs().is_empty() {
         anyhow::bail!("{}: mesh has no UVs", path.display());
     }

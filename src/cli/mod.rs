@@ -26,6 +26,10 @@ pub struct Cli {
     /// are refused instead of exhausting memory.
     #[arg(long, global = true, default_value_t = uvtrack::image::DEFAULT_MAX_PIXELS)]
     pub max_pixels: u64,
+    /// Largest mesh accepted: vertices, texture coordinates, normals or triangles (default
+    /// 20 M); larger ones are refused while reading instead of exhausting memory.
+    #[arg(long, global = true, default_value_t = uvtrack::mesh::DEFAULT_MAX_VERTICES)]
+    pub max_vertices: u64,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -52,13 +56,24 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             .ok();
     }
     let quiet = cli.quiet;
+    let limits = Limits {
+        max_pixels: cli.max_pixels,
+        max_vertices: cli.max_vertices,
+    };
     match cli.command {
-        Command::Flow(a) => flow::run(a, quiet, cli.max_pixels),
-        Command::FlowEval(a) => flow_eval::run(a),
-        Command::Warp(a) => warp::run(a, cli.max_pixels),
-        Command::Flips(a) => flips::run(a, quiet, cli.max_pixels),
-        Command::Register(a) => register::run(a, quiet, cli.max_pixels),
+        Command::Flow(a) => flow::run(a, quiet, limits),
+        Command::FlowEval(a) => flow_eval::run(a, limits.max_pixels),
+        Command::Warp(a) => warp::run(a, limits.max_pixels),
+        Command::Flips(a) => flips::run(a, quiet, limits),
+        Command::Register(a) => register::run(a, quiet, limits),
     }
+}
+
+/// The global resource limits (`--max-pixels`, `--max-vertices`).
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    pub max_pixels: u64,
+    pub max_vertices: u64,
 }
 
 /// A progress bar on stderr (hidden when quiet or when stderr is not a terminal).

@@ -52,12 +52,14 @@ fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
     Ok((i, n))
 }
 
-pub fn run(a: RegisterArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCode> {
+pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<ExitCode> {
+    let max_pixels = limits.max_pixels;
     let t0 = Instant::now();
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
     let mut cfg = RegisterConfig::new(a.method);
     cfg.resolution = a.resolution;
     cfg.max_texture_pixels = max_pixels;
+    cfg.max_vertices = limits.max_vertices;
     if let Some(m) = &a.mask {
         cfg.mask = Some(uvtrack::image::load_with_limit(m, max_pixels)?);
     }

@@ -21,7 +21,7 @@ pub struct WarpArgs {
 pub fn run(a: WarpArgs, max_pixels: u64) -> anyhow::Result<ExitCode> {
     ensure_not_input(&a.output, &[a.image.as_path(), a.flow.as_path()])?;
     let img = image::load_with_limit(&a.image, max_pixels)?;
-    let flow = Flow::read_flo(&a.flow)?;
+    let flow = Flow::read_flo_with_limit(&a.flow, max_pixels)?;
     if (flow.width, flow.height) != (img.width, img.height) {
         anyhow::bail!(
             "{} is {}×{} but {} is {}×{}",

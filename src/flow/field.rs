@@ -44,43 +44,66 @@ impl Flow {
             && v.abs() <= UNKNOWN_FLOW_THRESHOLD
     }
 
-    /// Reads a Middlebury .flo file, checking magic, header and size.
+    /// Reads a Middlebury .flo file, checking magic, header and size, with the default
+    /// size limit ([`crate::image::DEFAULT_MAX_PIXELS`]).
     pub fn read_flo(path: &Path) -> Result<Flow> {
-        let bytes = fsutil::read(path)?;
-        Self::parse_flo(&bytes).map_err(|m| Error::format(path, m))
+        Self::read_flo_with_limit(path, crate::image::DEFAULT_MAX_PIXELS)
     }
 
-    /// Parses .flo bytes.
+    /// [`Flow::read_flo`] with an explicit limit on width × height. The header is checked
+    /// against the limit and against the file's length before the field is allocated.
+    pub fn read_flo_with_limit(path: &Path, max_pixels: u64) -> Result<Flow> {
+        if path.is_dir() {
+            return Err(Error::format(path, "is a directory, expected a .flo file"));
+        }
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        let mut r = std::io::BufReader::new(file);
+        let header = read_flo_header(&mut r, max_pixels).map_err(|m| Error::format(path, m))?;
+        if !header.matches_length(len) {
+            return Err(Error::format(path, header.length_message(len)));
+        }
+        Self::read_body(&mut r, header).map_err(|m| Error::format(path, m))
+    }
+
+    /// Reads a .flo stream (see [`Flow::read_flo_with_limit`]): the header is checked
+    /// against `max_pixels` first; a stream that ends early or goes on after the field is
+    /// an error, and memory grows only with the bytes actually read. The error is a
+    /// message for the caller to attach to its file.
+    pub fn read_from<R: std::io::Read>(
+        mut r: R,
+        max_pixels: u64,
+    ) -> std::result::Result<Flow, String> {
+        let header = read_flo_header(&mut r, max_pixels)?;
+        Self::read_body(&mut r, header)
+    }
+
+    /// Parses .flo bytes (with the default size limit).
     pub fn parse_flo(bytes: &[u8]) -> std::result::Result<Flow, String> {
-        if bytes.len() < 12 {
-            return Err(format!(
-                "not a .flo file: {} bytes, the header alone is 12",
-                bytes.len()
-            ));
+        let header = read_flo_header(&mut &bytes[..], crate::image::DEFAULT_MAX_PIXELS)?;
+        if !header.matches_length(bytes.len() as u64) {
+            return Err(header.length_message(bytes.len() as u64));
         }
-        let f32_at =
-            |o: usize| f32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
-        let i32_at =
-            |o: usize| i32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
-        if f32_at(0) != FLO_MAGIC {
-            return Err("not a .flo file: wrong magic number (expected PIEH)".into());
+        Self::read_from(bytes, crate::image::DEFAULT_MAX_PIXELS)
+    }
+
+    fn read_body<R: std::io::Read>(r: &mut R, h: FloHeader) -> std::result::Result<Flow, String> {
+        use std::io::Read;
+        let want = 8 * h.width as u64 * h.height as u64;
+        // read_to_end grows with the data: a lying header costs no memory
+        let mut body = Vec::new();
+        r.by_ref()
+            .take(want + 1)
+            .read_to_end(&mut body)
+            .map_err(|e| format!("cannot read .flo data: {e}"))?;
+        if body.len() as u64 != want {
+            return Err(h.length_message(12 + body.len() as u64));
         }
-        let (w, h) = (i32_at(4), i32_at(8));
-        if w <= 0 || h <= 0 || w as usize > MAX_FLO_SIDE || h as usize > MAX_FLO_SIDE {
-            return Err(format!("invalid .flo size {w}×{h}"));
-        }
-        let (w, h) = (w as usize, h as usize);
-        let want = 12 + 8 * w * h;
-        if bytes.len() != want {
-            return Err(format!(
-                ".flo header says {w}×{h}, which needs {want} bytes, but the file has {}",
-                bytes.len()
-            ));
-        }
-        let mut flow = Flow::zeros(w, h);
-        for i in 0..w * h {
-            flow.u[i] = f32_at(12 + 8 * i);
-            flow.v[i] = f32_at(16 + 8 * i);
+        let n = h.width * h.height;
+        let mut flow = Flow::zeros(h.width, h.height);
+        for (i, px) in body.chunks_exact(8).enumerate().take(n) {
+            flow.u[i] = f32::from_le_bytes([px[0], px[1], px[2], px[3]]);
+            flow.v[i] = f32::from_le_bytes([px[4], px[5], px[6], px[7]]);
         }
         Ok(flow)
     }
@@ -174,6 +197,72 @@ impl Flow {
     pub fn write_color_png(&self, path: &Path, max_mag: Option<f32>) -> Result<()> {
         crate::image::save_rgb8_png(path, self.width, self.height, &self.to_color(max_mag))
     }
+}
+
+/// A checked .flo header.
+#[derive(Clone, Copy, Debug)]
+struct FloHeader {
+    width: usize,
+    height: usize,
+}
+
+impl FloHeader {
+    fn matches_length(&self, len: u64) -> bool {
+        len == 12 + 8 * self.width as u64 * self.height as u64
+    }
+    fn length_message(&self, len: u64) -> String {
+        let (w, h) = (self.width, self.height);
+        format!(
+            ".flo header says {w}×{h}, which needs {} bytes, but the file has {len}{}",
+            12 + 8 * w as u64 * h as u64,
+            if len < 12 + 8 * w as u64 * h as u64 {
+                " (truncated?)"
+            } else {
+                ""
+            }
+        )
+    }
+}
+
+/// Reads and checks the 12-byte .flo header: magic, positive sides up to
+/// [`MAX_FLO_SIDE`], width × height within `max_pixels`.
+fn read_flo_header<R: std::io::Read>(
+    r: &mut R,
+    max_pixels: u64,
+) -> std::result::Result<FloHeader, String> {
+    let mut b = [0u8; 12];
+    let mut got = 0;
+    while got < 12 {
+        match r.read(&mut b[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(format!("cannot read .flo header: {e}")),
+        }
+    }
+    if got < 12 {
+        return Err(format!(
+            "not a .flo file: {got} bytes, the header alone is 12"
+        ));
+    }
+    let word = |o: usize| [b[o], b[o + 1], b[o + 2], b[o + 3]];
+    if f32::from_le_bytes(word(0)) != FLO_MAGIC {
+        return Err("not a .flo file: wrong magic number (expected PIEH)".into());
+    }
+    let (w, h) = (i32::from_le_bytes(word(4)), i32::from_le_bytes(word(8)));
+    if w <= 0 || h <= 0 || w as usize > MAX_FLO_SIDE || h as usize > MAX_FLO_SIDE {
+        return Err(format!("invalid .flo size {w}×{h}"));
+    }
+    let pixels = w as u64 * h as u64;
+    if pixels > max_pixels {
+        return Err(format!(
+            ".flo header says {w}×{h} = {pixels} pixels, above the limit of {max_pixels} pixels (raise it with --max-pixels)"
+        ));
+    }
+    Ok(FloHeader {
+        width: w as usize,
+        height: h as usize,
+    })
 }
 
 /// The Middlebury colour wheel (Baker et al.): RY, YG, GC, CB, BM, MR segments.

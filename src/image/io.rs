@@ -21,7 +21,11 @@ pub fn load_with_limit(path: &Path, max_pixels: u64) -> Result<Image> {
     decode(&bytes, max_pixels).map_err(|msg| Error::format(path, msg))
 }
 
-fn decode(bytes: &[u8], max_pixels: u64) -> std::result::Result<Image, String> {
+/// Decodes an encoded PNG or JPEG held in memory, with the same rules as [`load`]: the
+/// header's size is checked against `max_pixels` before any pixel is allocated, and the
+/// decoder's own allocations are capped. The error is a message for the caller to
+/// attach to its file.
+pub fn decode(bytes: &[u8], max_pixels: u64) -> std::result::Result<Image, String> {
     if bytes.is_empty() {
         return Err("empty file, not an image".into());
     }

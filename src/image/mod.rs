@@ -8,7 +8,7 @@ mod io;
 mod sample;
 
 pub use filter::{deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, Pyramid};
-pub use io::{load, load_with_limit, save_png, save_rgb8_png, DEFAULT_MAX_PIXELS};
+pub use io::{decode, load, load_with_limit, save_png, save_rgb8_png, DEFAULT_MAX_PIXELS};
 pub use sample::{bilinear_stencil, resize, sample_bicubic, sample_bilinear, warp, warp_into};
 
 /// A planar f32 image: `channels` planes of `width × height`, row-major within a plane.

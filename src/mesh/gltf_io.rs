@@ -31,15 +31,44 @@ use std::path::{Path, PathBuf};
 
 /// Reads a `.gltf` or `.glb` file. See the [module docs](self) for vertex order and UVs.
 /// Errors: a primitive that is not triangles, one without `POSITION` or `TEXCOORD_0`,
-/// primitives with different base-colour textures, missing buffers or images.
+/// primitives with different base-colour textures, missing buffers or images, accessors
+/// that do not fit their buffers, more than `opts.max_vertices` vertices or triangles.
+/// External buffers and images are read relative to the file's directory and must be
+/// regular files.
 pub fn read_gltf(path: &Path, opts: &LoadOptions) -> Result<Scan> {
     let bytes = fsutil::read(path)?;
-    let gltf = gltf::Gltf::from_slice(&bytes)
-        .map_err(|e| Error::format(path, format!("not a valid glTF file: {e}")))?;
     let base = path.parent().unwrap_or(Path::new("."));
-    let buffers = gltf::import_buffers(&gltf.document, Some(base), gltf.blob.clone())
-        .map_err(|e| Error::format(path, format!("cannot load glTF buffers: {e}")))?;
-    let doc = &gltf.document;
+    parse_gltf_with_base(&bytes, path, Some(base), opts)
+}
+
+/// Parses a `.gltf` or `.glb` held in memory (see [`read_gltf`]); `path` names the file in
+/// errors. Only self-contained files can be read this way (a GLB binary chunk, `data:`
+/// URIs): a reference to an external buffer or image is an error.
+pub fn parse_gltf(bytes: &[u8], path: &Path, opts: &LoadOptions) -> Result<Scan> {
+    parse_gltf_with_base(bytes, path, None, opts)
+}
+
+fn parse_gltf_with_base(
+    bytes: &[u8],
+    path: &Path,
+    base: Option<&Path>,
+    opts: &LoadOptions,
+) -> Result<Scan> {
+    if bytes.is_empty() {
+        return Err(Error::format(path, "empty file, not a glTF file"));
+    }
+    if bytes.starts_with(b"glTF") {
+        check_glb_container(bytes).map_err(|m| Error::format(path, m))?;
+    }
+    let invalid = |e: gltf::Error| Error::format(path, format!("not a valid glTF file: {e}"));
+    let gltf = gltf::Gltf::from_slice_without_validation(bytes).map_err(invalid)?;
+    check_position_indices(gltf.document.as_json()).map_err(|m| Error::format(path, m))?;
+    let blob = gltf.blob;
+    let document = gltf::Document::from_json(gltf.document.into_json()).map_err(invalid)?;
+    let doc = &document;
+    let buffers = load_buffers(path, doc, base, blob)?;
+    // indices are u32: never more vertices than that, whatever the limit says
+    let limit = opts.max_vertices.min(u32::MAX as u64);
 
     let mut parts = ScanParts {
         source: Some(path.to_path_buf()),
@@ -67,11 +96,17 @@ pub fn read_gltf(path: &Path, opts: &LoadOptions) -> Result<Scan> {
         .rev()
         .map(|n| (n, Matrix4::identity()))
         .collect();
-    let mut depth_guard = 0usize;
+    // glTF's node hierarchy is a forest: a node reached twice is a cycle or has two parents.
+    let mut visited = vec![false; doc.nodes().len()];
     while let Some((node, parent)) = stack.pop() {
-        depth_guard += 1;
-        if depth_guard > 1_000_000 {
-            return Err(Error::format(path, "node hierarchy too large or cyclic"));
+        if std::mem::replace(&mut visited[node.index()], true) {
+            return Err(Error::format(
+                path,
+                format!(
+                    "node {} is reached twice: the node hierarchy has a cycle or a node with several parents",
+                    node.index()
+                ),
+            ));
         }
         let local = Matrix4::from(node.transform().matrix());
         let world = parent * local;
@@ -95,6 +130,34 @@ pub fn read_gltf(path: &Path, opts: &LoadOptions) -> Result<Scan> {
                             prim.mode()
                         ),
                     ));
+                }
+                // Check every accessor read below against its buffer, its type and the
+                // limits, so that the reader can neither panic nor over-allocate.
+                let fmt = |m: String| Error::format(path, format!("{what}: {m}"));
+                let pos_acc = prim
+                    .get(&gltf::Semantic::Positions)
+                    .ok_or_else(|| fmt("has no POSITION data".into()))?;
+                let nv = check_accessor(&pos_acc, "POSITION", VEC3_F32, &buffers).map_err(fmt)?;
+                let total = (parts.positions.len() + nv) as u64;
+                if total > limit {
+                    return Err(fmt(super::too_many("vertices", Some(total), limit)));
+                }
+                let uv_acc = prim
+                    .get(&gltf::Semantic::TexCoords(0))
+                    .ok_or_else(|| fmt("has no TEXCOORD_0 (needs UVs)".into()))?;
+                check_accessor(&uv_acc, "TEXCOORD_0", VEC2_UV, &buffers).map_err(fmt)?;
+                if let Some(a) = prim.get(&gltf::Semantic::Normals) {
+                    check_accessor(&a, "NORMAL", VEC3_F32, &buffers).map_err(fmt)?;
+                }
+                if let Some(a) = prim.indices() {
+                    let ni = check_accessor(&a, "indices", SCALAR_INDEX, &buffers).map_err(fmt)?;
+                    let total = (parts.tris.len() + ni / 3) as u64;
+                    if total > limit {
+                        return Err(fmt(super::too_many("triangles", Some(total), limit)));
+                    }
+                } else if (parts.tris.len() + nv / 3) as u64 > limit {
+                    let total = (parts.tris.len() + nv / 3) as u64;
+                    return Err(fmt(super::too_many("triangles", Some(total), limit)));
                 }
                 let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
                 let base_v = parts.positions.len() as u32;
@@ -220,28 +283,19 @@ pub fn read_gltf(path: &Path, opts: &LoadOptions) -> Result<Scan> {
         parts.normals.clear();
     }
     if let Some((n, copies)) = seam_info {
-        if n + copies.len() == parts.positions.len() && copies.iter().all(|&c| (c as usize) < n) {
+        if n.checked_add(copies.len()) == Some(parts.positions.len())
+            && copies.iter().all(|&c| (c as usize) < n)
+        {
             parts.source_vertex = Some((0..n as u32).chain(copies).collect());
         }
     }
     if let Some((img, _)) = image_of {
+        let source = image_source(doc, img).map_err(|m| Error::format(path, m))?;
         if opts.wants_texture() && opts.texture_override.is_none() {
-            let image = doc
-                .images()
-                .nth(img)
-                .ok_or_else(|| Error::format(path, format!("image {img} does not exist")))?;
-            let (tex, tex_path) = load_gltf_image(path, base, &image, &buffers, opts)?;
+            let (tex, tex_path) = load_gltf_image(path, base, img, source, &buffers, opts)?;
             parts.texture = Some(tex);
             parts.texture_path = tex_path;
-        } else if let gltf::image::Source::Uri { uri, .. } = doc
-            .images()
-            .nth(img)
-            .map(|i| i.source())
-            .unwrap_or(gltf::image::Source::Uri {
-                uri: "",
-                mime_type: None,
-            })
-        {
+        } else if let (ImageSource::Uri(uri), Some(base)) = (source, base) {
             if !uri.is_empty() && !uri.starts_with("data:") {
                 parts.texture_path = Some(base.join(percent_decode(uri)));
             }
@@ -281,70 +335,321 @@ fn percent_decode(s: &str) -> String {
     String::from_utf8_lossy(&out).into_owned()
 }
 
+/// Where an image's bytes are.
+#[derive(Clone)]
+enum ImageSource<'a> {
+    View(gltf::buffer::View<'a>),
+    Uri(&'a str),
+}
+
+/// Image `img`'s source, read from the JSON: `gltf::Image::source` unwraps a missing
+/// `mimeType` or `uri` (found by fuzzing: a panic), which we do not need anyway (the
+/// format is guessed from the bytes).
+fn image_source(doc: &gltf::Document, img: usize) -> std::result::Result<ImageSource<'_>, String> {
+    let json = doc
+        .as_json()
+        .images
+        .get(img)
+        .ok_or_else(|| format!("image {img} does not exist"))?;
+    if let Some(v) = &json.buffer_view {
+        let view = doc
+            .views()
+            .nth(v.value())
+            .ok_or_else(|| format!("image {img}: buffer view {} does not exist", v.value()))?;
+        return Ok(ImageSource::View(view));
+    }
+    match &json.uri {
+        Some(uri) => Ok(ImageSource::Uri(uri)),
+        None => Err(format!("image {img} has neither a uri nor a bufferView")),
+    }
+}
+
 fn load_gltf_image(
     path: &Path,
-    base: &Path,
-    image: &gltf::Image,
+    base: Option<&Path>,
+    index: usize,
+    source: ImageSource,
     buffers: &[gltf::buffer::Data],
     opts: &LoadOptions,
 ) -> Result<(Image, Option<PathBuf>)> {
-    match image.source() {
-        gltf::image::Source::View { view, .. } => {
+    match source {
+        ImageSource::View(view) => {
             let data = buffers
                 .get(view.buffer().index())
                 .map(|d| &d.0[..])
                 .unwrap_or(&[]);
-            let (s, e) = (view.offset(), view.offset() + view.length());
+            let s = view.offset();
+            let e = s.saturating_add(view.length());
             if e > data.len() {
                 return Err(Error::format(
                     path,
-                    format!("image {}: buffer view out of range", image.index()),
+                    format!("image {index}: buffer view out of range"),
                 ));
             }
             let img = decode_image_bytes(&data[s..e], opts.max_texture_pixels)
-                .map_err(|m| Error::format(path, format!("image {}: {m}", image.index())))?;
+                .map_err(|m| Error::format(path, format!("image {index}: {m}")))?;
             Ok((img, Some(path.to_path_buf())))
         }
-        gltf::image::Source::Uri { uri, .. } if uri.starts_with("data:") => {
-            let data = gltf::image::Data::from_source(image.source(), Some(base), buffers)
-                .map_err(|e| Error::format(path, format!("image {}: {e}", image.index())))?;
-            let (w, h) = (data.width as usize, data.height as usize);
-            let ch = data.pixels.len() / (w * h).max(1);
-            if w == 0 || h == 0 || ch == 0 || data.pixels.len() != w * h * ch || ch > 4 {
-                return Err(Error::format(
-                    path,
-                    format!("image {}: unsupported pixel format", image.index()),
-                ));
-            }
-            let n = w * h;
-            let out_ch = if ch < 3 { 1 } else { 3 };
-            let mut out = vec![0.0f32; n * out_ch];
-            for i in 0..n {
-                for c in 0..out_ch {
-                    out[c * n + i] = data.pixels[i * ch + c] as f32 / 255.0;
-                }
-            }
-            Ok((
-                Image::from_planes(w, h, out_ch, out),
-                Some(path.to_path_buf()),
-            ))
+        ImageSource::Uri(uri) if uri.starts_with("data:") => {
+            let what = format!("image {index}");
+            let data = gltf::buffer::Data::from_source(gltf::buffer::Source::Uri(uri), None)
+                .map_err(|e| Error::format(path, format!("{what}: bad data URI: {e}")))?;
+            let img = decode_image_bytes(&data.0, opts.max_texture_pixels)
+                .map_err(|m| Error::format(path, format!("{what}: {m}")))?;
+            Ok((img, Some(path.to_path_buf())))
         }
-        gltf::image::Source::Uri { uri, .. } => {
-            let p = base.join(percent_decode(uri));
-            if !p.is_file() {
-                return Err(Error::format(
-                    path,
-                    format!(
-                        "texture {} (image {}) does not exist",
-                        p.display(),
-                        image.index()
-                    ),
-                ));
-            }
+        ImageSource::Uri(uri) => {
+            let what = format!("texture (image {index})");
+            let p = external_file(path, base, uri, &what)?;
             let img = crate::image::load_with_limit(&p, opts.max_texture_pixels)?;
             Ok((img, Some(p)))
         }
     }
+}
+
+/// Every primitive's `POSITION` accessor index is in range. gltf-json's validation indexes
+/// the accessors with it unchecked (found by fuzzing: a panic), so this runs first.
+fn check_position_indices(root: &gltf::json::Root) -> std::result::Result<(), String> {
+    use gltf::json::validation::Checked;
+    let n = root.accessors.len();
+    for (mi, mesh) in root.meshes.iter().enumerate() {
+        for (pi, prim) in mesh.primitives.iter().enumerate() {
+            let key = Checked::Valid(gltf::json::mesh::Semantic::Positions);
+            if let Some(i) = prim.attributes.get(&key) {
+                if i.value() >= n {
+                    return Err(format!(
+                        "mesh {mi} primitive {pi}: POSITION accessor {} does not exist ({n} accessors)",
+                        i.value()
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Checks the GLB container (12-byte header, JSON chunk, optional BIN chunk) before the
+/// gltf crate splits it: its splitter subtracts declared lengths without checking them
+/// (found by fuzzing: a header length below 12 overflowed).
+fn check_glb_container(b: &[u8]) -> std::result::Result<(), String> {
+    let u32_at = |o: usize| -> Option<usize> {
+        b.get(o..o + 4)
+            .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]) as usize)
+    };
+    let (Some(version), Some(length)) = (u32_at(4), u32_at(8)) else {
+        return Err(format!("truncated GLB header ({} bytes, need 12)", b.len()));
+    };
+    if version != 2 {
+        return Err(format!(
+            "GLB version {version}, only version 2 is supported"
+        ));
+    }
+    if length < 20 || length > b.len() {
+        return Err(format!(
+            "GLB header declares {length} bytes, the file has {} (truncated or corrupt)",
+            b.len()
+        ));
+    }
+    let mut at = 12;
+    let mut chunk = 0;
+    while at < length {
+        let (Some(len), Some(ty)) = (u32_at(at), b.get(at + 4..at + 8)) else {
+            return Err(format!(
+                "GLB chunk {chunk}: truncated chunk header at byte {at}"
+            ));
+        };
+        let end = (at + 8).checked_add(len).filter(|&e| e <= length);
+        let Some(end) = end else {
+            return Err(format!(
+                "GLB chunk {chunk} declares {len} bytes at byte {at}, past the end ({length} bytes)"
+            ));
+        };
+        if chunk == 0 && ty != b"JSON" {
+            return Err("GLB: the first chunk is not JSON".into());
+        }
+        at = end;
+        chunk += 1;
+    }
+    Ok(())
+}
+
+/// The buffers of a document: the GLB binary chunk, `data:` URIs, or (with a `base`
+/// directory) external regular files; each must hold at least its declared length.
+fn load_buffers(
+    path: &Path,
+    doc: &gltf::Document,
+    base: Option<&Path>,
+    mut blob: Option<Vec<u8>>,
+) -> Result<Vec<gltf::buffer::Data>> {
+    let mut out = Vec::with_capacity(doc.buffers().len());
+    for b in doc.buffers() {
+        let what = format!("buffer {}", b.index());
+        let data = match b.source() {
+            gltf::buffer::Source::Bin => blob.take().ok_or_else(|| {
+                Error::format(
+                    path,
+                    format!("{what} refers to the binary chunk, which is missing or already used"),
+                )
+            })?,
+            gltf::buffer::Source::Uri(uri) if uri.starts_with("data:") => {
+                gltf::buffer::Data::from_source(b.source(), None)
+                    .map_err(|e| Error::format(path, format!("{what}: bad data URI: {e}")))?
+                    .0
+            }
+            gltf::buffer::Source::Uri(uri) => {
+                fsutil::read(&external_file(path, base, uri, &what)?)?
+            }
+        };
+        if data.len() < b.length() {
+            return Err(Error::format(
+                path,
+                format!(
+                    "{what} declares {} bytes but holds {} (truncated?)",
+                    b.length(),
+                    data.len()
+                ),
+            ));
+        }
+        out.push(gltf::buffer::Data(data));
+    }
+    Ok(out)
+}
+
+/// The file an external URI of a glTF names, relative to `base` (the glTF's directory):
+/// it must exist and be a regular file (not a device or a directory). Without a base (a
+/// file parsed from memory) external references are refused.
+fn external_file(path: &Path, base: Option<&Path>, uri: &str, what: &str) -> Result<PathBuf> {
+    let Some(base) = base else {
+        return Err(Error::format(
+            path,
+            format!("{what}: external reference {uri:?} in a glTF parsed from memory"),
+        ));
+    };
+    let rel = match uri
+        .strip_prefix("file://")
+        .or_else(|| uri.strip_prefix("file:"))
+    {
+        Some(r) => r,
+        None if uri.contains(':') => {
+            return Err(Error::format(
+                path,
+                format!("{what}: unsupported URI {uri:?} (need a relative path or data:)"),
+            ))
+        }
+        None => uri,
+    };
+    let p = base.join(percent_decode(rel));
+    match std::fs::metadata(&p) {
+        Ok(m) if m.is_file() => Ok(p),
+        Ok(_) => Err(Error::format(
+            path,
+            format!("{what}: {} is not a regular file", p.display()),
+        )),
+        Err(e) => Err(Error::format(
+            path,
+            format!(
+                "{what}: {} does not exist or cannot be read ({e})",
+                p.display()
+            ),
+        )),
+    }
+}
+
+type Layouts = &'static [(gltf::accessor::Dimensions, gltf::accessor::DataType)];
+const VEC3_F32: Layouts = &[(
+    gltf::accessor::Dimensions::Vec3,
+    gltf::accessor::DataType::F32,
+)];
+const VEC2_UV: Layouts = &[
+    (
+        gltf::accessor::Dimensions::Vec2,
+        gltf::accessor::DataType::F32,
+    ),
+    (
+        gltf::accessor::Dimensions::Vec2,
+        gltf::accessor::DataType::U8,
+    ),
+    (
+        gltf::accessor::Dimensions::Vec2,
+        gltf::accessor::DataType::U16,
+    ),
+];
+const SCALAR_INDEX: Layouts = &[
+    (
+        gltf::accessor::Dimensions::Scalar,
+        gltf::accessor::DataType::U8,
+    ),
+    (
+        gltf::accessor::Dimensions::Scalar,
+        gltf::accessor::DataType::U16,
+    ),
+    (
+        gltf::accessor::Dimensions::Scalar,
+        gltf::accessor::DataType::U32,
+    ),
+];
+
+/// Checks that an accessor can be read without surprises: one of the expected layouts,
+/// not sparse, at least one element, a stride no smaller than an element, and every
+/// element inside its buffer view and the view inside its buffer. Returns its count.
+fn check_accessor(
+    acc: &gltf::Accessor,
+    name: &str,
+    layouts: Layouts,
+    buffers: &[gltf::buffer::Data],
+) -> std::result::Result<usize, String> {
+    let what = format!("{name} accessor {}", acc.index());
+    if !layouts.contains(&(acc.dimensions(), acc.data_type())) {
+        return Err(format!(
+            "{what} is {:?} of {:?}, expected one of {:?}",
+            acc.dimensions(),
+            acc.data_type(),
+            layouts
+        ));
+    }
+    if acc.sparse().is_some() {
+        return Err(format!("{what} is sparse, which is not supported"));
+    }
+    let count = acc.count();
+    if count == 0 {
+        return Err(format!("{what} is empty (count 0)"));
+    }
+    let view = acc
+        .view()
+        .ok_or_else(|| format!("{what} has no buffer view"))?;
+    let size = acc.size();
+    let stride = view.stride().unwrap_or(size);
+    if stride < size {
+        return Err(format!(
+            "{what}: byte stride {stride} is smaller than an element ({size} bytes)"
+        ));
+    }
+    let buffer_len = buffers
+        .get(view.buffer().index())
+        .map(|d| d.0.len())
+        .unwrap_or(0);
+    let view_end = view.offset().checked_add(view.length());
+    if view_end.is_none_or(|e| e > buffer_len) {
+        return Err(format!(
+            "buffer view {} (offset {}, length {}) lies outside its buffer ({buffer_len} bytes)",
+            view.index(),
+            view.offset(),
+            view.length()
+        ));
+    }
+    let end = stride
+        .checked_mul(count - 1)
+        .and_then(|x| x.checked_add(size))
+        .and_then(|x| x.checked_add(acc.offset()));
+    if end.is_none_or(|e| e > view.length()) {
+        return Err(format!(
+            "{what}: {count} elements at offset {} with stride {stride} do not fit buffer view {} ({} bytes)",
+            acc.offset(),
+            view.index(),
+            view.length()
+        ));
+    }
+    Ok(count)
 }
 
 /// Writes `scan` as a binary glTF (.glb) with its texture (if any) embedded as PNG,

@@ -13,8 +13,22 @@
 mod gltf_io;
 mod obj;
 
-pub use gltf_io::{read_gltf, write_glb};
-pub use obj::{read_obj, write_obj};
+pub use gltf_io::{parse_gltf, read_gltf, write_glb};
+pub use obj::{parse_mtl, parse_obj, read_obj, write_obj};
+
+/// Meshes with more vertices (or texture coordinates, normals or triangles) than this are
+/// refused unless the caller raises the limit (`--max-vertices`): 20 million, several
+/// times the densest face scans, and about 2 GB of working memory in registration.
+pub const DEFAULT_MAX_VERTICES: u64 = 20_000_000;
+
+/// The error for a mesh above the vertex limit: names what, the count (when known), the
+/// limit and the flag.
+pub(crate) fn too_many(what: &str, count: Option<u64>, limit: u64) -> String {
+    match count {
+        Some(n) => format!("{n} {what}, above the limit of {limit} (raise it with --max-vertices)"),
+        None => format!("more than {limit} {what}, the limit (raise it with --max-vertices)"),
+    }
+}
 
 use crate::error::{Error, Result};
 use crate::image::Image;
@@ -282,6 +296,10 @@ pub struct LoadOptions {
     /// Textures above this many pixels are refused (default
     /// [`crate::image::DEFAULT_MAX_PIXELS`]).
     pub max_texture_pixels: u64,
+    /// Meshes with more vertices, texture coordinates, normals or triangles than this are
+    /// refused while parsing, before the arrays are allocated (default
+    /// [`DEFAULT_MAX_VERTICES`]).
+    pub max_vertices: u64,
 }
 
 impl Default for LoadOptions {
@@ -292,6 +310,7 @@ impl Default for LoadOptions {
             mtl_override: None,
             texture_override: None,
             max_texture_pixels: crate::image::DEFAULT_MAX_PIXELS,
+            max_vertices: DEFAULT_MAX_VERTICES,
         }
     }
 }
@@ -378,37 +397,24 @@ pub(crate) fn ensure_not_scan_input(scan: &Scan, outs: &[&Path]) -> Result<()> {
     Ok(())
 }
 
-/// Decodes an encoded PNG/JPEG held in memory into a planar f32 image (alpha dropped).
+/// Decodes an encoded PNG/JPEG held in memory (an embedded glTF texture) through the image
+/// loader's checks and pixel limit, as three planes (grey is expanded, alpha dropped).
 pub(crate) fn decode_image_bytes(
     bytes: &[u8],
     max_pixels: u64,
 ) -> std::result::Result<Image, String> {
-    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| format!("cannot read embedded image: {e}"))?;
-    if reader.format().is_none() {
-        return Err("embedded image is not a PNG or JPEG".into());
-    }
-    let (w, h) = reader
-        .into_dimensions()
-        .map_err(|e| format!("cannot read embedded image header: {e}"))?;
-    if w == 0 || h == 0 || (w as u64) * (h as u64) > max_pixels {
-        return Err(format!(
-            "embedded image is {w}×{h}: empty or above the pixel limit"
-        ));
-    }
     let img =
-        image::load_from_memory(bytes).map_err(|e| format!("cannot decode embedded image: {e}"))?;
-    let rgb = img.to_rgb8();
-    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
-    let n = w * h;
-    let mut data = vec![0.0f32; 3 * n];
-    for (i, px) in rgb.as_raw().chunks_exact(3).enumerate() {
-        for c in 0..3 {
-            data[c * n + i] = px[c] as f32 / 255.0;
-        }
+        crate::image::decode(bytes, max_pixels).map_err(|m| format!("embedded image: {m}"))?;
+    if img.channels == 3 {
+        return Ok(img);
     }
-    Ok(Image::from_planes(w, h, 3, data))
+    let grey = img.plane(0).to_vec();
+    Ok(Image::from_planes(
+        img.width,
+        img.height,
+        3,
+        [grey.clone(), grey.clone(), grey].concat(),
+    ))
 }
 
 /// Encodes a planar image as 8-bit PNG bytes (grey or RGB).

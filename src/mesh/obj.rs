@@ -22,46 +22,18 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// A material from an MTL file: its name and its `map_Kd` (resolved against the MTL's
-/// directory), if any.
-#[derive(Clone, Debug)]
-struct Material {
-    map_kd: Option<PathBuf>,
-}
-
 /// Reads an OBJ file (and, unless `opts` says geometry only, its material library and
 /// texture). Rules for the texture: the faces' materials (`usemtl`) with a `map_Kd` must
 /// all name the same image, else an error names the materials; when no face names a
 /// material and the library holds exactly one textured material, that one is used.
 pub fn read_obj(path: &Path, opts: &LoadOptions) -> Result<Scan> {
     let bytes = fsutil::read(path)?;
-    let text = std::str::from_utf8(&bytes).map_err(|e| {
-        Error::format(
-            path,
-            format!(
-                "not a text OBJ file (invalid UTF-8 at byte {})",
-                e.valid_up_to()
-            ),
-        )
-    })?;
-    let parsed = parse(text).map_err(|m| Error::format(path, m))?;
-    let mut parts = ScanParts {
-        positions: parsed.positions,
-        tris: parsed.tris,
-        uvs: parsed.uvs,
-        uv_tris: parsed.uv_tris,
-        normals: parsed.normals,
-        normal_tris: parsed.normal_tris,
-        face_material: parsed.face_material,
-        material_names: parsed.used_materials.clone(),
-        source: Some(path.to_path_buf()),
-        ..Default::default()
-    };
+    let (mut parts, mtllibs) = parse_parts(&bytes, path, opts.max_vertices)?;
     if opts.wants_texture() && opts.texture_override.is_none() {
         let dir = path.parent().unwrap_or(Path::new(""));
         let libs: Vec<PathBuf> = match &opts.mtl_override {
             Some(m) => vec![m.clone()],
-            None => parsed.mtllibs.iter().map(|m| dir.join(m)).collect(),
+            None => mtllibs.iter().map(|m| dir.join(m)).collect(),
         };
         let mut materials = BTreeMap::new();
         for lib in &libs {
@@ -71,10 +43,11 @@ pub fn read_obj(path: &Path, opts: &LoadOptions) -> Result<Scan> {
                     format!("material library {} does not exist", lib.display()),
                 ));
             }
-            read_mtl(lib, &mut materials)?;
+            let bytes = fsutil::read(lib)?;
+            materials.extend(parse_mtl(&bytes, lib)?);
         }
-        let used: Vec<String> = parsed
-            .used_materials
+        let used: Vec<String> = parts
+            .material_names
             .iter()
             .filter(|m| !m.is_empty())
             .cloned()
@@ -95,16 +68,49 @@ pub fn read_obj(path: &Path, opts: &LoadOptions) -> Result<Scan> {
     Scan::new(parts)
 }
 
+/// Parses OBJ text held in memory into a validated scan, geometry only (material
+/// libraries are not opened). `path` is the file the bytes came from, named in errors and
+/// recorded as the scan's source. More than `max_vertices` vertices, texture coordinates,
+/// normals or triangles are refused as soon as the count passes the limit.
+pub fn parse_obj(bytes: &[u8], path: &Path, max_vertices: u64) -> Result<Scan> {
+    let (parts, _) = parse_parts(bytes, path, max_vertices)?;
+    Scan::new(parts)
+}
+
+/// The unvalidated parts of an OBJ and its `mtllib` names.
+fn parse_parts(bytes: &[u8], path: &Path, max_vertices: u64) -> Result<(ScanParts, Vec<String>)> {
+    let text = std::str::from_utf8(bytes).map_err(|e| {
+        Error::format(
+            path,
+            format!(
+                "not a text OBJ file (invalid UTF-8 at byte {})",
+                e.valid_up_to()
+            ),
+        )
+    })?;
+    let parsed = parse(text, max_vertices).map_err(|m| Error::format(path, m))?;
+    let parts = ScanParts {
+        positions: parsed.positions,
+        tris: parsed.tris,
+        uvs: parsed.uvs,
+        uv_tris: parsed.uv_tris,
+        normals: parsed.normals,
+        normal_tris: parsed.normal_tris,
+        face_material: parsed.face_material,
+        material_names: parsed.used_materials,
+        source: Some(path.to_path_buf()),
+        ..Default::default()
+    };
+    Ok((parts, parsed.mtllibs))
+}
+
 fn pick_texture(
     path: &Path,
     used: &[String],
-    materials: &BTreeMap<String, Material>,
+    materials: &BTreeMap<String, Option<PathBuf>>,
 ) -> Result<Option<PathBuf>> {
     if used.is_empty() {
-        let textured: Vec<_> = materials
-            .values()
-            .filter_map(|m| m.map_kd.clone())
-            .collect();
+        let textured: Vec<_> = materials.values().filter_map(|m| m.clone()).collect();
         return Ok(if textured.len() == 1 {
             textured.into_iter().next()
         } else {
@@ -114,7 +120,7 @@ fn pick_texture(
     let mut seen: Vec<(String, PathBuf)> = Vec::new();
     for name in used {
         match materials.get(name) {
-            Some(Material { map_kd: Some(t) }) => seen.push((name.clone(), t.clone())),
+            Some(Some(t)) => seen.push((name.clone(), t.clone())),
             Some(_) => {}
             None if materials.is_empty() => {}
             None => {
@@ -142,10 +148,13 @@ fn pick_texture(
     Ok(first)
 }
 
-fn read_mtl(path: &Path, out: &mut BTreeMap<String, Material>) -> Result<()> {
-    let bytes = fsutil::read(path)?;
-    let text = String::from_utf8_lossy(&bytes);
+/// Parses an MTL material library held in memory: every `newmtl` name with its `map_Kd`
+/// image (resolved against the directory of `path`, the file the bytes came from, which
+/// errors name). Only `newmtl` and `map_Kd` are read; other statements are ignored.
+pub fn parse_mtl(bytes: &[u8], path: &Path) -> Result<BTreeMap<String, Option<PathBuf>>> {
+    let text = String::from_utf8_lossy(bytes);
     let dir = path.parent().unwrap_or(Path::new(""));
+    let mut out = BTreeMap::new();
     let mut current: Option<String> = None;
     for (ln, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -158,7 +167,7 @@ fn read_mtl(path: &Path, out: &mut BTreeMap<String, Material>) -> Result<()> {
                         format!("line {}: newmtl without a name", ln + 1),
                     ));
                 }
-                out.insert(rest.to_string(), Material { map_kd: None });
+                out.insert(rest.to_string(), None);
                 current = Some(rest.to_string());
             }
             "map_Kd" => {
@@ -176,14 +185,12 @@ fn read_mtl(path: &Path, out: &mut BTreeMap<String, Material>) -> Result<()> {
                     ));
                 }
                 let file = file.replace('\\', "/");
-                if let Some(m) = out.get_mut(name) {
-                    m.map_kd = Some(dir.join(file));
-                }
+                out.insert(name.clone(), Some(dir.join(file)));
             }
             _ => {}
         }
     }
-    Ok(())
+    Ok(out)
 }
 
 /// The file name of a `map_*` statement: options (`-o 1 1 1`, `-clamp on`, …) skipped.
@@ -217,7 +224,10 @@ struct Parsed {
     face_material: Vec<u32>,
 }
 
-fn parse(text: &str) -> std::result::Result<Parsed, String> {
+fn parse(text: &str, max_vertices: u64) -> std::result::Result<Parsed, String> {
+    // indices are u32: never more elements than that, whatever the limit says
+    let max_vertices = max_vertices.min(u32::MAX as u64);
+    let full = |n: usize| n as u64 >= max_vertices;
     let mut p = Parsed {
         positions: Vec::new(),
         uvs: Vec::new(),
@@ -253,15 +263,28 @@ fn parse(text: &str) -> std::result::Result<Parsed, String> {
         let err = |m: String| format!("line {ln}: {m}{}", truncated_hint(ln));
         match key {
             "v" => {
+                if full(p.positions.len()) {
+                    return Err(err(super::too_many("vertices", None, max_vertices)));
+                }
                 let v = floats::<3>(rest, 3).map_err(|m| err(format!("vertex: {m}")))?;
                 p.positions.push(v);
             }
             "vt" => {
+                if full(p.uvs.len()) {
+                    return Err(err(super::too_many(
+                        "texture coordinates",
+                        None,
+                        max_vertices,
+                    )));
+                }
                 let v =
                     floats::<2>(rest, 1).map_err(|m| err(format!("texture coordinate: {m}")))?;
                 p.uvs.push(v);
             }
             "vn" => {
+                if full(p.normals.len()) {
+                    return Err(err(super::too_many("normals", None, max_vertices)));
+                }
                 let v = floats::<3>(rest, 3).map_err(|m| err(format!("normal: {m}")))?;
                 p.normals.push(v);
             }
@@ -302,6 +325,9 @@ fn parse(text: &str) -> std::result::Result<Parsed, String> {
                         0
                     };
                     resolved.push(idx);
+                }
+                if full(p.tris.len() + resolved.len() - 3) {
+                    return Err(err(super::too_many("triangles", None, max_vertices)));
                 }
                 for k in 1..resolved.len() - 1 {
                     let (a, b, c) = (resolved[0], resolved[k], resolved[k + 1]);
@@ -545,26 +571,51 @@ pub fn write_obj(scan: &Scan, path: &Path) -> Result<()> {
 mod tests {
     use super::*;
 
+    fn parse_t(text: &str) -> std::result::Result<Parsed, String> {
+        parse(text, u64::MAX)
+    }
+
+    #[test]
+    fn vertex_limit_stops_the_parser() {
+        let e = parse("v 0 0 0\nv 1 0 0\nv 1 1 0\n", 2).err().unwrap();
+        assert!(e.contains("line 3") && e.contains("--max-vertices"), "{e}");
+        let e = parse(
+            "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/1 4/1\n",
+            4,
+        )
+        .err();
+        assert!(e.is_none(), "{e:?}");
+        let e = parse(
+            "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/1 4/1\n",
+            1,
+        )
+        .err()
+        .unwrap();
+        assert!(e.contains("--max-vertices"), "{e}");
+    }
+
     #[test]
     fn quad_is_fan_triangulated_and_indices_resolve() {
-        let p = parse("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 -1/-1\n").unwrap();
+        let p = parse_t("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 -1/-1\n").unwrap();
         assert_eq!(p.tris, vec![[0, 1, 2], [0, 2, 3]]);
         assert_eq!(p.uv_tris, vec![[0, 1, 2], [0, 2, 3]]);
     }
 
     #[test]
     fn errors_name_the_line() {
-        let e = parse("v 0 0 0\nv 1 0 0\nvt 0 0\nf 1/1 2/1 5/1\n")
+        let e = parse_t("v 0 0 0\nv 1 0 0\nvt 0 0\nf 1/1 2/1 5/1\n")
             .err()
             .unwrap();
         assert!(e.contains("line 4") && e.contains("out of range"), "{e}");
-        let e = parse("v 0 0 0\nv 1 0\n").err().unwrap();
+        let e = parse_t("v 0 0 0\nv 1 0\n").err().unwrap();
         assert!(e.contains("line 2"), "{e}");
-        let e = parse("v 0 0 0\nv 1 0 0\nv 1 1 1\nvt 0 0\nf 1/1 2/1 3/")
+        let e = parse_t("v 0 0 0\nv 1 0 0\nv 1 1 1\nvt 0 0\nf 1/1 2/1 3/")
             .err()
             .unwrap();
         assert!(e.contains("truncated"), "{e}");
-        let e = parse("v 0 0 0\nv 1 0 0\nv 1 1 1\nf 1 2 3\n").err().unwrap();
+        let e = parse_t("v 0 0 0\nv 1 0 0\nv 1 1 1\nf 1 2 3\n")
+            .err()
+            .unwrap();
         assert!(e.contains("texture coordinates"), "{e}");
     }
 }

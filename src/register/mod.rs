@@ -60,8 +60,10 @@ pub struct RegisterConfig {
     /// Optional data mask in the reference UV layout (grey image, any size; texels ≤ 0.5
     /// carry no data term), e.g. eyes and mouth interior.
     pub mask: Option<Image>,
-    /// Largest texture accepted, in pixels.
+    /// Largest texture accepted, in pixels; also the largest UV map (`resolution`).
     pub max_texture_pixels: u64,
+    /// Largest mesh accepted (vertices, texture coordinates, normals or triangles).
+    pub max_vertices: u64,
 }
 
 impl RegisterConfig {
@@ -94,15 +96,27 @@ impl RegisterConfig {
             flow,
             mask: None,
             max_texture_pixels: crate::image::DEFAULT_MAX_PIXELS,
+            max_vertices: crate::mesh::DEFAULT_MAX_VERTICES,
         }
     }
 }
 
-/// Loads a scan with its texture (required), naming the file in errors.
+/// Loads a scan with its texture (required), naming the file in errors, with the default
+/// vertex limit.
 pub fn load_textured(path: &Path, max_texture_pixels: u64) -> Result<Scan> {
+    load_textured_with_limits(path, max_texture_pixels, crate::mesh::DEFAULT_MAX_VERTICES)
+}
+
+/// [`load_textured`] with an explicit vertex limit ([`LoadOptions::max_vertices`]).
+pub fn load_textured_with_limits(
+    path: &Path,
+    max_texture_pixels: u64,
+    max_vertices: u64,
+) -> Result<Scan> {
     let opts = LoadOptions {
         require_texture: true,
         max_texture_pixels,
+        max_vertices,
         ..LoadOptions::default()
     };
     let scan = load_scan(path, &opts)?;
@@ -115,18 +129,47 @@ pub fn load_textured(path: &Path, max_texture_pixels: u64) -> Result<Scan> {
     Ok(scan)
 }
 
-/// A texture brought to `w × h` (blurred before down-sampling).
+/// A texture brought to `w × h` (blurred before down-sampling). Down-sampling by more than
+/// four first halves the image by 2×2 means, so the blur's cost stays linear in the
+/// texture's size (found by fuzzing: a 28936×6 mask brought to 16² took a 5,400-tap
+/// blur).
 pub fn uv_map(texture: &Image, w: usize, h: usize) -> Image {
     if texture.width == w && texture.height == h {
         return texture.clone();
     }
-    let s = (texture.width as f32 / w as f32).max(texture.height as f32 / h as f32);
+    let scale = |t: &Image| (t.width as f32 / w as f32).max(t.height as f32 / h as f32);
+    let mut halved: Option<Image> = None;
+    while scale(halved.as_ref().unwrap_or(texture)) > 4.0 {
+        halved = Some(halve(halved.as_ref().unwrap_or(texture)));
+    }
+    let texture = halved.as_ref().unwrap_or(texture);
+    let s = scale(texture);
     let src = if s > 1.0 {
         gaussian_blur(texture, 0.5 * (s * s - 1.0).sqrt())
     } else {
         texture.clone()
     };
     resize(&src, w, h)
+}
+
+/// The image at half size (rounded up) by 2×2 means; a side of 1 stays 1.
+fn halve(img: &Image) -> Image {
+    let (w, h) = (img.width.div_ceil(2), img.height.div_ceil(2));
+    let mut out = Image::new(w, h, img.channels);
+    for c in 0..img.channels {
+        for y in 0..h {
+            let (y0, y1) = (2 * y, (2 * y + 1).min(img.height - 1));
+            for x in 0..w {
+                let (x0, x1) = (2 * x, (2 * x + 1).min(img.width - 1));
+                let v = img.get(c, x0, y0)
+                    + img.get(c, x1, y0)
+                    + img.get(c, x0, y1)
+                    + img.get(c, x1, y1);
+                out.data[(c * h + y) * w + x] = 0.25 * v;
+            }
+        }
+    }
+    out
 }
 
 /// Triangles of a layout that are neither flipped nor degenerate in UV.
@@ -254,7 +297,7 @@ pub struct PreparedReference {
 impl PreparedReference {
     /// Loads and prepares the reference scan.
     pub fn new(path: &Path, config: &RegisterConfig) -> Result<Self> {
-        let scan = load_textured(path, config.max_texture_pixels)?;
+        let scan = load_textured_with_limits(path, config.max_texture_pixels, config.max_vertices)?;
         Self::from_scan(scan, path, config)
     }
 
@@ -275,6 +318,13 @@ impl PreparedReference {
             }
             None => (tex.width, tex.height),
         };
+        let pixels = (width as u64).saturating_mul(height as u64);
+        if pixels > config.max_texture_pixels {
+            return Err(Error::invalid(format!(
+                "a {width}×{height} UV map is {pixels} pixels, above the limit of {} (lower --resolution or raise --max-pixels)",
+                config.max_texture_pixels
+            )));
+        }
         let map = uv_map(tex, width, height);
         let good = good_triangles(scan.uvs(), scan.uv_tris(), width)?;
         let good_tris = usable(scan.uv_tris(), &good);
@@ -550,7 +600,7 @@ pub fn vertex_error(est: &[[f32; 3]], truth: &[[f32; 3]], valid: Option<&[bool]>
         .iter()
         .zip(truth)
         .enumerate()
-        .filter(|(i, _)| valid.is_none_or(|v| v[*i]))
+        .filter(|(i, _)| valid.is_none_or(|v| v.get(*i).copied().unwrap_or(false)))
         .map(|(_, (a, b))| dist(a, b) as f64)
         .collect();
     d.sort_by(|a, b| a.total_cmp(b));

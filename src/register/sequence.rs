@@ -163,7 +163,11 @@ pub fn register_sequence(
                 res.output = Some(obj);
                 return Ok(res);
             }
-            let scan = super::load_textured(path, reference.config.max_texture_pixels)?;
+            let scan = super::load_textured_with_limits(
+                path,
+                reference.config.max_texture_pixels,
+                reference.config.max_vertices,
+            )?;
             let target = PreparedScan::new(scan, reference.width, reference.height)
                 .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
             let tf = Instant::now();

@@ -19,8 +19,38 @@ impl Truth {
     /// Reads a truth.json.
     pub fn read(path: &Path) -> Result<Truth> {
         let bytes = crate::fsutil::read(path)?;
-        serde_json::from_slice(&bytes)
-            .map_err(|e| Error::format(path, format!("not a truth file: {e}")))
+        Self::parse(&bytes, path)
+    }
+
+    /// Parses truth.json bytes held in memory; `path` names the file in errors. Every
+    /// position must be finite.
+    pub fn parse(bytes: &[u8], path: &Path) -> Result<Truth> {
+        let t: Truth = serde_json::from_slice(bytes)
+            .map_err(|e| Error::format(path, format!("not a truth file: {e}")))?;
+        for (name, ps) in &t.scans {
+            if let Some(i) = ps.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+                return Err(Error::format(
+                    path,
+                    format!("scan {name}: position {i} is not finite {:?}", ps[i]),
+                ));
+            }
+        }
+        // found by fuzzing: a visibility list shorter than its positions indexed past its end
+        for (name, v) in &t.visible {
+            let n = t.scans.get(name).map(Vec::len);
+            if n != Some(v.len()) {
+                return Err(Error::format(
+                    path,
+                    format!(
+                        "visible.{name} has {} entries but scans.{name} has {}",
+                        v.len(),
+                        n.map(|n| n.to_string())
+                            .unwrap_or_else(|| "no entry".into())
+                    ),
+                ));
+            }
+        }
+        Ok(t)
     }
 
     /// Vertex errors of `positions` (one per reference vertex) for scan `name`, over the
