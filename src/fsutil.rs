@@ -74,12 +74,69 @@ pub fn ensure_not_input(output: &Path, inputs: &[&Path]) -> Result<()> {
     Ok(())
 }
 
-/// Reads a whole file, naming it in the error.
-pub fn read(path: &Path) -> Result<Vec<u8>> {
-    if path.is_dir() {
+/// Checks that `path` is a regular file (not a directory, FIFO, socket or device, which
+/// would block or never end), naming it in the error.
+pub fn ensure_regular_file(path: &Path) -> Result<()> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if meta.is_dir() {
         return Err(Error::format(path, "is a directory, expected a file"));
     }
+    if !meta.is_file() {
+        return Err(Error::format(
+            path,
+            "is not a regular file (a FIFO, socket or device), expected a file",
+        ));
+    }
+    Ok(())
+}
+
+/// Reads a whole regular file, naming it in the error.
+pub fn read(path: &Path) -> Result<Vec<u8>> {
+    ensure_regular_file(path)?;
     std::fs::read(path).map_err(|e| Error::io(path, e))
+}
+
+/// Whether `name` is a temporary file of [`write_atomic`], and the writer's process id.
+fn temp_owner(name: &str) -> Option<u32> {
+    let rest = name.strip_prefix('.')?;
+    let at = rest.rfind(".tmp")?;
+    let pid = &rest[at + 4..];
+    if at == 0 || pid.is_empty() || !pid.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    pid.parse().ok()
+}
+
+/// Whether process `pid` may still be running (and writing its temporary files).
+fn may_be_running(pid: u32) -> bool {
+    if pid == std::process::id() {
+        return true;
+    }
+    if cfg!(target_os = "linux") {
+        Path::new("/proc").join(pid.to_string()).exists()
+    } else {
+        true // cannot tell: leave the file alone
+    }
+}
+
+/// Removes the temporary files that [`write_atomic`] left in `dir` when its process was
+/// killed part-way (those of processes still running are left alone). Returns how many
+/// were removed.
+pub fn remove_stale_temps(dir: &Path) -> Result<usize> {
+    let mut removed = 0;
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| Error::io(dir, e))?;
+        let name = entry.file_name();
+        let Some(pid) = name.to_str().and_then(temp_owner) else {
+            continue;
+        };
+        if !may_be_running(pid) && entry.file_type().is_ok_and(|t| t.is_file()) {
+            std::fs::remove_file(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
 }
 
 #[cfg(test)]
@@ -108,6 +165,45 @@ mod tests {
         assert!(r.is_err());
         assert_eq!(std::fs::read(&p).unwrap(), b"old");
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    #[test]
+    fn stale_temps_of_dead_processes_are_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let mine = temp_path(&dir.path().join("a.obj"));
+        std::fs::write(&mine, b"mine").unwrap();
+        // pid 4294967295 cannot exist on Linux (pid_max is at most 2^22)
+        let dead = dir.path().join(".b.obj.tmp4294967295");
+        std::fs::write(&dead, b"dead").unwrap();
+        std::fs::write(dir.path().join(".hidden.tmpx"), b"not ours").unwrap();
+        std::fs::write(dir.path().join("c.obj"), b"keep").unwrap();
+        let n = remove_stale_temps(dir.path()).unwrap();
+        assert_eq!(n, usize::from(cfg!(target_os = "linux")));
+        assert!(mine.exists());
+        assert_eq!(dead.exists(), !cfg!(target_os = "linux"));
+        assert!(dir.path().join("c.obj").exists());
+        assert_eq!(temp_owner(".a.obj.tmp12"), Some(12));
+        assert_eq!(temp_owner("a.obj.tmp12"), None);
+        assert_eq!(temp_owner(".tmp12"), None);
+    }
+
+    #[test]
+    fn fifo_and_directory_are_refused_without_blocking() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = read(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("directory"), "{e}");
+        #[cfg(unix)]
+        {
+            let fifo = dir.path().join("pipe.obj");
+            let ok = std::process::Command::new("mkfifo")
+                .arg(&fifo)
+                .status()
+                .is_ok_and(|s| s.success());
+            if ok {
+                let e = read(&fifo).unwrap_err().to_string();
+                assert!(e.contains("pipe.obj") && e.contains("regular"), "{e}");
+            }
+        }
     }
 
     #[test]

@@ -53,9 +53,7 @@ impl Flow {
     /// [`Flow::read_flo`] with an explicit limit on width × height. The header is checked
     /// against the limit and against the file's length before the field is allocated.
     pub fn read_flo_with_limit(path: &Path, max_pixels: u64) -> Result<Flow> {
-        if path.is_dir() {
-            return Err(Error::format(path, "is a directory, expected a .flo file"));
-        }
+        fsutil::ensure_regular_file(path)?;
         let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
         let mut r = std::io::BufReader::new(file);
