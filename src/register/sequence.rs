@@ -120,6 +120,10 @@ pub fn register_sequence(
     }
     let pics = opts.out_dir.join("report");
     std::fs::create_dir_all(&pics).map_err(|e| Error::io(&pics, e))?;
+    // a run killed part-way leaves temporary files (never half an output): clear them
+    for dir in [&opts.out_dir, &pics] {
+        crate::fsutil::remove_stale_temps(dir)?;
+    }
     let mut seen = std::collections::HashSet::new();
     for s in scans {
         if !seen.insert(stem_of(s)) {
@@ -146,16 +150,18 @@ pub fn register_sequence(
         let r = (|| -> Result<ScanResult> {
             let obj = opts.out_dir.join(format!("{name}.obj"));
             let flo = opts.out_dir.join(format!("{name}.flo"));
+            let outputs =
+                ["obj", "mtl", "png", "flo"].map(|e| opts.out_dir.join(format!("{name}.{e}")));
             crate::fsutil::ensure_not_input(&obj, &[path.as_path(), reference.path.as_path()])?;
             let newest_input = [mtime(path), mtime(&reference.path)]
                 .into_iter()
                 .flatten()
                 .max();
+            // Outputs are written pictures first and the .flo last, each atomically, so a
+            // complete .flo newer than the inputs means the scan's outputs are complete.
             let up_to_date = !opts.force
-                && match (mtime(&obj), mtime(&flo), newest_input) {
-                    (Some(a), Some(b), Some(i)) => a >= i && b >= i,
-                    _ => false,
-                };
+                && newest_input
+                    .is_some_and(|i| outputs.iter().all(|o| mtime(o).is_some_and(|m| m >= i)));
             if up_to_date && opts.mode == Mode::Direct {
                 let mut res = ScanResult::failed(name.clone(), path.clone(), String::new());
                 res.status = "skipped".into();
@@ -190,8 +196,6 @@ pub fn register_sequence(
             let after = reference.alignment(&target, &flow);
             let out_scan =
                 reference.registered_scan(reg.positions.clone(), after.warped.clone(), path)?;
-            crate::mesh::write_obj(&out_scan, &obj)?;
-            flow.write_flo(&flo)?;
             write_pictures(
                 reference,
                 &target,
@@ -203,6 +207,8 @@ pub fn register_sequence(
                 &name,
                 opts.picture_size,
             )?;
+            crate::mesh::write_obj(&out_scan, &obj)?;
+            flow.write_flo(&flo)?;
             let res = ScanResult {
                 name: name.clone(),
                 input: path.clone(),
