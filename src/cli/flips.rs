@@ -53,7 +53,15 @@ pub fn run(args: FlipsArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
     };
     let groups =
         (args.by_material && !scan.face_materials().is_empty()).then(|| scan.face_materials());
-    let report = analyse_flips_by_group(scan.uvs(), scan.uv_tris(), groups, &params)?;
+    let report = analyse_flips_by_group(scan.uvs(), scan.uv_tris(), groups, &params)
+        .with_context(|| format!("{}: UV layout", args.mesh.display()))?;
+    if report.degenerate == report.triangles {
+        anyhow::bail!(
+            "{}: every one of the {} UV triangles is degenerate: there is no UV layout to check",
+            args.mesh.display(),
+            report.triangles
+        );
+    }
     let group_name = |g: Option<u32>| {
         g.and_then(|g| scan.material_names().get(g as usize))
             .map(|n| {

@@ -1,5 +1,6 @@
 //! `uvtrack flow-eval EST.flo GT.flo [--json]`
 
+use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -30,7 +31,13 @@ pub fn run(a: FlowEvalArgs, max_pixels: u64) -> anyhow::Result<ExitCode> {
             gt.height
         );
     }
-    let e = flow_error(&est, &gt)?;
+    let e = flow_error(&est, &gt).with_context(|| {
+        format!(
+            "{} against {}",
+            a.estimate.display(),
+            a.ground_truth.display()
+        )
+    })?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&e)?);
     } else {

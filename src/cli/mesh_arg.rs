@@ -21,6 +21,17 @@ pub fn texel_mesh_from_file(
     if scan.uvs().is_empty() {
         anyhow::bail!("{}: mesh has no UVs", path.display());
     }
+    let live = scan
+        .uv_tris()
+        .iter()
+        .filter(|t| uvtrack::uv::uv_signed_area2(scan.uvs(), **t) != 0.0)
+        .count();
+    if live == 0 {
+        anyhow::bail!(
+            "{}: every UV triangle is degenerate: no UV layout to lay over the image",
+            path.display()
+        );
+    }
     uvtrack::uv::texel_mesh(scan.uvs(), scan.uv_tris(), w, h)
         .with_context(|| format!("{}: UV layout", path.display()))
 }

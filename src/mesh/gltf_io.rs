@@ -137,11 +137,12 @@ fn parse_gltf_with_base(
                 let pos_acc = prim
                     .get(&gltf::Semantic::Positions)
                     .ok_or_else(|| fmt("has no POSITION data".into()))?;
-                let nv = check_accessor(&pos_acc, "POSITION", VEC3_F32, &buffers).map_err(fmt)?;
-                let total = (parts.positions.len() + nv) as u64;
+                // the limit first: a huge declared count is refused as such
+                let total = parts.positions.len() as u64 + pos_acc.count() as u64;
                 if total > limit {
                     return Err(fmt(super::too_many("vertices", Some(total), limit)));
                 }
+                let nv = check_accessor(&pos_acc, "POSITION", VEC3_F32, &buffers).map_err(fmt)?;
                 let uv_acc = prim
                     .get(&gltf::Semantic::TexCoords(0))
                     .ok_or_else(|| fmt("has no TEXCOORD_0 (needs UVs)".into()))?;
@@ -150,11 +151,11 @@ fn parse_gltf_with_base(
                     check_accessor(&a, "NORMAL", VEC3_F32, &buffers).map_err(fmt)?;
                 }
                 if let Some(a) = prim.indices() {
-                    let ni = check_accessor(&a, "indices", SCALAR_INDEX, &buffers).map_err(fmt)?;
-                    let total = (parts.tris.len() + ni / 3) as u64;
+                    let total = parts.tris.len() as u64 + a.count() as u64 / 3;
                     if total > limit {
                         return Err(fmt(super::too_many("triangles", Some(total), limit)));
                     }
+                    check_accessor(&a, "indices", SCALAR_INDEX, &buffers).map_err(fmt)?;
                 } else if (parts.tris.len() + nv / 3) as u64 > limit {
                     let total = (parts.tris.len() + nv / 3) as u64;
                     return Err(fmt(super::too_many("triangles", Some(total), limit)));

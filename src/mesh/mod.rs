@@ -76,7 +76,7 @@ impl Scan {
     /// Validates `parts`: at least one triangle, every index in range, one `uv_tris` entry
     /// per triangle, `normal_tris` empty or one per triangle, all positions, uvs and
     /// normals finite. Degenerate triangles (repeated vertex or zero world area) are
-    /// counted ([`Scan::degenerate_triangles`]), not rejected. The error names the first
+    /// counted ([`Scan::degenerate_triangles`]), not rejected, unless every triangle is. The error names the first
     /// offending triangle or vertex.
     pub fn new(parts: ScanParts) -> Result<Scan> {
         validate(&parts).map_err(|m| match &parts.source {
@@ -88,6 +88,16 @@ impl Scan {
             .iter()
             .filter(|t| world_area2(&parts.positions, t) <= 0.0)
             .count();
+        if degenerate == parts.tris.len() {
+            let m = format!(
+                "every one of the {} triangles has zero area (repeated or collinear vertices): no surface",
+                degenerate
+            );
+            return Err(match &parts.source {
+                Some(p) => Error::format(p, m),
+                None => Error::invalid(m),
+            });
+        }
         Ok(Scan { parts, degenerate })
     }
 

@@ -1,0 +1,403 @@
+//! The bad-input corpus through every subcommand: each malformed file (tests/data/bad/,
+//! plus cases made at run time: a missing file, a directory, a FIFO, an unreadable file)
+//! goes through every subcommand argument that reads its kind of file. Every run must exit
+//! with a non-zero status, name the file in its message, never print `panicked`, and
+//! finish within a minute (a FIFO must not block a reader).
+//!
+//! To add a subcommand, add rows to `rows()`; to add a bad file, drop it into
+//! tests/data/bad/<kind>/ (restricting it to some rows in `only_for` if it is bad only
+//! there).
+
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+use uvtrack::image::{save_png, Image};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    Image,
+    Flo,
+    Mesh,
+}
+
+impl Kind {
+    fn dir(self) -> &'static str {
+        match self {
+            Kind::Image => "image",
+            Kind::Flo => "flo",
+            Kind::Mesh => "mesh",
+        }
+    }
+    fn ext(self) -> &'static str {
+        match self {
+            Kind::Image => "png",
+            Kind::Flo => "flo",
+            Kind::Mesh => "obj",
+        }
+    }
+}
+
+/// Good inputs that the bad file is combined with.
+struct Good {
+    image: PathBuf,
+    flo: PathBuf,
+    mesh: PathBuf,
+}
+
+/// One argument of one subcommand that reads a file of `kind`: the command line with the
+/// bad file in that place.
+struct Row {
+    name: &'static str,
+    kind: Kind,
+    args: fn(bad: &Path, good: &Good, out: &Path) -> Vec<OsString>,
+}
+
+fn os(parts: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsString> {
+    parts.iter().map(|p| p.as_ref().to_os_string()).collect()
+}
+
+fn rows() -> Vec<Row> {
+    vec![
+        Row {
+            name: "flow FROM",
+            kind: Kind::Image,
+            args: |b, g, o| os(&[&"flow", &b, &g.image, &"-o", &o.join("w.flo")]),
+        },
+        Row {
+            name: "flow TO",
+            kind: Kind::Image,
+            args: |b, g, o| os(&[&"flow", &g.image, &b, &"-o", &o.join("w.flo")]),
+        },
+        Row {
+            name: "flow --mesh",
+            kind: Kind::Mesh,
+            args: |b, g, o| {
+                os(&[
+                    &"flow",
+                    &g.image,
+                    &g.image,
+                    &"--mesh",
+                    &b,
+                    &"-o",
+                    &o.join("w.flo"),
+                ])
+            },
+        },
+        Row {
+            name: "flow-eval EST",
+            kind: Kind::Flo,
+            args: |b, g, _| os(&[&"flow-eval", &b, &g.flo]),
+        },
+        Row {
+            name: "flow-eval GT",
+            kind: Kind::Flo,
+            args: |b, g, _| os(&[&"flow-eval", &g.flo, &b]),
+        },
+        Row {
+            name: "warp IMAGE",
+            kind: Kind::Image,
+            args: |b, g, o| os(&[&"warp", &b, &g.flo, &"-o", &o.join("w.png")]),
+        },
+        Row {
+            name: "warp FLOW",
+            kind: Kind::Flo,
+            args: |b, g, o| os(&[&"warp", &g.image, &b, &"-o", &o.join("w.png")]),
+        },
+        Row {
+            name: "register --reference",
+            kind: Kind::Mesh,
+            args: |b, g, o| {
+                os(&[
+                    &"register",
+                    &"--reference",
+                    &b,
+                    &g.mesh,
+                    &"--out",
+                    &o.join("reg"),
+                    &"--resolution",
+                    &"16",
+                ])
+            },
+        },
+        Row {
+            name: "register SCAN",
+            kind: Kind::Mesh,
+            args: |b, g, o| {
+                os(&[
+                    &"register",
+                    &"--reference",
+                    &g.mesh,
+                    &b,
+                    &"--out",
+                    &o.join("reg"),
+                    &"--resolution",
+                    &"16",
+                ])
+            },
+        },
+        Row {
+            name: "register --mask",
+            kind: Kind::Image,
+            args: |b, g, o| {
+                os(&[
+                    &"register",
+                    &"--reference",
+                    &g.mesh,
+                    &g.mesh,
+                    &"--mask",
+                    &b,
+                    &"--out",
+                    &o.join("reg"),
+                    &"--resolution",
+                    &"16",
+                ])
+            },
+        },
+        Row {
+            name: "flips MESH",
+            kind: Kind::Mesh,
+            args: |b, _, _| os(&[&"flips", &b]),
+        },
+        Row {
+            name: "flips --uv-image MESH",
+            kind: Kind::Mesh,
+            args: |b, _, o| os(&[&"flips", &b, &"--uv-image", &o.join("uv.png")]),
+        },
+        Row {
+            name: "flips --texture",
+            kind: Kind::Image,
+            args: |b, g, o| {
+                os(&[
+                    &"flips",
+                    &g.mesh,
+                    &"--texture",
+                    &b,
+                    &"--uv-image",
+                    &o.join("uv.png"),
+                ])
+            },
+        },
+    ]
+}
+
+/// Files that are bad only for some rows (e.g. an image of the wrong size is fine as a
+/// mask or a texture, which may have any size).
+fn only_for(file: &str) -> Option<&'static [&'static str]> {
+    match file {
+        "wrong_size.png" => Some(&["flow FROM", "flow TO", "warp IMAGE"]),
+        "wrong_size.flo" => Some(&["flow-eval EST", "flow-eval GT", "warp FLOW"]),
+        _ => None,
+    }
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bad")
+}
+
+/// A textured 32² image with structure (so that flow and registration have work to do).
+fn textured(w: usize, h: usize) -> Image {
+    let mut img = Image::new(w, h, 3);
+    for c in 0..3 {
+        for y in 0..h {
+            for x in 0..w {
+                let v = 0.5 + 0.25 * ((x as f32 * 0.7 + c as f32).sin() + (y as f32 * 0.45).cos());
+                img.data[(c * h + y) * w + x] = v.clamp(0.0, 1.0);
+            }
+        }
+    }
+    img
+}
+
+fn good_inputs(dir: &Path) -> Good {
+    let image = dir.join("good.png");
+    save_png(&textured(32, 32), &image).unwrap();
+    let flo = dir.join("good.flo");
+    uvtrack::flow::Flow::zeros(32, 32).write_flo(&flo).unwrap();
+    // a textured 4×4-vertex grid over most of the UV square
+    let mesh = dir.join("good.obj");
+    let mut obj = String::from("mtllib good.mtl\n");
+    let n = 4;
+    for j in 0..n {
+        for i in 0..n {
+            let (u, v) = (i as f32 / (n - 1) as f32, j as f32 / (n - 1) as f32);
+            obj += &format!(
+                "v {u} {v} {}\nvt {} {}\n",
+                0.1 * u * v,
+                0.1 + 0.8 * u,
+                0.1 + 0.8 * v
+            );
+        }
+    }
+    for j in 0..n - 1 {
+        for i in 0..n - 1 {
+            let id = |i: usize, j: usize| j * n + i + 1;
+            let (a, b, c, d) = (id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1));
+            obj += &format!("f {a}/{a} {b}/{b} {c}/{c}\nf {a}/{a} {c}/{c} {d}/{d}\n");
+        }
+    }
+    std::fs::write(&mesh, obj).unwrap();
+    std::fs::write(dir.join("good.mtl"), "newmtl skin\nmap_Kd good.png\n").unwrap();
+    Good { image, flo, mesh }
+}
+
+/// The bad files of `kind`: the corpus, and the run-time cases in `scratch`. Returns the
+/// files and a note per skipped case.
+fn bad_files(kind: Kind, scratch: &Path) -> (Vec<PathBuf>, Vec<String>) {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(root().join(kind.dir()))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let mut skipped = Vec::new();
+    let ext = kind.ext();
+    let d = scratch.join(kind.dir());
+    std::fs::create_dir_all(&d).unwrap();
+    files.push(d.join(format!("does_not_exist.{ext}")));
+    let dir = d.join(format!("a_directory.{ext}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    files.push(dir);
+    #[cfg(unix)]
+    {
+        let fifo = d.join(format!("a_fifo.{ext}"));
+        let made = Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .is_ok_and(|s| s.success());
+        if made {
+            files.push(fifo);
+        } else {
+            skipped.push(format!(
+                "{}: mkfifo unavailable, FIFO case skipped",
+                kind.dir()
+            ));
+        }
+        use std::os::unix::fs::PermissionsExt;
+        let locked = d.join(format!("unreadable.{ext}"));
+        // a valid file of the kind, so that only the permission makes it bad
+        match kind {
+            Kind::Image => std::fs::copy(root().join("image/wrong_size.png"), &locked),
+            Kind::Flo => std::fs::copy(root().join("flo/wrong_size.flo"), &locked),
+            Kind::Mesh => std::fs::write(&locked, "v 0 0 0\n").map(|_| 0),
+        }
+        .unwrap();
+        std::fs::set_permissions(&locked, std::fs::Permissions::from_mode(0o000)).unwrap();
+        if std::fs::read(&locked).is_ok() {
+            skipped.push(format!(
+                "{}: running as root, chmod 000 does not stop reading: unreadable-file case skipped",
+                kind.dir()
+            ));
+        } else {
+            files.push(locked);
+        }
+    }
+    (files, skipped)
+}
+
+fn run_with_timeout(args: &[OsString], limit: Duration) -> (Option<i32>, String, bool) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_uvtrack"))
+        .args(args)
+        .arg("--threads")
+        .arg("1")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stderr = child.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut stderr, &mut s).ok();
+        s
+    });
+    let t0 = Instant::now();
+    let mut timed_out = false;
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t0.elapsed() > limit {
+            timed_out = true;
+            child.kill().ok();
+            break child.wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    (status.code(), reader.join().unwrap(), timed_out)
+}
+
+#[test]
+fn every_bad_file_through_every_subcommand_is_a_clean_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let good = good_inputs(tmp.path());
+    // the good inputs pass every row (so a failure below is the bad file's doing)
+    for row in rows() {
+        let out = tmp.path().join("ok");
+        std::fs::create_dir_all(&out).unwrap();
+        let good_file = match row.kind {
+            Kind::Image => good.image.clone(),
+            Kind::Flo => good.flo.clone(),
+            Kind::Mesh => good.mesh.clone(),
+        };
+        let args = (row.args)(&good_file, &good, &out);
+        let (code, err, _) = run_with_timeout(&args, Duration::from_secs(60));
+        assert_eq!(code, Some(0), "{}: good inputs fail: {err}", row.name);
+    }
+    let mut tried = 0;
+    let mut failures = Vec::new();
+    let mut files_seen = 0;
+    let mut notes = Vec::new();
+    for kind in [Kind::Image, Kind::Flo, Kind::Mesh] {
+        let (files, skipped) = bad_files(kind, tmp.path());
+        notes.extend(skipped);
+        files_seen += files.len();
+        for file in &files {
+            let fname = file.file_name().unwrap().to_string_lossy().into_owned();
+            for row in rows().iter().filter(|r| r.kind == kind) {
+                if only_for(&fname).is_some_and(|only| !only.contains(&row.name)) {
+                    continue;
+                }
+                let out = tmp.path().join(format!("out{tried}"));
+                std::fs::create_dir_all(&out).unwrap();
+                let args = (row.args)(file, &good, &out);
+                let (code, err, timed_out) = run_with_timeout(&args, Duration::from_secs(60));
+                tried += 1;
+                let named = err.contains(&file.display().to_string());
+                let ok = !timed_out
+                    && code.is_some_and(|c| c != 0)
+                    && named
+                    && !err.contains("panicked");
+                if !ok {
+                    failures.push(format!(
+                        "{} with {}: exit {code:?}{}{}\n    {}",
+                        row.name,
+                        file.display(),
+                        if timed_out { ", TIMED OUT" } else { "" },
+                        if named { "" } else { ", file not named" },
+                        err.trim().replace('\n', "\n    ")
+                    ));
+                }
+            }
+        }
+    }
+    for n in &notes {
+        println!("note: {n}");
+    }
+    let subcommands: std::collections::BTreeSet<&str> = rows()
+        .iter()
+        .map(|r| r.name.split(' ').next().unwrap())
+        .collect();
+    println!(
+        "bad-input corpus: {files_seen} files × {} argument rows of {} subcommands ({}): {tried} runs, {} clean errors",
+        rows().len(),
+        subcommands.len(),
+        subcommands.into_iter().collect::<Vec<_>>().join(", "),
+        tried - failures.len()
+    );
+    assert!(
+        failures.is_empty(),
+        "{} of {tried} runs were not clean errors:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
+}
