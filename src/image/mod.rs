@@ -3,10 +3,12 @@
 //! Coordinates are `texel` space: x to the right, y down, the centre of pixel (i, j) at
 //! (i, j). Intensities are scaled to [0, 1].
 
+mod fill;
 mod filter;
 mod io;
 mod sample;
 
+pub use fill::fill_outside;
 pub use filter::{deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, Pyramid};
 pub use io::{load, load_with_limit, save_png, save_rgb8_png, DEFAULT_MAX_PIXELS};
 pub use sample::{bilinear_stencil, resize, sample_bicubic, sample_bilinear, warp, warp_into};

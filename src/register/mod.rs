@@ -20,7 +20,7 @@ use crate::error::{Error, Result};
 use crate::flow::field::Flow;
 use crate::flow::metrics::{mutual_information, ncc};
 use crate::flow::{FlowConfig, Method, Reference};
-use crate::image::{gaussian_blur, resize, sample_bilinear, warp, Image};
+use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image};
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
 use std::path::{Path, PathBuf};
@@ -181,10 +181,11 @@ impl PreparedScan {
         let tex = scan
             .texture()
             .ok_or_else(|| Error::invalid("scan has no texture"))?;
-        let map = uv_map(tex, w, h);
+        let mut map = uv_map(tex, w, h);
         let good = good_triangles(scan.uvs(), scan.uv_tris(), w)?;
         let tris = usable(scan.uv_tris(), &good);
         let mask = coverage(scan.uvs(), &tris, w, h)?;
+        fill_outside(&mut map, &mask);
         let good_index: Vec<u32> = (0..good.len() as u32)
             .filter(|&t| good[t as usize])
             .collect();
@@ -275,10 +276,11 @@ impl PreparedReference {
             }
             None => (tex.width, tex.height),
         };
-        let map = uv_map(tex, width, height);
+        let mut map = uv_map(tex, width, height);
         let good = good_triangles(scan.uvs(), scan.uv_tris(), width)?;
         let good_tris = usable(scan.uv_tris(), &good);
         let mut mask = coverage(scan.uvs(), &good_tris, width, height)?;
+        fill_outside(&mut map, &mask);
         if let Some(m) = &config.mask {
             let m = uv_map(&m.to_grey(), width, height);
             for (a, b) in mask.iter_mut().zip(&m.data) {
@@ -353,6 +355,8 @@ impl PreparedReference {
         let mut seam_sum = 0.0f64;
         let mut seam_n = 0usize;
         let mut mapped_uv = vec![[0.0f32; 2]; uvs.len()];
+        let mut status = vec![VertexStatus::Inside; nv];
+        let mut pts: Vec<[f32; 3]> = Vec::with_capacity(4);
         for (k, uv) in uvs.iter().enumerate() {
             let t = texel_from_uv([uv[0] as f64, uv[1] as f64], [0.0, 0.0], w, h);
             let (tx, ty) = (t[0] as f32, t[1] as f32);
@@ -365,24 +369,33 @@ impl PreparedReference {
             let ks = &self.vertex_uvs[v];
             if ks.is_empty() {
                 positions[v] = self.scan.positions()[v];
+                status[v] = VertexStatus::NoUv;
                 no_uv += 1;
                 continue;
             }
-            let mut pts: Vec<[f32; 3]> = Vec::with_capacity(ks.len());
-            let mut inside_any = false;
+            // A seam vertex's UV points that land inside a scan chart are trusted over those
+            // that fell outside (a chart edge moved): combine the inside ones if any.
+            pts.clear();
+            let mut fallback: Option<[f32; 3]> = None;
             for &k in ks {
                 if let Some((p, inside)) = target.point_at_uv(mapped_uv[k as usize]) {
-                    pts.push(p);
-                    inside_any |= inside;
+                    if inside {
+                        pts.push(p);
+                    } else if fallback.is_none() {
+                        fallback = Some(p);
+                    }
                 }
             }
             if pts.is_empty() {
-                positions[v] = self.scan.positions()[v];
+                status[v] = VertexStatus::Outside;
                 outside += 1;
-                continue;
-            }
-            if !inside_any {
-                outside += 1;
+                match fallback {
+                    Some(p) => pts.push(p),
+                    None => {
+                        positions[v] = self.scan.positions()[v];
+                        continue;
+                    }
+                }
             }
             let n = pts.len() as f32;
             let mean = [0, 1, 2].map(|c| pts.iter().map(|p| p[c]).sum::<f32>() / n);
@@ -419,6 +432,7 @@ impl PreparedReference {
         }
         Ok(Registered {
             positions,
+            status,
             outside,
             no_uv,
             seam_disagreement_mean: if seam_n > 0 {
@@ -489,11 +503,25 @@ fn area2(a: [f32; 2], b: [f32; 2], c: [f32; 2]) -> f64 {
         - ((b[1] - a[1]) as f64) * ((c[0] - a[0]) as f64)
 }
 
+/// How a registered vertex was found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VertexStatus {
+    /// Its flow-mapped UV point (one of them, for a seam vertex) lies in a scan triangle.
+    Inside,
+    /// Every flow-mapped UV point fell outside the scan's usable triangles.
+    Outside,
+    /// The reference vertex has no texture coordinates (kept at the reference position).
+    NoUv,
+}
+
 /// The resampled scan and what went wrong where.
 #[derive(Clone, Debug)]
 pub struct Registered {
     /// One position per reference vertex (the reference's vertex order).
     pub positions: Vec<[f32; 3]>,
+    /// Per reference vertex: how its position was found.
+    pub status: Vec<VertexStatus>,
     /// Vertices whose flow-mapped UV point fell outside every usable scan triangle (the
     /// nearest one was used).
     pub outside: usize,
