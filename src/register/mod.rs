@@ -62,6 +62,8 @@ pub struct RegisterConfig {
     pub mask: Option<Image>,
     /// Largest texture accepted, in pixels.
     pub max_texture_pixels: u64,
+    /// Remove folds from the flow-mapped reference layout before resampling ([`untangle`]).
+    pub untangle: bool,
 }
 
 impl RegisterConfig {
@@ -94,6 +96,7 @@ impl RegisterConfig {
             flow,
             mask: None,
             max_texture_pixels: crate::image::DEFAULT_MAX_PIXELS,
+            untangle: true,
         }
     }
 }
@@ -250,6 +253,8 @@ pub struct PreparedReference {
     pub good: Vec<bool>,
     /// Vertices none of whose triangles is usable (in a fold of the layout: not visible).
     pub hidden: Vec<bool>,
+    /// The usable UV triangles (those of `good`).
+    pub good_uv_tris: Vec<[u32; 3]>,
 }
 
 impl PreparedReference {
@@ -325,6 +330,7 @@ impl PreparedReference {
             vertex_uvs,
             good,
             hidden,
+            good_uv_tris: good_tris,
         })
     }
 
@@ -364,6 +370,9 @@ impl PreparedReference {
             let dv = sample_bilinear(&flow.v, w, h, tx, ty);
             let q = uv_from_texel([(tx + du) as f64, (ty + dv) as f64], [0.0, 0.0], w, h);
             mapped_uv[k] = [q[0] as f32, q[1] as f32];
+        }
+        if self.config.untangle {
+            untangle(uvs, &self.good_uv_tris, &mut mapped_uv);
         }
         for v in 0..nv {
             let ks = &self.vertex_uvs[v];
@@ -515,6 +524,130 @@ pub enum VertexStatus {
     NoUv,
 }
 
+/// Largest number of smoothing sweeps [`untangle`] spends.
+pub const UNTANGLE_SWEEPS: usize = 60;
+
+/// Signed area (×2) of triangle `t` with corners at `q`, in f64.
+fn tri_area2(q: &[[f32; 2]], t: &[u32; 3]) -> f64 {
+    area2(q[t[0] as usize], q[t[1] as usize], q[t[2] as usize])
+}
+
+/// Removes folds from a flow-mapped UV layout where it can: the displacement
+/// (`mapped − uvs`) of each corner of a triangle whose orientation flipped is replaced by the
+/// mean displacement of its neighbours in `tris` (Jacobi sweeps, at most
+/// [`UNTANGLE_SWEEPS`]); corners of triangles that fold on the way join in. Only those
+/// corners move: the flow elsewhere is kept. Returns the number of folds left.
+///
+/// Widening the moved set by rings of neighbours, or averaging positions instead of
+/// displacements, was measured to make more folds than it removes on layouts with slivers.
+pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f32; 2]]) -> usize {
+    let n = uvs.len().min(mapped.len());
+    let tris: Vec<[u32; 3]> = tris
+        .iter()
+        .copied()
+        .filter(|t| t.iter().all(|&k| (k as usize) < n))
+        .collect();
+    let folded = |q: &[[f32; 2]], t: &[u32; 3]| tri_area2(uvs, t) * tri_area2(q, t) <= 0.0;
+    let bad: Vec<usize> = (0..tris.len())
+        .filter(|&f| folded(mapped, &tris[f]))
+        .collect();
+    if bad.is_empty() {
+        return 0;
+    }
+    // neighbours through the triangles (CSR; an interior neighbour appears twice)
+    let mut start = vec![0usize; n + 1];
+    for t in &tris {
+        for &k in t {
+            start[k as usize + 1] += 2;
+        }
+    }
+    for i in 0..n {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut nb = vec![0u32; start[n]];
+    // triangles of each vertex, to recheck the ones around moved corners
+    let mut tstart = vec![0usize; n + 1];
+    for t in &tris {
+        for &k in t {
+            tstart[k as usize + 1] += 1;
+        }
+    }
+    for i in 0..n {
+        tstart[i + 1] += tstart[i];
+    }
+    let mut tfill = tstart.clone();
+    let mut vt = vec![0u32; tstart[n]];
+    for (f, t) in tris.iter().enumerate() {
+        for k in 0..3 {
+            let a = t[k] as usize;
+            for j in [t[(k + 1) % 3], t[(k + 2) % 3]] {
+                nb[fill[a]] = j;
+                fill[a] += 1;
+            }
+            vt[tfill[a]] = f as u32;
+            tfill[a] += 1;
+        }
+    }
+    let mut active: Vec<usize> = Vec::new();
+    let mut is_active = vec![false; n];
+    let mut activate = |t: &[u32; 3], active: &mut Vec<usize>| {
+        for &k in t {
+            if !is_active[k as usize] {
+                is_active[k as usize] = true;
+                active.push(k as usize);
+            }
+        }
+    };
+    for &f in &bad {
+        activate(&tris[f], &mut active);
+    }
+    let disp = |q: &[[f32; 2]], k: usize| {
+        [
+            q[k][0] as f64 - uvs[k][0] as f64,
+            q[k][1] as f64 - uvs[k][1] as f64,
+        ]
+    };
+    let mut next: Vec<[f64; 2]> = Vec::new();
+    for _ in 0..UNTANGLE_SWEEPS {
+        next.clear();
+        for &k in &active {
+            let ns = &nb[start[k]..start[k + 1]];
+            let mut m = [0.0f64; 2];
+            for &j in ns {
+                let d = disp(mapped, j as usize);
+                m[0] += d[0];
+                m[1] += d[1];
+            }
+            let c = ns.len().max(1) as f64;
+            next.push([m[0] / c, m[1] / c]);
+        }
+        for (&k, d) in active.iter().zip(&next) {
+            mapped[k] = [
+                (uvs[k][0] as f64 + d[0]) as f32,
+                (uvs[k][1] as f64 + d[1]) as f32,
+            ];
+        }
+        // the triangles around the moved corners: any folded one joins in
+        let mut any = false;
+        let moved = active.len();
+        for i in 0..moved {
+            let k = active[i];
+            for &f in &vt[tstart[k]..tstart[k + 1]] {
+                let t = tris[f as usize];
+                if folded(mapped, &t) {
+                    any = true;
+                    activate(&t, &mut active);
+                }
+            }
+        }
+        if !any {
+            return 0;
+        }
+    }
+    tris.iter().filter(|t| folded(mapped, t)).count()
+}
+
 /// The resampled scan and what went wrong where.
 #[derive(Clone, Debug)]
 pub struct Registered {
@@ -602,6 +735,60 @@ pub fn vertex_error(est: &[[f32; 3]], truth: &[[f32; 3]], valid: Option<&[bool]>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A 6×6 vertex grid over the unit square with its two triangles per cell.
+    fn grid() -> (Vec<[f32; 2]>, Vec<[u32; 3]>) {
+        let n = 6;
+        let uvs: Vec<[f32; 2]> = (0..n * n)
+            .map(|i| [(i % n) as f32 / 5.0, (i / n) as f32 / 5.0])
+            .collect();
+        let mut tris = Vec::new();
+        for y in 0..n - 1 {
+            for x in 0..n - 1 {
+                let a = (y * n + x) as u32;
+                let (b, c, d) = (a + 1, a + n as u32, a + n as u32 + 1);
+                tris.push([a, b, d]);
+                tris.push([a, d, c]);
+            }
+        }
+        (uvs, tris)
+    }
+
+    #[test]
+    fn untangle_removes_a_fold_and_moves_only_its_corners() {
+        let (uvs, tris) = grid();
+        // a smooth shift everywhere, and one interior vertex thrown past its neighbour
+        let mut mapped: Vec<[f32; 2]> = uvs.iter().map(|p| [p[0] + 0.01, p[1] - 0.02]).collect();
+        let k = 2 * 6 + 2;
+        mapped[k][0] += 0.35;
+        let folds = |q: &[[f32; 2]]| {
+            tris.iter()
+                .filter(|t| tri_area2(&uvs, t) * tri_area2(q, t) <= 0.0)
+                .count()
+        };
+        assert!(folds(&mapped) > 0);
+        let before = mapped.clone();
+        assert_eq!(untangle(&uvs, &tris, &mut mapped), 0);
+        assert_eq!(folds(&mapped), 0);
+        // the thrown vertex is back on the smooth shift; far vertices did not move
+        assert!(
+            (mapped[k][0] - (uvs[k][0] + 0.01)).abs() < 0.02,
+            "{:?}",
+            mapped[k]
+        );
+        for (i, (a, b)) in mapped.iter().zip(&before).enumerate() {
+            let (x, y) = (i % 6, i / 6);
+            if x.abs_diff(2) > 2 || y.abs_diff(2) > 2 {
+                assert_eq!(a, b, "vertex {i} moved");
+            }
+        }
+        // nothing to do on a fold-free layout
+        let mut same = before.clone();
+        same[k] = [uvs[k][0] + 0.01, uvs[k][1] - 0.02];
+        let copy = same.clone();
+        assert_eq!(untangle(&uvs, &tris, &mut same), 0);
+        assert_eq!(same, copy);
+    }
 
     #[test]
     fn composing_with_zero_is_identity_and_translations_add() {
