@@ -10,7 +10,8 @@ use uvtrack::register::truth::Truth;
 use uvtrack::register::{Mode, PreparedReference, PreparedScan, RegisterConfig};
 
 fn main() -> anyhow::Result<()> {
-    let dir = Path::new("meshes/sample");
+    let dir_s = std::env::var("UVT_SAMPLE_DIR").unwrap_or_else(|_| "meshes/sample".into());
+    let dir = Path::new(&dir_s);
     let truth = Truth::read(&dir.join("truth.json"))?;
     let scans: Vec<PathBuf> = truth
         .scans

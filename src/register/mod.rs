@@ -41,7 +41,7 @@ pub enum Mode {
 /// Smoothness weight of the registration flow (see [`RegisterConfig::new`]).
 pub const REGISTER_ALPHA: f32 = 0.05;
 /// Gradient-constancy weight of the registration flow.
-pub const REGISTER_GAMMA: f32 = 10.0;
+pub const REGISTER_GAMMA: f32 = 20.0;
 /// Mesh-term weight of the registration flow (`laplacian`).
 pub const REGISTER_ZETA: f32 = 0.5;
 /// Warps per pyramid level of the registration flow.
@@ -72,8 +72,10 @@ impl RegisterConfig {
     /// on the shipped sample (README, "Registration"):
     /// - no weighted median: a face has no motion boundaries between objects, and it costs a
     ///   third of the time at 1024²;
-    /// - a stronger gradient-constancy weight (γ = 10): captures differ in lighting, and the
-    ///   gradient term is blind to additive changes (face-region mean error 0.80 → 0.19 mm);
+    /// - a stronger gradient-constancy weight (γ = 20): captures differ in lighting, and the
+    ///   gradient term is blind to additive changes (face-region mean error 0.80 → 0.19 mm
+    ///   from γ = 1 to 10; visible-vertex mean 0.310 → 0.284 mm from 10 to 20, and
+    ///   0.322 → 0.293 mm on a second sample made with another seed, held out);
     /// - a stronger smoothness weight (α = 0.05): skin has far less texture than Middlebury
     ///   scenes (folds about 1,000 → 31 at γ = 1);
     /// - a stronger mesh term (ζ = 0.5): fewer folds (80 → 60 at γ = 10) at equal error;
