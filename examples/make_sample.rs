@@ -408,8 +408,8 @@ fn main() -> Result<()> {
         let info = ScanInfo {
             name: spec.name.into(),
             what: spec.what.into(),
-            verts: m,
-            tris: scan.tris.len(),
+            verts: fl.2 .0,
+            tris: fl.2 .1,
             split_frac,
             rot_deg,
             trans_mm,
@@ -493,8 +493,9 @@ fn emit(
     tex: &uvtrack::image::Image,
     m: &Scan,
     light: Option<&Light>,
-) -> Result<(usize, Vec<bool>)> {
+) -> Result<(usize, Vec<bool>, (usize, usize))> {
     let lay = layout::cylindrical(&m.pos, &m.tris);
+    let written;
     let (tw, th) = (tex.width, tex.height);
     let at = |ti: usize, b: [f64; 3]| -> V3 {
         let t = m.tris[ti];
@@ -539,7 +540,7 @@ fn emit(
     });
     write::jpeg(&args.out.join(format!("{}.jpg", m.name)), &img)?;
     let sz = args.size;
-    let vis: Vec<bool> = (0..m.pos.len())
+    let mut vis: Vec<bool> = (0..m.pos.len())
         .map(|j| {
             let p = lay.vt[j];
             let x = ((p[0] * sz as f64 - 0.5).round().max(0.0) as usize).min(sz - 1);
@@ -566,9 +567,20 @@ fn emit(
             .collect();
         let tris: Vec<[u32; 3]> = keep.iter().map(|&f| m.tris[f]).collect();
         let tri_vt: Vec<[u32; 3]> = keep.iter().map(|&f| lay.tri_vt[f]).collect();
-        write::obj(&args.out, &m.name, &m.pos, &tris, &lay.vt, &tri_vt)?;
+        written = write::obj(&args.out, &m.name, &m.pos, &tris, &lay.vt, &tri_vt)?;
+        // A vertex is in the scan only if a kept triangle has it (the others are not
+        // written): visible means on the scan's surface.
+        let mut on_surface = vec![false; m.pos.len()];
+        for t in &tris {
+            for &v in t {
+                on_surface[v as usize] = true;
+            }
+        }
+        for (v, s) in vis.iter_mut().zip(on_surface) {
+            *v &= s;
+        }
     } else {
-        write::obj(&args.out, &m.name, &m.pos, &m.tris, &lay.vt, &lay.tri_vt)?;
+        written = write::obj(&args.out, &m.name, &m.pos, &m.tris, &lay.vt, &lay.tri_vt)?;
     }
-    Ok((lay.folded, vis))
+    Ok((lay.folded, vis, written))
 }

@@ -11,35 +11,24 @@ struct Mesh {
     tri_vt: Vec<[u32; 3]>,
 }
 
+/// Reads a mesh back through uvtrack's own readers (OBJ, or the .glb beside it).
 fn load(path: &Path) -> Result<Mesh> {
-    let opts = tobj::LoadOptions {
-        triangulate: true,
-        single_index: false,
-        ..Default::default()
+    let path = if path.exists() {
+        path.to_path_buf()
+    } else {
+        path.with_extension("glb")
     };
-    let (models, _) =
-        tobj::load_obj(path, &opts).with_context(|| format!("reading {}", path.display()))?;
-    if models.len() != 1 {
-        bail!("{}: expected one object", path.display());
-    }
-    let m = &models[0].mesh;
+    let m = uvtrack::mesh::load_scan(&path, &uvtrack::mesh::LoadOptions::geometry_only())
+        .with_context(|| format!("reading {}", path.display()))?;
     Ok(Mesh {
         pos: m
-            .positions
-            .chunks(3)
+            .positions()
+            .iter()
             .map(|c| [c[0] as f64, c[1] as f64, c[2] as f64])
             .collect(),
-        tris: m.indices.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
-        vt: m
-            .texcoords
-            .chunks(2)
-            .map(|c| [c[0] as f64, c[1] as f64])
-            .collect(),
-        tri_vt: m
-            .texcoord_indices
-            .chunks(3)
-            .map(|c| [c[0], c[1], c[2]])
-            .collect(),
+        tris: m.tris().to_vec(),
+        vt: m.uvs().iter().map(|c| [c[0] as f64, c[1] as f64]).collect(),
+        tri_vt: m.uv_tris().to_vec(),
     })
 }
 
@@ -398,9 +387,19 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
         }
         use rayon::prelude::*;
         let g3 = Grid3::new(m, 5.0);
+        // the scans hold the outer surface only: the truth of a vertex visible in the scan
+        // lies on it (a pocket's vertex has no surface to lie on)
+        let seen: Vec<bool> = truth["visible"][name]
+            .as_array()
+            .context("truth: no visible mask")?
+            .iter()
+            .map(|v| v.as_u64() == Some(1))
+            .collect();
         let dmax = tp
             .par_iter()
-            .map(|&p| g3.dist(m, p))
+            .zip(&seen)
+            .filter(|(_, &s)| s)
+            .map(|(&p, _)| g3.dist(m, p))
             .reduce(|| 0.0, f64::max);
         let b_ok = dmax < 1e-3;
         ok &= b_ok;
@@ -443,7 +442,7 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
         let vmean = ev.iter().sum::<f64>() / nv as f64;
         let vp95 = percentile(&mut ev, 0.95);
         println!(
-            "(b) {name}: max distance of truth points to the scan surface {dmax:.2e} mm: {}",
+            "(b) {name}: max distance of the visible vertices' truth points to the scan surface {dmax:.2e} mm: {}",
             if b_ok { "ok" } else { "FAIL" }
         );
         println!("(e) {name}: no-flow baseline, all {n} vertices: mean {mean:.3} mm, p95 {p95:.3} mm, max {max:.3} mm; {nv} visible vertices: mean {vmean:.3} mm, p95 {vp95:.3} mm ({outside} reference UVs outside every scan triangle, nearest used)");

@@ -10,6 +10,9 @@ use std::path::Path;
 use uvtrack::fsutil::{write_atomic, write_bytes_atomic};
 use uvtrack::Error;
 
+/// Writes `name`.obj and .mtl with the vertices and texture coordinates that the faces use
+/// (in their order; unused ones are left out, as a scanner writes no loose points). Returns
+/// the numbers of vertices and triangles written.
 pub fn obj(
     dir: &Path,
     name: &str,
@@ -17,7 +20,36 @@ pub fn obj(
     tris: &[[u32; 3]],
     vt: &[[f64; 2]],
     tri_vt: &[[u32; 3]],
-) -> Result<()> {
+) -> Result<(usize, usize)> {
+    let compact = |n: usize, idx: &[[u32; 3]]| {
+        let mut new = vec![u32::MAX; n];
+        let mut count = 0u32;
+        for t in idx {
+            for &k in t {
+                new[k as usize] = 0;
+            }
+        }
+        for x in new.iter_mut() {
+            if *x == 0 {
+                *x = count;
+                count += 1;
+            }
+        }
+        new
+    };
+    let vnew = compact(pos.len(), tris);
+    let tnew = compact(vt.len(), tri_vt);
+    let pos: Vec<V3> = (0..pos.len())
+        .filter(|&i| vnew[i] != u32::MAX)
+        .map(|i| pos[i])
+        .collect();
+    let vt: Vec<[f64; 2]> = (0..vt.len())
+        .filter(|&i| tnew[i] != u32::MAX)
+        .map(|i| vt[i])
+        .collect();
+    let tris: Vec<[u32; 3]> = tris.iter().map(|t| t.map(|k| vnew[k as usize])).collect();
+    let tri_vt: Vec<[u32; 3]> = tri_vt.iter().map(|t| t.map(|k| tnew[k as usize])).collect();
+    let (pos, vt, tris, tri_vt) = (&pos[..], &vt[..], &tris[..], &tri_vt[..]);
     let mut s = String::with_capacity(pos.len() * 64 + tris.len() * 40);
     let _ = writeln!(
         s,
@@ -30,10 +62,10 @@ pub fn obj(
     let _ = writeln!(s, "mtllib {name}.mtl");
     let _ = writeln!(s, "o {name}");
     for p in pos {
-        let _ = writeln!(s, "v {:.4} {:.4} {:.4}", p[0], p[1], p[2]);
+        let _ = writeln!(s, "v {:.3} {:.3} {:.3}", p[0], p[1], p[2]);
     }
     for t in vt {
-        let _ = writeln!(s, "vt {:.6} {:.6}", t[0], t[1]);
+        let _ = writeln!(s, "vt {:.5} {:.5}", t[0], t[1]);
     }
     let _ = writeln!(s, "usemtl skin");
     for (t, tv) in tris.iter().zip(tri_vt) {
@@ -52,7 +84,7 @@ pub fn obj(
     let mtl =
         format!("newmtl skin\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {name}.jpg\n");
     write_bytes_atomic(&dir.join(format!("{name}.mtl")), mtl.as_bytes())?;
-    Ok(())
+    Ok((pos.len(), tris.len()))
 }
 
 pub fn jpeg(path: &Path, img: &uvtrack::image::Image) -> Result<()> {
@@ -84,7 +116,7 @@ pub fn truth(
         let _ = write!(s, "    \"{}\": [", info.name);
         for (i, q) in p.iter().enumerate() {
             let sep = if i == 0 { "" } else { "," };
-            let _ = write!(s, "{sep}[{:.4},{:.4},{:.4}]", q[0], q[1], q[2]);
+            let _ = write!(s, "{sep}[{:.3},{:.3},{:.3}]", q[0], q[1], q[2]);
         }
         s.push_str(if k + 1 < infos.len() { "],\n" } else { "]\n" });
     }
@@ -151,7 +183,7 @@ pub fn readme(
             files, i.what, i.verts, i.tris
         );
     }
-    let _ = writeln!(r, "| `truth.json` | per scan, for every reference vertex i (neutral.obj order) its true position on the scan, mm, 4 decimals; `stats` per scan |");
+    let _ = writeln!(r, "| `truth.json` | per scan, for every reference vertex i (neutral.obj order) its true position on the scan, mm, 3 decimals (as the scans' vertices); `stats` per scan |");
     let _ = writeln!(
         r,
         "| `Infinite-Scan_License.txt` | licence notice of the source scan (verbatim) |\n"
@@ -200,7 +232,7 @@ pub fn readme(
         );
     }
     let _ = writeln!(r, "\n## How it was made\n");
-    let _ = writeln!(r, "- **UV layouts** (every mesh its own, computed from its own shape, as a scanner's cylindrical\n  unwrap): u = angle around a vertical axis (u = 0.5 at the face front, growing towards +x,\n  seam at the back of the head), v = height normalised to the mesh's own vertical range; both\n  mapped into [0.02, 0.98] × [0.01, 0.99]. The axis passes through the x-centre of the\n  cranium's bounding box (top 40 % of the height) and, in depth, halfway between the cranium's\n  centre and the neck's (slab at 25–30 % of the height): an axis through the cranium alone runs\n  about a centimetre from the front of the neck, which sits well behind the head. Triangles\n  across the seam get their own texture coordinates (duplicated `vt`, u shifted by one\n  period); the few triangles around the two poles (where the axis pierces the top of the skull\n  and the bottom cap) are clamped into [0, 1].\n- **Folds and visibility**: the source mesh is closed and has inward pockets (mouth, eye\n  sockets, nostrils, backs of the ears, the bottom cap under the shoulders). Their triangles\n  face the axis and fold over in the cylindrical projection ({} of {ntris} neutral triangles are\n  clockwise in UV) — surfaces a cylindrical scanner would not see. Where UV triangles overlap,\n  the baker keeps the outermost surface (largest distance from the axis). `truth.json` has\n  `visible_reference` (1 = reference vertex on the outermost surface of neutral.obj: {} of {n})\n  and, per scan, `visible` (1 = visible in neutral and in that scan). Registration can only\n  be expected to recover visible vertices; evaluate on those.\n- **What a scan holds**: like a cylindrical scanner, each scan keeps only the triangles of the\n  outermost surface (all corners visible from its axis, not folded in UV); the pockets are\n  dropped from the scans' faces (their vertices stay in the files, unreferenced). The\n  reference keeps its whole topology, so registered outputs have every reference vertex.", nf.0, nf.1);
+    let _ = writeln!(r, "- **UV layouts** (every mesh its own, computed from its own shape, as a scanner's cylindrical\n  unwrap): u = angle around a vertical axis (u = 0.5 at the face front, growing towards +x,\n  seam at the back of the head), v = height normalised to the mesh's own vertical range; both\n  mapped into [0.02, 0.98] × [0.01, 0.99]. The axis passes through the x-centre of the\n  cranium's bounding box (top 40 % of the height) and, in depth, halfway between the cranium's\n  centre and the neck's (slab at 25–30 % of the height): an axis through the cranium alone runs\n  about a centimetre from the front of the neck, which sits well behind the head. Triangles\n  across the seam get their own texture coordinates (duplicated `vt`, u shifted by one\n  period); the few triangles around the two poles (where the axis pierces the top of the skull\n  and the bottom cap) are clamped into [0, 1].\n- **Folds and visibility**: the source mesh is closed and has inward pockets (mouth, eye\n  sockets, nostrils, backs of the ears, the bottom cap under the shoulders). Their triangles\n  face the axis and fold over in the cylindrical projection ({} of {ntris} neutral triangles are\n  clockwise in UV) — surfaces a cylindrical scanner would not see. Where UV triangles overlap,\n  the baker keeps the outermost surface (largest distance from the axis). `truth.json` has\n  `visible_reference` (1 = reference vertex on the outermost surface of neutral.obj: {} of {n})\n  and, per scan, `visible` (1 = visible in neutral and in that scan). Registration can only\n  be expected to recover visible vertices; evaluate on those.\n- **What a scan holds**: like a cylindrical scanner, each scan keeps only the triangles of the\n  outermost surface (all corners visible from its axis, not folded in UV); the pockets are\n  dropped from the scans (faces, and the vertices only they used). The\n  reference keeps its whole topology, so registered outputs have every reference vertex.", nf.0, nf.1);
     let _ = writeln!(r, "- **Textures**: 1024², baked per texel: the texel centre's barycentric coordinates in its UV\n  triangle give the point on the source surface (every output triangle lies inside one source\n  triangle), whose atlas UV samples `Map-COL.jpg` bilinearly. Uncovered texels: colours\n  dilated 4 texels outward, the rest grey. JPEG quality 90. Scans also get a lighting change:\n  a global gain, a ±1 % colour tint and a smooth multiplicative gain of up to ±5 % over the\n  (moved) surface.");
     let _ = writeln!(r, "- **Expressions**: smooth procedural displacement fields on the neutral surface placed by the\n  landmarks above: jaw open (rotation of the lower face about a left-right hinge 95 mm behind\n  the chin, chin moving ~11.5 mm, faded out on the neck and above the mouth line), smile\n  (Gaussian pulls of the mouth corners up/out/back plus cheek raise), brow raise (Gaussians at\n  the brows and forehead), pucker (lips forward, corners inward); then a small rigid head motion\n  (rotation about the head centre, then translation), different per scan.");
     let _ = writeln!(r, "- **Triangulations**: per scan (own seed), the centroid of a random 20–40 % of the neutral\n  triangles is inserted (1 → 3 split), so vertex counts differ and every scan triangle lies\n  inside one source triangle; then the vertex order is shuffled. The reference vertices are\n  vertices of each scan, so the truth lies exactly on each scan's surface.\n");

@@ -404,7 +404,13 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
         push(v, Some((t, nn)), &mut pos, &mut uv, &mut nor);
     }
     let png = match scan.texture() {
-        Some(t) => Some(encode_png(t).map_err(|m| Error::format(path, m))?),
+        Some(t) => Some(match source_texture_bytes(scan, t) {
+            Some(x) => x,
+            None => (
+                encode_png(t).map_err(|m| Error::format(path, m))?,
+                "image/png",
+            ),
+        }),
         None => None,
     };
 
@@ -450,7 +456,8 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
         .flat_map(|i| i.to_le_bytes())
         .collect();
     let iv = add_view(&mut bin, &idx_bytes, Some(34963));
-    let imv = png.as_ref().map(|p| add_view(&mut bin, p, None));
+    let imv = png.as_ref().map(|p| add_view(&mut bin, &p.0, None));
+    let mime = png.as_ref().map_or("image/png", |p| p.1);
     while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
@@ -489,7 +496,7 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
         }]);
         root["samplers"] = serde_json::json!([{}]);
         root["textures"] = serde_json::json!([{"sampler": 0, "source": 0}]);
-        root["images"] = serde_json::json!([{"bufferView": imv, "mimeType": "image/png"}]);
+        root["images"] = serde_json::json!([{"bufferView": imv, "mimeType": mime}]);
     }
     let seam: Vec<u32> = copies.iter().map(|c| c.0).collect();
     root["meshes"] = serde_json::json!([{
@@ -520,4 +527,25 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
         w.write_all(&bin).map_err(io)?;
         Ok(())
     })
+}
+
+/// The bytes of the file the scan's texture was read from, with their MIME type, when it is
+/// a PNG or JPEG file of the texture's size: embedded as they are, a JPEG stays a JPEG
+/// (a tenth of the size of the same texture re-encoded as PNG) and nothing is re-compressed.
+fn source_texture_bytes(scan: &Scan, tex: &crate::image::Image) -> Option<(Vec<u8>, &'static str)> {
+    let p = scan.texture_path()?;
+    let bytes = std::fs::read(p).ok()?;
+    let mime = if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
+        "image/jpeg"
+    } else if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        "image/png"
+    } else {
+        return None;
+    };
+    let dims = image::ImageReader::new(std::io::Cursor::new(&bytes))
+        .with_guessed_format()
+        .ok()?
+        .into_dimensions()
+        .ok()?;
+    (dims == (tex.width as u32, tex.height as u32)).then_some((bytes, mime))
 }
