@@ -80,12 +80,12 @@ fn register_sample_scan_writes_outputs_beats_baseline_and_survives_a_bad_scan() 
     assert_eq!(reg.positions().len(), refm.positions().len());
     assert_eq!(reg.tris(), refm.tris());
     // accuracy against ground truth, far below the no-flow baseline (8.5 mm mean on scan_04;
-    // measured 0.30 mm mean, 0.93 mm p95 over its visible vertices)
+    // measured 0.26 mm mean, 0.77 mm p95 over its visible vertices)
     let truth = Truth::read(&sample("truth.json")).unwrap();
     let (vis, _) = truth.evaluate("scan_04", reg.positions()).unwrap();
     eprintln!("scan_04: mean {:.3} mm, p95 {:.3} mm", vis.mean, vis.p95);
-    assert!(vis.mean < 0.45, "mean vertex error {}", vis.mean);
-    assert!(vis.p95 < 1.3, "p95 vertex error {}", vis.p95);
+    assert!(vis.mean < 0.35, "mean vertex error {}", vis.mean);
+    assert!(vis.p95 < 1.0, "p95 vertex error {}", vis.p95);
     // a rerun skips the finished scan
     let o = bin()
         .args(["register", "--reference"])
@@ -162,4 +162,77 @@ fn tracked_and_chain_modes_register_a_two_scan_sequence() {
             assert!(vis.mean < bound, "{mode} {name}: mean {}", vis.mean);
         }
     }
+}
+
+#[test]
+#[cfg_attr(
+    debug_assertions,
+    ignore = "registers 1024² UV maps: run with cargo test --release"
+)]
+fn the_whole_sample_meets_the_accuracy_bounds_far_below_the_no_flow_baseline() {
+    use uvtrack::flow::{Flow, Method};
+    use uvtrack::register::{PreparedReference, PreparedScan, RegisterConfig};
+    let truth = Truth::read(&sample("truth.json")).unwrap();
+    let names = ["scan_01", "scan_02", "scan_03", "scan_04", "scan_05"];
+    let files: Vec<PathBuf> = names
+        .iter()
+        .map(|n| {
+            let obj = sample(&format!("{n}.obj"));
+            if obj.exists() {
+                obj
+            } else {
+                sample(&format!("{n}.glb"))
+            }
+        })
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let o = bin()
+        .args(["register", "--quiet", "--reference"])
+        .arg(sample("neutral.obj"))
+        .args(&files)
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("report.json")).unwrap()).unwrap();
+    // the no-flow baseline: each reference vertex's own UV point looked up in the scan
+    let cfg = RegisterConfig::new(Method::Laplacian);
+    let r = PreparedReference::new(&sample("neutral.obj"), &cfg).unwrap();
+    let (mut mean, mut p95, mut base_mean, mut folds) = (0.0, 0.0, 0.0, 0usize);
+    for (k, (name, file)) in names.iter().zip(&files).enumerate() {
+        let reg = uvtrack::mesh::load_scan(
+            &dir.path().join(format!("{name}.obj")),
+            &uvtrack::mesh::LoadOptions::geometry_only(),
+        )
+        .unwrap();
+        let (vis, _) = truth.evaluate(name, reg.positions()).unwrap();
+        let scan = uvtrack::register::load_textured(file, u64::MAX).unwrap();
+        let t = PreparedScan::new(scan, r.width, r.height).unwrap();
+        let none = r.resample(&t, &Flow::zeros(r.width, r.height)).unwrap();
+        let (base, _) = truth.evaluate(name, &none.positions).unwrap();
+        let f = report["scans"][k]["folds"].as_u64().unwrap() as usize;
+        eprintln!(
+            "{name}: mean {:.3} mm, p95 {:.3} mm (no flow {:.3} / {:.3}), folds {f}",
+            vis.mean, vis.p95, base.mean, base.p95
+        );
+        assert!(
+            vis.mean < base.mean / 10.0,
+            "{name}: {} vs no flow {}",
+            vis.mean,
+            base.mean
+        );
+        mean += vis.mean / names.len() as f64;
+        p95 += vis.p95 / names.len() as f64;
+        base_mean += base.mean / names.len() as f64;
+        folds += f;
+    }
+    eprintln!(
+        "sample: mean {mean:.3} mm, p95 {p95:.3} mm, no flow {base_mean:.3} mm, folds {folds}"
+    );
+    // measured 0.281 / 0.799 mm (no flow 8.1 mm) with 77 folds
+    assert!(mean <= 0.3, "mean vertex error {mean}");
+    assert!(p95 <= 1.0, "p95 vertex error {p95}");
+    assert!(folds < 120, "folds {folds}");
 }
