@@ -362,7 +362,8 @@ impl PreparedReference {
         let mut seam_max = 0.0f64;
         let mut seam_sum = 0.0f64;
         let mut seam_n = 0usize;
-        let mut mapped_uv = vec![[0.0f32; 2]; uvs.len()];
+        // f64: the fold test on small triangles must not be decided by f32 rounding
+        let mut mapped_uv = vec![[0.0f64; 2]; uvs.len()];
         let mut status = vec![VertexStatus::Inside; nv];
         let mut pts: Vec<[f32; 3]> = Vec::with_capacity(4);
         for (k, uv) in uvs.iter().enumerate() {
@@ -371,7 +372,7 @@ impl PreparedReference {
             let du = sample_bilinear(&flow.u, w, h, tx, ty);
             let dv = sample_bilinear(&flow.v, w, h, tx, ty);
             let q = uv_from_texel([(tx + du) as f64, (ty + dv) as f64], [0.0, 0.0], w, h);
-            mapped_uv[k] = [q[0] as f32, q[1] as f32];
+            mapped_uv[k] = q;
         }
         if self.config.untangle {
             untangle(uvs, &self.good_uv_tris, &mut mapped_uv);
@@ -389,7 +390,8 @@ impl PreparedReference {
             pts.clear();
             let mut fallback: Option<[f32; 3]> = None;
             for &k in ks {
-                if let Some((p, inside)) = target.point_at_uv(mapped_uv[k as usize]) {
+                let q = mapped_uv[k as usize];
+                if let Some((p, inside)) = target.point_at_uv([q[0] as f32, q[1] as f32]) {
                     if inside {
                         pts.push(p);
                     } else if fallback.is_none() {
@@ -432,7 +434,7 @@ impl PreparedReference {
                 uvs[ut[1] as usize],
                 uvs[ut[2] as usize],
             );
-            let a1 = area2(
+            let a1 = area2_f64(
                 mapped_uv[ut[0] as usize],
                 mapped_uv[ut[1] as usize],
                 mapped_uv[ut[2] as usize],
@@ -514,6 +516,10 @@ fn area2(a: [f32; 2], b: [f32; 2], c: [f32; 2]) -> f64 {
         - ((b[1] - a[1]) as f64) * ((c[0] - a[0]) as f64)
 }
 
+fn area2_f64(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
+    (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+}
+
 /// How a registered vertex was found.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -529,9 +535,9 @@ pub enum VertexStatus {
 /// Largest number of smoothing sweeps [`untangle`] spends.
 pub const UNTANGLE_SWEEPS: usize = 60;
 
-/// Signed area (×2) of triangle `t` with corners at `q`, in f64.
-fn tri_area2(q: &[[f32; 2]], t: &[u32; 3]) -> f64 {
-    area2(q[t[0] as usize], q[t[1] as usize], q[t[2] as usize])
+/// Signed area (×2) of triangle `t` with corners at `q`.
+fn tri_area2(q: &[[f64; 2]], t: &[u32; 3]) -> f64 {
+    area2_f64(q[t[0] as usize], q[t[1] as usize], q[t[2] as usize])
 }
 
 /// Removes folds from a flow-mapped UV layout where it can: the displacement
@@ -542,14 +548,16 @@ fn tri_area2(q: &[[f32; 2]], t: &[u32; 3]) -> f64 {
 ///
 /// Widening the moved set by rings of neighbours, or averaging positions instead of
 /// displacements, was measured to make more folds than it removes on layouts with slivers.
-pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f32; 2]]) -> usize {
+pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) -> usize {
+    let uvs: Vec<[f64; 2]> = uvs.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
+    let uvs = &uvs[..];
     let n = uvs.len().min(mapped.len());
     let tris: Vec<[u32; 3]> = tris
         .iter()
         .copied()
         .filter(|t| t.iter().all(|&k| (k as usize) < n))
         .collect();
-    let folded = |q: &[[f32; 2]], t: &[u32; 3]| tri_area2(uvs, t) * tri_area2(q, t) <= 0.0;
+    let folded = |q: &[[f64; 2]], t: &[u32; 3]| tri_area2(uvs, t) * tri_area2(q, t) <= 0.0;
     let bad: Vec<usize> = (0..tris.len())
         .filter(|&f| folded(mapped, &tris[f]))
         .collect();
@@ -604,12 +612,7 @@ pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f32; 2]]) ->
     for &f in &bad {
         activate(&tris[f], &mut active);
     }
-    let disp = |q: &[[f32; 2]], k: usize| {
-        [
-            q[k][0] as f64 - uvs[k][0] as f64,
-            q[k][1] as f64 - uvs[k][1] as f64,
-        ]
-    };
+    let disp = |q: &[[f64; 2]], k: usize| [q[k][0] - uvs[k][0], q[k][1] - uvs[k][1]];
     let mut next: Vec<[f64; 2]> = Vec::new();
     for _ in 0..UNTANGLE_SWEEPS {
         next.clear();
@@ -625,10 +628,7 @@ pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f32; 2]]) ->
             next.push([m[0] / c, m[1] / c]);
         }
         for (&k, d) in active.iter().zip(&next) {
-            mapped[k] = [
-                (uvs[k][0] as f64 + d[0]) as f32,
-                (uvs[k][1] as f64 + d[1]) as f32,
-            ];
+            mapped[k] = [uvs[k][0] + d[0], uvs[k][1] + d[1]];
         }
         // the triangles around the moved corners: any folded one joins in
         let mut any = false;
@@ -760,12 +760,13 @@ mod tests {
     fn untangle_removes_a_fold_and_moves_only_its_corners() {
         let (uvs, tris) = grid();
         // a smooth shift everywhere, and one interior vertex thrown past its neighbour
-        let mut mapped: Vec<[f32; 2]> = uvs.iter().map(|p| [p[0] + 0.01, p[1] - 0.02]).collect();
+        let uv64: Vec<[f64; 2]> = uvs.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
+        let mut mapped: Vec<[f64; 2]> = uv64.iter().map(|p| [p[0] + 0.01, p[1] - 0.02]).collect();
         let k = 2 * 6 + 2;
         mapped[k][0] += 0.35;
-        let folds = |q: &[[f32; 2]]| {
+        let folds = |q: &[[f64; 2]]| {
             tris.iter()
-                .filter(|t| tri_area2(&uvs, t) * tri_area2(q, t) <= 0.0)
+                .filter(|t| tri_area2(&uv64, t) * tri_area2(q, t) <= 0.0)
                 .count()
         };
         assert!(folds(&mapped) > 0);
@@ -774,7 +775,7 @@ mod tests {
         assert_eq!(folds(&mapped), 0);
         // the thrown vertex is back on the smooth shift; far vertices did not move
         assert!(
-            (mapped[k][0] - (uvs[k][0] + 0.01)).abs() < 0.02,
+            (mapped[k][0] - (uv64[k][0] + 0.01)).abs() < 0.02,
             "{:?}",
             mapped[k]
         );
@@ -786,7 +787,7 @@ mod tests {
         }
         // nothing to do on a fold-free layout
         let mut same = before.clone();
-        same[k] = [uvs[k][0] + 0.01, uvs[k][1] - 0.02];
+        same[k] = [uv64[k][0] + 0.01, uv64[k][1] - 0.02];
         let copy = same.clone();
         assert_eq!(untangle(&uvs, &tris, &mut same), 0);
         assert_eq!(same, copy);
