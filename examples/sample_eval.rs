@@ -65,7 +65,7 @@ fn main() -> anyhow::Result<()> {
         let e = uvtrack::register::vertex_error(pos, t, Some(&valid));
         Ok((e.mean, e.p95))
     };
-    println!("| method | mode | face: mean (mm) | face: p95 (mm) | visible: mean (mm) | visible: p95 (mm) | all: mean (mm) | folds | s / scan |");
+    println!("| method | mode | face: mean (mm) | face: p95 (mm) | visible: mean (mm) | visible: p95 (mm) | all: mean (mm) | folds (corners in the scan's charts, corners visible) | s / scan |");
     println!("|---|---|---|---|---|---|---|---|---|");
     // no-flow baseline
     {
@@ -132,6 +132,8 @@ fn main() -> anyhow::Result<()> {
         let res = register_sequence(&r, &scans, &opts, &mut |_| {})?;
         let secs = t.elapsed().as_secs_f64() / scans.len() as f64;
         let (mut m, mut p, mut a, mut fm, mut fp, mut folds) = (0.0, 0.0, 0.0, 0.0, 0.0, 0);
+        let mut vis_folds = 0usize;
+        let mut chart_folds = 0usize;
         for x in &res {
             let pos = x
                 .positions
@@ -157,6 +159,15 @@ fn main() -> anyhow::Result<()> {
             fm += f1;
             fp += f2;
             folds += x.folds;
+            chart_folds += x.folds_in_charts;
+            // folds whose three corners are visible in the reference and the scan
+            let vis = &truth.visible[&x.name];
+            let tris = neutral.tris();
+            vis_folds += x
+                .fold_faces
+                .iter()
+                .filter(|&&f| tris[f as usize].iter().all(|&v| vis[v as usize] != 0))
+                .count();
         }
         let n = res.len() as f64;
         println!(
@@ -168,7 +179,7 @@ fn main() -> anyhow::Result<()> {
             m / n,
             p / n,
             a / n,
-            folds,
+            format!("{folds} ({chart_folds}, {vis_folds})"),
             secs
         );
         let _ = std::fs::remove_dir_all(&out);

@@ -443,7 +443,17 @@ impl PreparedReference {
                 folds.push(f as u32);
             }
         }
+        let tris = self.scan.tris();
+        let folds_in_charts = folds
+            .iter()
+            .filter(|&&f| {
+                tris[f as usize]
+                    .iter()
+                    .all(|&v| status[v as usize] == VertexStatus::Inside)
+            })
+            .count();
         Ok(Registered {
+            folds_in_charts,
             positions,
             status,
             outside,
@@ -667,6 +677,9 @@ pub struct Registered {
     pub seam_disagreement_max: f64,
     /// Usable reference triangles whose flow-mapped UV triangle flipped orientation.
     pub folds: Vec<u32>,
+    /// Folds whose three corners all landed inside the scan's charts (the others touch
+    /// surface that the scan does not show: a pocket, a cut, a part out of view).
+    pub folds_in_charts: usize,
 }
 
 /// Alignment of the reference UV map and a warped scan UV map.

@@ -42,6 +42,10 @@ pub struct ScanResult {
     pub before: AlignmentFigures,
     pub after: AlignmentFigures,
     pub folds: usize,
+    /// The folded reference triangles (face indices of the reference).
+    pub fold_faces: Vec<u32>,
+    /// Folds whose three corners all landed inside the scan's charts.
+    pub folds_in_charts: usize,
     pub outside: usize,
     pub no_uv: usize,
     pub seam_disagreement_mean: f64,
@@ -66,6 +70,8 @@ impl ScanResult {
             before: AlignmentFigures::default(),
             after: AlignmentFigures::default(),
             folds: 0,
+            fold_faces: Vec::new(),
+            folds_in_charts: 0,
             outside: 0,
             no_uv: 0,
             seam_disagreement_mean: 0.0,
@@ -217,6 +223,8 @@ pub fn register_sequence(
                     ncc: after.ncc,
                 },
                 folds: reg.folds.len(),
+                fold_faces: reg.folds.clone(),
+                folds_in_charts: reg.folds_in_charts,
                 outside: reg.outside,
                 no_uv: reg.no_uv,
                 seam_disagreement_mean: reg.seam_disagreement_mean,
