@@ -4,10 +4,12 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::process::ExitCode;
 
+mod export;
 mod flips;
 mod flow;
 mod flow_eval;
 mod mesh_arg;
+mod model;
 mod register;
 mod warp;
 
@@ -42,6 +44,11 @@ pub enum Command {
     Register(register::RegisterArgs),
     /// Check a mesh's UV layout for degenerate, flipped and overlapping triangles.
     Flips(flips::FlipsArgs),
+    /// Morphable model of corresponded meshes: `model MESH... --out DIR`, `model sample`,
+    /// `model project`, `model render`.
+    Model(model::ModelArgs),
+    /// A corresponded sequence as one animated binary glTF (morph targets) or a .npy array.
+    Export(export::ExportArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -58,6 +65,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Warp(a) => warp::run(a, cli.max_pixels),
         Command::Flips(a) => flips::run(a, quiet, cli.max_pixels),
         Command::Register(a) => register::run(a, quiet, cli.max_pixels),
+        Command::Model(a) => model::run(a, quiet, cli.max_pixels),
+        Command::Export(a) => export::run(a, quiet, cli.max_pixels),
     }
 }
 
