@@ -326,8 +326,9 @@ fn run_build(a: BuildArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitC
         );
         if let (Some(m), Some(m0)) = (loo_mean, loo_mean_only) {
             eprintln!(
-                "leave-one-out: mean vertex error {m:.3} (mean shape alone {m0:.3}), worst mesh {:.3}",
-                loo.iter().map(|r| r.mean_error).fold(0.0, f64::max)
+                "leave-one-out: mean vertex error {m:.3} (mean shape alone {m0:.3}), worst mesh {:.3}, mean p95 {:.3}",
+                loo.iter().map(|r| r.mean_error).fold(0.0, f64::max),
+                loo.iter().map(|r| r.p95_error).sum::<f64>() / loo.len() as f64
             );
         }
         if let Some(t) = &model.texture {
@@ -426,6 +427,7 @@ fn run_project(a: ProjectArgs, quiet: bool) -> anyhow::Result<ExitCode> {
         println!("  components            {k:>10}");
         println!("  mean vertex error     {:>10.4}", fit.mean_error);
         println!("  RMS vertex error      {:>10.4}", fit.rms_error);
+        println!("  95th percentile       {:>10.4}", fit.p95_error);
         println!(
             "  max vertex error      {:>10.4}   (vertex {})",
             fit.max_error, fit.max_error_vertex

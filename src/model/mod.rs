@@ -337,13 +337,24 @@ pub struct ShapeFit {
     pub rms_error: f64,
     pub max_error: f64,
     pub max_error_vertex: usize,
+    /// 95th percentile of the vertex errors.
+    pub p95_error: f64,
     /// The same for the mean shape alone (no components): what the modes add.
     pub mean_shape_mean_error: f64,
 }
 
-/// Fits `positions` with the first `k` components of `pca` after aligning them onto the
-/// mean with `align`: the least-squares coefficients, the reconstruction mapped back to the
-/// mesh's frame and its errors.
+/// Pose and coefficient rounds of [`fit_shape`] at most.
+const FIT_ITERATIONS: usize = 100;
+/// [`fit_shape`] stops when a round lowers the RMS residual by less than this fraction...
+const FIT_TOLERANCE: f64 = 1e-4;
+/// ... or the residual is below this fraction of the mean shape's RMS radius.
+const FIT_EXACT: f64 = 1e-7;
+
+/// Fits `positions` with the first `k` components of `pca`: the pose (`align`) and the
+/// coefficients minimising the squared distance between the posed mesh and the model,
+/// found by alternating (pose onto the mean, coefficients, pose onto that reconstruction,
+/// ...). Returns the coefficients, the reconstruction mapped back to the mesh's frame and
+/// its errors; the mean-shape error uses the pose onto the mean alone.
 pub fn fit_shape(pca: &Pca, align: Align, positions: &[[f32; 3]], k: usize) -> Result<ShapeFit> {
     if positions.len() * 3 != pca.dim {
         return Err(Error::invalid(format!(
@@ -357,28 +368,53 @@ pub fn fit_shape(pca: &Pca, align: Align, positions: &[[f32; 3]], k: usize) -> R
         .chunks_exact(3)
         .map(|c| [c[0] as f32, c[1] as f32, c[2] as f32])
         .collect();
-    let t = match align {
-        Align::None => Similarity::identity(),
-        a => fit_similarity(positions, &mean, a == Align::Procrustes)?,
+    let pose = |target: &[[f32; 3]]| -> Result<Similarity> {
+        match align {
+            Align::None => Ok(Similarity::identity()),
+            a => fit_similarity(positions, target, a == Align::Procrustes),
+        }
     };
-    let mut aligned = positions.to_vec();
-    t.apply_all(&mut aligned);
-    let coeffs = pca.project(aligned.as_flattened(), k)?;
-    let recon_model = pca.reconstruct(&coeffs)?;
+    // alternate: pose onto the current reconstruction, coefficients of the posed mesh;
+    // each step lowers the residual, and a training mesh ends at its own row exactly
+    let pose_on_mean = pose(&mean)?;
+    let radius = procrustes::rms_distance(&mean, &vec![[0.0; 3]; mean.len()]);
+    let mut t = pose_on_mean;
+    let mut target = mean.clone();
+    let mut coeffs: Vec<f64> = Vec::new();
+    let mut last = f64::INFINITY;
+    for it in 0..FIT_ITERATIONS {
+        if it > 0 {
+            t = pose(&target)?;
+        }
+        let mut aligned = positions.to_vec();
+        t.apply_all(&mut aligned);
+        coeffs = pca.project(aligned.as_flattened(), k)?;
+        target = pca
+            .reconstruct(&coeffs)?
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect();
+        let r = procrustes::rms_distance(&aligned, &target);
+        if align == Align::None
+            || r <= FIT_EXACT * radius
+            || (last.is_finite() && last - r <= FIT_TOLERANCE * last)
+        {
+            break;
+        }
+        last = r;
+    }
     let back = t.inverse();
-    let reconstruction: Vec<[f32; 3]> = recon_model
-        .chunks_exact(3)
-        .map(|c| back.apply([c[0], c[1], c[2]]))
-        .collect();
+    let reconstruction: Vec<[f32; 3]> = target.iter().map(|&p| back.apply(p)).collect();
     let errs: Vec<f64> = positions
         .iter()
         .zip(&reconstruction)
         .map(|(a, b)| dist(*a, *b))
         .collect();
+    let mean_back = pose_on_mean.inverse();
     let mean_only: f64 = positions
         .iter()
         .zip(&mean)
-        .map(|(a, m)| dist(*a, back.apply(*m)))
+        .map(|(a, m)| dist(*a, mean_back.apply(*m)))
         .sum::<f64>()
         / positions.len() as f64;
     let (max_i, max) = errs
@@ -399,8 +435,20 @@ pub fn fit_shape(pca: &Pca, align: Align, positions: &[[f32; 3]], k: usize) -> R
         rms_error: (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt(),
         max_error: max,
         max_error_vertex: max_i,
+        p95_error: percentile(&errs, 0.95),
         mean_shape_mean_error: mean_only,
     })
+}
+
+/// The `q` quantile (0..1) of `v` (nearest rank); 0 for an empty slice.
+fn percentile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let i = ((q * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1;
+    s[i]
 }
 
 fn dist(a: [f32; 3], b: [f32; 3]) -> f64 {
@@ -438,6 +486,7 @@ pub struct LooRecord {
     pub components: usize,
     pub mean_error: f64,
     pub rms_error: f64,
+    pub p95_error: f64,
     pub max_error: f64,
     pub mean_shape_mean_error: f64,
 }
@@ -547,6 +596,7 @@ pub fn leave_one_out(
             components: pca.kept(),
             mean_error: fit.mean_error,
             rms_error: fit.rms_error,
+            p95_error: fit.p95_error,
             max_error: fit.max_error,
             mean_shape_mean_error: fit.mean_shape_mean_error,
         });
