@@ -3,7 +3,7 @@
 //   npm install --prefix ~/.cache/uvtrack-node gltf-validator
 //   NODE_PATH=~/.cache/uvtrack-node/node_modules node tools/validate_gltf.js OUT.glb
 //
-// Prints the issue counts and messages as JSON on stdout. Exit status: 0 no errors,
+// Prints the issue counts and messages as one line of JSON on stdout. Exit status: 0 no errors,
 // 1 errors found, 2 usage or unreadable file, 77 the validator is not installed (the tests
 // skip then). GLTF_VALIDATOR may name the package folder instead of NODE_PATH.
 'use strict';
@@ -39,7 +39,7 @@ validator
       infos: i.numInfos,
       hints: i.numHints,
       messages: i.messages,
-    }, null, 1));
+    }));
     process.exit(i.numErrors > 0 ? 1 : 0);
   }, (err) => {
     console.error(`${file}: ${err}`);
