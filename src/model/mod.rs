@@ -218,9 +218,11 @@ pub struct TextureModel {
 
 impl TextureModel {
     /// Fits a texture model: the texels covered by the UV layout `uvs`/`uv_faces` at the
-    /// textures' size. Textures must all have one size; grey ones count as RGB.
+    /// textures' size. Textures must all have one size; grey ones count as RGB. Each
+    /// texture is dropped once its texels are copied out, so the images and the PCA rows
+    /// are not all held at once.
     pub fn fit(
-        textures: &[Image],
+        textures: Vec<Image>,
         uvs: &[[f32; 2]],
         uv_faces: &[[u32; 3]],
         selection: Selection,
@@ -249,8 +251,8 @@ impl TextureModel {
             ));
         }
         let rows: Vec<Vec<f32>> = textures
-            .par_iter()
-            .map(|t| texture_row(t, &texels))
+            .into_iter()
+            .map(|t| texture_row(&t, &texels))
             .collect();
         let pca = Pca::fit(&rows, selection)?;
         Ok(TextureModel {
@@ -526,7 +528,7 @@ pub fn build(
         None
     } else {
         Some(TextureModel::fit(
-            &data.textures,
+            std::mem::take(&mut data.textures),
             &data.uvs,
             &data.uv_faces,
             opts.selection,
