@@ -171,7 +171,7 @@ fn main() -> anyhow::Result<()> {
         }
         let n = res.len() as f64;
         println!(
-            "| {} | {:?} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.2} |",
+            "| {} | {:?} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {folds} ({chart_folds}, {vis_folds}) | {:.2} |",
             method.name(),
             mode,
             fm / n,
@@ -179,7 +179,6 @@ fn main() -> anyhow::Result<()> {
             m / n,
             p / n,
             a / n,
-            format!("{folds} ({chart_folds}, {vis_folds})"),
             secs
         );
         let _ = std::fs::remove_dir_all(&out);
