@@ -4,10 +4,12 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::process::ExitCode;
 
+mod export;
 mod flips;
 mod flow;
 mod flow_eval;
 mod mesh_arg;
+mod model;
 mod register;
 mod warp;
 
@@ -46,6 +48,11 @@ pub enum Command {
     Register(register::RegisterArgs),
     /// Check a mesh's UV layout for degenerate, flipped and overlapping triangles.
     Flips(flips::FlipsArgs),
+    /// Morphable model of corresponded meshes: `model MESH... --out DIR`, `model sample`,
+    /// `model project`, `model render`.
+    Model(model::ModelArgs),
+    /// A corresponded sequence as one animated binary glTF (morph targets) or a .npy array.
+    Export(export::ExportArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -66,6 +73,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Warp(a) => warp::run(a, limits.max_pixels),
         Command::Flips(a) => flips::run(a, quiet, limits),
         Command::Register(a) => register::run(a, quiet, limits),
+        Command::Model(a) => model::run(a, quiet, limits),
+        Command::Export(a) => export::run(a, quiet, limits),
     }
 }
 

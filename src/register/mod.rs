@@ -20,7 +20,7 @@ use crate::error::{Error, Result};
 use crate::flow::field::Flow;
 use crate::flow::metrics::{mutual_information, ncc};
 use crate::flow::{FlowConfig, Method, Reference};
-use crate::image::{gaussian_blur, resize, sample_bilinear, warp, Image};
+use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image};
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
 use std::path::{Path, PathBuf};
@@ -41,7 +41,7 @@ pub enum Mode {
 /// Smoothness weight of the registration flow (see [`RegisterConfig::new`]).
 pub const REGISTER_ALPHA: f32 = 0.05;
 /// Gradient-constancy weight of the registration flow.
-pub const REGISTER_GAMMA: f32 = 10.0;
+pub const REGISTER_GAMMA: f32 = 20.0;
 /// Mesh-term weight of the registration flow (`laplacian`).
 pub const REGISTER_ZETA: f32 = 0.5;
 /// Warps per pyramid level of the registration flow.
@@ -64,6 +64,8 @@ pub struct RegisterConfig {
     pub max_texture_pixels: u64,
     /// Largest mesh accepted (vertices, texture coordinates, normals or triangles).
     pub max_vertices: u64,
+    /// Remove folds from the flow-mapped reference layout before resampling ([`untangle`]).
+    pub untangle: bool,
 }
 
 impl RegisterConfig {
@@ -72,8 +74,10 @@ impl RegisterConfig {
     /// on the shipped sample (README, "Registration"):
     /// - no weighted median: a face has no motion boundaries between objects, and it costs a
     ///   third of the time at 1024²;
-    /// - a stronger gradient-constancy weight (γ = 10): captures differ in lighting, and the
-    ///   gradient term is blind to additive changes (face-region mean error 0.80 → 0.19 mm);
+    /// - a stronger gradient-constancy weight (γ = 20): captures differ in lighting, and the
+    ///   gradient term is blind to additive changes (face-region mean error 0.80 → 0.19 mm
+    ///   from γ = 1 to 10; visible-vertex mean 0.310 → 0.284 mm from 10 to 20, and
+    ///   0.322 → 0.293 mm on a second sample made with another seed, held out);
     /// - a stronger smoothness weight (α = 0.05): skin has far less texture than Middlebury
     ///   scenes (folds about 1,000 → 31 at γ = 1);
     /// - a stronger mesh term (ζ = 0.5): fewer folds (80 → 60 at γ = 10) at equal error;
@@ -97,6 +101,7 @@ impl RegisterConfig {
             mask: None,
             max_texture_pixels: crate::image::DEFAULT_MAX_PIXELS,
             max_vertices: crate::mesh::DEFAULT_MAX_VERTICES,
+            untangle: true,
         }
     }
 }
@@ -224,10 +229,11 @@ impl PreparedScan {
         let tex = scan
             .texture()
             .ok_or_else(|| Error::invalid("scan has no texture"))?;
-        let map = uv_map(tex, w, h);
+        let mut map = uv_map(tex, w, h);
         let good = good_triangles(scan.uvs(), scan.uv_tris(), w)?;
         let tris = usable(scan.uv_tris(), &good);
         let mask = coverage(scan.uvs(), &tris, w, h)?;
+        fill_outside(&mut map, &mask);
         let good_index: Vec<u32> = (0..good.len() as u32)
             .filter(|&t| good[t as usize])
             .collect();
@@ -292,6 +298,8 @@ pub struct PreparedReference {
     pub good: Vec<bool>,
     /// Vertices none of whose triangles is usable (in a fold of the layout: not visible).
     pub hidden: Vec<bool>,
+    /// The usable UV triangles (those of `good`).
+    pub good_uv_tris: Vec<[u32; 3]>,
 }
 
 impl PreparedReference {
@@ -325,10 +333,11 @@ impl PreparedReference {
                 config.max_texture_pixels
             )));
         }
-        let map = uv_map(tex, width, height);
+        let mut map = uv_map(tex, width, height);
         let good = good_triangles(scan.uvs(), scan.uv_tris(), width)?;
         let good_tris = usable(scan.uv_tris(), &good);
         let mut mask = coverage(scan.uvs(), &good_tris, width, height)?;
+        fill_outside(&mut map, &mask);
         if let Some(m) = &config.mask {
             let m = uv_map(&m.to_grey(), width, height);
             for (a, b) in mask.iter_mut().zip(&m.data) {
@@ -373,6 +382,7 @@ impl PreparedReference {
             vertex_uvs,
             good,
             hidden,
+            good_uv_tris: good_tris,
         })
     }
 
@@ -402,37 +412,53 @@ impl PreparedReference {
         let mut seam_max = 0.0f64;
         let mut seam_sum = 0.0f64;
         let mut seam_n = 0usize;
-        let mut mapped_uv = vec![[0.0f32; 2]; uvs.len()];
+        // f64: the fold test on small triangles must not be decided by f32 rounding
+        let mut mapped_uv = vec![[0.0f64; 2]; uvs.len()];
+        let mut status = vec![VertexStatus::Inside; nv];
+        let mut pts: Vec<[f32; 3]> = Vec::with_capacity(4);
         for (k, uv) in uvs.iter().enumerate() {
             let t = texel_from_uv([uv[0] as f64, uv[1] as f64], [0.0, 0.0], w, h);
             let (tx, ty) = (t[0] as f32, t[1] as f32);
             let du = sample_bilinear(&flow.u, w, h, tx, ty);
             let dv = sample_bilinear(&flow.v, w, h, tx, ty);
             let q = uv_from_texel([(tx + du) as f64, (ty + dv) as f64], [0.0, 0.0], w, h);
-            mapped_uv[k] = [q[0] as f32, q[1] as f32];
+            mapped_uv[k] = q;
+        }
+        if self.config.untangle {
+            untangle(uvs, &self.good_uv_tris, &mut mapped_uv);
         }
         for v in 0..nv {
             let ks = &self.vertex_uvs[v];
             if ks.is_empty() {
                 positions[v] = self.scan.positions()[v];
+                status[v] = VertexStatus::NoUv;
                 no_uv += 1;
                 continue;
             }
-            let mut pts: Vec<[f32; 3]> = Vec::with_capacity(ks.len());
-            let mut inside_any = false;
+            // A seam vertex's UV points that land inside a scan chart are trusted over those
+            // that fell outside (a chart edge moved): combine the inside ones if any.
+            pts.clear();
+            let mut fallback: Option<[f32; 3]> = None;
             for &k in ks {
-                if let Some((p, inside)) = target.point_at_uv(mapped_uv[k as usize]) {
-                    pts.push(p);
-                    inside_any |= inside;
+                let q = mapped_uv[k as usize];
+                if let Some((p, inside)) = target.point_at_uv([q[0] as f32, q[1] as f32]) {
+                    if inside {
+                        pts.push(p);
+                    } else if fallback.is_none() {
+                        fallback = Some(p);
+                    }
                 }
             }
             if pts.is_empty() {
-                positions[v] = self.scan.positions()[v];
+                status[v] = VertexStatus::Outside;
                 outside += 1;
-                continue;
-            }
-            if !inside_any {
-                outside += 1;
+                match fallback {
+                    Some(p) => pts.push(p),
+                    None => {
+                        positions[v] = self.scan.positions()[v];
+                        continue;
+                    }
+                }
             }
             let n = pts.len() as f32;
             let mean = [0, 1, 2].map(|c| pts.iter().map(|p| p[c]).sum::<f32>() / n);
@@ -458,7 +484,7 @@ impl PreparedReference {
                 uvs[ut[1] as usize],
                 uvs[ut[2] as usize],
             );
-            let a1 = area2(
+            let a1 = area2_f64(
                 mapped_uv[ut[0] as usize],
                 mapped_uv[ut[1] as usize],
                 mapped_uv[ut[2] as usize],
@@ -467,8 +493,19 @@ impl PreparedReference {
                 folds.push(f as u32);
             }
         }
+        let tris = self.scan.tris();
+        let folds_in_charts = folds
+            .iter()
+            .filter(|&&f| {
+                tris[f as usize]
+                    .iter()
+                    .all(|&v| status[v as usize] == VertexStatus::Inside)
+            })
+            .count();
         Ok(Registered {
+            folds_in_charts,
             positions,
+            status,
             outside,
             no_uv,
             seam_disagreement_mean: if seam_n > 0 {
@@ -539,11 +576,147 @@ fn area2(a: [f32; 2], b: [f32; 2], c: [f32; 2]) -> f64 {
         - ((b[1] - a[1]) as f64) * ((c[0] - a[0]) as f64)
 }
 
+fn area2_f64(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
+    (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+}
+
+/// How a registered vertex was found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VertexStatus {
+    /// Its flow-mapped UV point (one of them, for a seam vertex) lies in a scan triangle.
+    Inside,
+    /// Every flow-mapped UV point fell outside the scan's usable triangles.
+    Outside,
+    /// The reference vertex has no texture coordinates (kept at the reference position).
+    NoUv,
+}
+
+/// Largest number of smoothing sweeps [`untangle`] spends.
+pub const UNTANGLE_SWEEPS: usize = 60;
+
+/// Signed area (×2) of triangle `t` with corners at `q`.
+fn tri_area2(q: &[[f64; 2]], t: &[u32; 3]) -> f64 {
+    area2_f64(q[t[0] as usize], q[t[1] as usize], q[t[2] as usize])
+}
+
+/// Removes folds from a flow-mapped UV layout where it can: the displacement
+/// (`mapped − uvs`) of each corner of a triangle whose orientation flipped is replaced by the
+/// mean displacement of its neighbours in `tris` (Jacobi sweeps, at most
+/// [`UNTANGLE_SWEEPS`]); corners of triangles that fold on the way join in. Only those
+/// corners move: the flow elsewhere is kept. Returns the number of folds left.
+///
+/// Widening the moved set by rings of neighbours, or averaging positions instead of
+/// displacements, was measured to make more folds than it removes on layouts with slivers.
+pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) -> usize {
+    let uvs: Vec<[f64; 2]> = uvs.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
+    let uvs = &uvs[..];
+    let n = uvs.len().min(mapped.len());
+    let tris: Vec<[u32; 3]> = tris
+        .iter()
+        .copied()
+        .filter(|t| t.iter().all(|&k| (k as usize) < n))
+        .collect();
+    let folded = |q: &[[f64; 2]], t: &[u32; 3]| tri_area2(uvs, t) * tri_area2(q, t) <= 0.0;
+    let bad: Vec<usize> = (0..tris.len())
+        .filter(|&f| folded(mapped, &tris[f]))
+        .collect();
+    if bad.is_empty() {
+        return 0;
+    }
+    // neighbours through the triangles (CSR; an interior neighbour appears twice)
+    let mut start = vec![0usize; n + 1];
+    for t in &tris {
+        for &k in t {
+            start[k as usize + 1] += 2;
+        }
+    }
+    for i in 0..n {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut nb = vec![0u32; start[n]];
+    // triangles of each vertex, to recheck the ones around moved corners
+    let mut tstart = vec![0usize; n + 1];
+    for t in &tris {
+        for &k in t {
+            tstart[k as usize + 1] += 1;
+        }
+    }
+    for i in 0..n {
+        tstart[i + 1] += tstart[i];
+    }
+    let mut tfill = tstart.clone();
+    let mut vt = vec![0u32; tstart[n]];
+    for (f, t) in tris.iter().enumerate() {
+        for k in 0..3 {
+            let a = t[k] as usize;
+            for j in [t[(k + 1) % 3], t[(k + 2) % 3]] {
+                nb[fill[a]] = j;
+                fill[a] += 1;
+            }
+            vt[tfill[a]] = f as u32;
+            tfill[a] += 1;
+        }
+    }
+    let mut active: Vec<usize> = Vec::new();
+    let mut is_active = vec![false; n];
+    let mut activate = |t: &[u32; 3], active: &mut Vec<usize>| {
+        for &k in t {
+            if !is_active[k as usize] {
+                is_active[k as usize] = true;
+                active.push(k as usize);
+            }
+        }
+    };
+    for &f in &bad {
+        activate(&tris[f], &mut active);
+    }
+    let disp = |q: &[[f64; 2]], k: usize| [q[k][0] - uvs[k][0], q[k][1] - uvs[k][1]];
+    let mut next: Vec<[f64; 2]> = Vec::new();
+    for _ in 0..UNTANGLE_SWEEPS {
+        next.clear();
+        for &k in &active {
+            let ns = &nb[start[k]..start[k + 1]];
+            let mut m = [0.0f64; 2];
+            for &j in ns {
+                let d = disp(mapped, j as usize);
+                m[0] += d[0];
+                m[1] += d[1];
+            }
+            let c = ns.len().max(1) as f64;
+            next.push([m[0] / c, m[1] / c]);
+        }
+        for (&k, d) in active.iter().zip(&next) {
+            mapped[k] = [uvs[k][0] + d[0], uvs[k][1] + d[1]];
+        }
+        // the triangles around the moved corners: any folded one joins in
+        let mut any = false;
+        let moved = active.len();
+        for i in 0..moved {
+            let k = active[i];
+            for &f in &vt[tstart[k]..tstart[k + 1]] {
+                let t = tris[f as usize];
+                if folded(mapped, &t) {
+                    any = true;
+                    activate(&t, &mut active);
+                }
+            }
+        }
+        if !any {
+            return 0;
+        }
+    }
+    tris.iter().filter(|t| folded(mapped, t)).count()
+}
+
 /// The resampled scan and what went wrong where.
 #[derive(Clone, Debug)]
 pub struct Registered {
     /// One position per reference vertex (the reference's vertex order).
     pub positions: Vec<[f32; 3]>,
+    /// Per reference vertex: how its position was found.
+    pub status: Vec<VertexStatus>,
     /// Vertices whose flow-mapped UV point fell outside every usable scan triangle (the
     /// nearest one was used).
     pub outside: usize,
@@ -554,6 +727,9 @@ pub struct Registered {
     pub seam_disagreement_max: f64,
     /// Usable reference triangles whose flow-mapped UV triangle flipped orientation.
     pub folds: Vec<u32>,
+    /// Folds whose three corners all landed inside the scan's charts (the others touch
+    /// surface that the scan does not show: a pocket, a cut, a part out of view).
+    pub folds_in_charts: usize,
 }
 
 /// Alignment of the reference UV map and a warped scan UV map.
@@ -624,6 +800,61 @@ pub fn vertex_error(est: &[[f32; 3]], truth: &[[f32; 3]], valid: Option<&[bool]>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A 6×6 vertex grid over the unit square with its two triangles per cell.
+    fn grid() -> (Vec<[f32; 2]>, Vec<[u32; 3]>) {
+        let n = 6;
+        let uvs: Vec<[f32; 2]> = (0..n * n)
+            .map(|i| [(i % n) as f32 / 5.0, (i / n) as f32 / 5.0])
+            .collect();
+        let mut tris = Vec::new();
+        for y in 0..n - 1 {
+            for x in 0..n - 1 {
+                let a = (y * n + x) as u32;
+                let (b, c, d) = (a + 1, a + n as u32, a + n as u32 + 1);
+                tris.push([a, b, d]);
+                tris.push([a, d, c]);
+            }
+        }
+        (uvs, tris)
+    }
+
+    #[test]
+    fn untangle_removes_a_fold_and_moves_only_its_corners() {
+        let (uvs, tris) = grid();
+        // a smooth shift everywhere, and one interior vertex thrown past its neighbour
+        let uv64: Vec<[f64; 2]> = uvs.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
+        let mut mapped: Vec<[f64; 2]> = uv64.iter().map(|p| [p[0] + 0.01, p[1] - 0.02]).collect();
+        let k = 2 * 6 + 2;
+        mapped[k][0] += 0.35;
+        let folds = |q: &[[f64; 2]]| {
+            tris.iter()
+                .filter(|t| tri_area2(&uv64, t) * tri_area2(q, t) <= 0.0)
+                .count()
+        };
+        assert!(folds(&mapped) > 0);
+        let before = mapped.clone();
+        assert_eq!(untangle(&uvs, &tris, &mut mapped), 0);
+        assert_eq!(folds(&mapped), 0);
+        // the thrown vertex is back on the smooth shift; far vertices did not move
+        assert!(
+            (mapped[k][0] - (uv64[k][0] + 0.01)).abs() < 0.02,
+            "{:?}",
+            mapped[k]
+        );
+        for (i, (a, b)) in mapped.iter().zip(&before).enumerate() {
+            let (x, y) = (i % 6, i / 6);
+            if x.abs_diff(2) > 2 || y.abs_diff(2) > 2 {
+                assert_eq!(a, b, "vertex {i} moved");
+            }
+        }
+        // nothing to do on a fold-free layout
+        let mut same = before.clone();
+        same[k] = [uv64[k][0] + 0.01, uv64[k][1] - 0.02];
+        let copy = same.clone();
+        assert_eq!(untangle(&uvs, &tris, &mut same), 0);
+        assert_eq!(same, copy);
+    }
 
     #[test]
     fn composing_with_zero_is_identity_and_translations_add() {
