@@ -19,6 +19,8 @@ enum Kind {
     Image,
     Flo,
     Mesh,
+    /// A model's `model.npz` (the rows put it into a model folder).
+    Npz,
 }
 
 impl Kind {
@@ -27,6 +29,7 @@ impl Kind {
             Kind::Image => "image",
             Kind::Flo => "flo",
             Kind::Mesh => "mesh",
+            Kind::Npz => "npz",
         }
     }
     fn ext(self) -> &'static str {
@@ -34,6 +37,7 @@ impl Kind {
             Kind::Image => "png",
             Kind::Flo => "flo",
             Kind::Mesh => "obj",
+            Kind::Npz => "npz",
         }
     }
 }
@@ -43,6 +47,24 @@ struct Good {
     image: PathBuf,
     flo: PathBuf,
     mesh: PathBuf,
+    /// The same mesh, moved (a second corresponded frame).
+    mesh2: PathBuf,
+    /// A model folder built from the two.
+    model: PathBuf,
+}
+
+/// A model folder in `out` whose `model.npz` is (a link to) `npz`; the file an error about
+/// it names.
+fn model_dir(npz: &Path, out: &Path) -> PathBuf {
+    let d = out.join("model");
+    std::fs::create_dir_all(&d).unwrap();
+    let link = d.join("model.npz");
+    let _ = std::fs::remove_file(&link);
+    #[cfg(unix)]
+    std::os::unix::fs::symlink(npz, &link).unwrap();
+    #[cfg(not(unix))]
+    std::fs::copy(npz, &link).unwrap();
+    d
 }
 
 /// One argument of one subcommand that reads a file of `kind`: the command line with the
@@ -51,6 +73,8 @@ struct Row {
     name: &'static str,
     kind: Kind,
     args: fn(bad: &Path, good: &Good, out: &Path) -> Vec<OsString>,
+    /// The path the error must name, when not the bad file's (the model folder holding it).
+    named: Option<fn(bad: &Path, out: &Path) -> PathBuf>,
 }
 
 fn os(parts: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsString> {
@@ -63,11 +87,13 @@ fn rows() -> Vec<Row> {
             name: "flow FROM",
             kind: Kind::Image,
             args: |b, g, o| os(&[&"flow", &b, &g.image, &"-o", &o.join("w.flo")]),
+            named: None,
         },
         Row {
             name: "flow TO",
             kind: Kind::Image,
             args: |b, g, o| os(&[&"flow", &g.image, &b, &"-o", &o.join("w.flo")]),
+            named: None,
         },
         Row {
             name: "flow --mesh",
@@ -83,26 +109,31 @@ fn rows() -> Vec<Row> {
                     &o.join("w.flo"),
                 ])
             },
+            named: None,
         },
         Row {
             name: "flow-eval EST",
             kind: Kind::Flo,
             args: |b, g, _| os(&[&"flow-eval", &b, &g.flo]),
+            named: None,
         },
         Row {
             name: "flow-eval GT",
             kind: Kind::Flo,
             args: |b, g, _| os(&[&"flow-eval", &g.flo, &b]),
+            named: None,
         },
         Row {
             name: "warp IMAGE",
             kind: Kind::Image,
             args: |b, g, o| os(&[&"warp", &b, &g.flo, &"-o", &o.join("w.png")]),
+            named: None,
         },
         Row {
             name: "warp FLOW",
             kind: Kind::Flo,
             args: |b, g, o| os(&[&"warp", &g.image, &b, &"-o", &o.join("w.png")]),
+            named: None,
         },
         Row {
             name: "register --reference",
@@ -119,6 +150,7 @@ fn rows() -> Vec<Row> {
                     &"16",
                 ])
             },
+            named: None,
         },
         Row {
             name: "register SCAN",
@@ -135,6 +167,7 @@ fn rows() -> Vec<Row> {
                     &"16",
                 ])
             },
+            named: None,
         },
         Row {
             name: "register --mask",
@@ -153,16 +186,19 @@ fn rows() -> Vec<Row> {
                     &"16",
                 ])
             },
+            named: None,
         },
         Row {
             name: "flips MESH",
             kind: Kind::Mesh,
             args: |b, _, _| os(&[&"flips", &b]),
+            named: None,
         },
         Row {
             name: "flips --uv-image MESH",
             kind: Kind::Mesh,
             args: |b, _, o| os(&[&"flips", &b, &"--uv-image", &o.join("uv.png")]),
+            named: None,
         },
         Row {
             name: "flips --texture",
@@ -177,6 +213,83 @@ fn rows() -> Vec<Row> {
                     &o.join("uv.png"),
                 ])
             },
+            named: None,
+        },
+        Row {
+            name: "model MESH",
+            kind: Kind::Mesh,
+            args: |b, g, o| os(&[&"model", &g.mesh, &b, &"--out", &o.join("m"), &"--no-loo"]),
+            named: None,
+        },
+        Row {
+            name: "model project MESH",
+            kind: Kind::Mesh,
+            args: |b, g, o| os(&[&"model", &"project", &g.model, &b, &"-o", &o.join("p.obj")]),
+            named: None,
+        },
+        Row {
+            name: "model sample DIR",
+            kind: Kind::Npz,
+            args: |b, _, o| {
+                let d = model_dir(b, o);
+                os(&[
+                    &"model",
+                    &"sample",
+                    &d,
+                    &"--random",
+                    &"-o",
+                    &o.join("s.obj"),
+                ])
+            },
+            named: Some(|_, o| o.join("model")),
+        },
+        Row {
+            name: "model project DIR",
+            kind: Kind::Npz,
+            args: |b, g, o| {
+                let d = model_dir(b, o);
+                os(&[&"model", &"project", &d, &g.mesh, &"-o", &o.join("p.obj")])
+            },
+            named: Some(|_, o| o.join("model")),
+        },
+        Row {
+            name: "model render DIR",
+            kind: Kind::Npz,
+            args: |b, _, o| {
+                let d = model_dir(b, o);
+                os(&[
+                    &"model",
+                    &"render",
+                    &d,
+                    &"-o",
+                    &o.join("r.png"),
+                    &"--size",
+                    &"32",
+                ])
+            },
+            named: Some(|_, o| o.join("model")),
+        },
+        Row {
+            name: "export MESH",
+            kind: Kind::Mesh,
+            args: |b, g, o| os(&[&"export", &g.mesh, &b, &"--glb", &o.join("e.glb")]),
+            named: None,
+        },
+        Row {
+            name: "export --reference",
+            kind: Kind::Mesh,
+            args: |b, g, o| {
+                os(&[
+                    &"export",
+                    &g.mesh,
+                    &g.mesh2,
+                    &"--reference",
+                    &b,
+                    &"--glb",
+                    &o.join("e.glb"),
+                ])
+            },
+            named: None,
         },
     ]
 }
@@ -236,9 +349,38 @@ fn good_inputs(dir: &Path) -> Good {
             obj += &format!("f {a}/{a} {b}/{b} {c}/{c}\nf {a}/{a} {c}/{c} {d}/{d}\n");
         }
     }
-    std::fs::write(&mesh, obj).unwrap();
+    std::fs::write(&mesh, &obj).unwrap();
     std::fs::write(dir.join("good.mtl"), "newmtl skin\nmap_Kd good.png\n").unwrap();
-    Good { image, flo, mesh }
+    // the second frame: every z lifted (same topology, other shape)
+    let mesh2 = dir.join("good2.obj");
+    let moved: String = obj
+        .lines()
+        .map(|l| match l.strip_prefix("v ") {
+            Some(r) => {
+                let c: Vec<f32> = r.split(' ').map(|x| x.parse().unwrap()).collect();
+                format!("v {} {} {}\n", c[0], c[1] * 1.1, c[2] + 0.2 * c[0])
+            }
+            None => format!("{l}\n"),
+        })
+        .collect();
+    std::fs::write(&mesh2, moved).unwrap();
+    let model = dir.join("model");
+    let o = Command::new(env!("CARGO_BIN_EXE_uvtrack"))
+        .arg("model")
+        .args([&mesh, &mesh2])
+        .arg("--out")
+        .arg(&model)
+        .args(["--no-loo", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    Good {
+        image,
+        flo,
+        mesh,
+        mesh2,
+        model,
+    }
 }
 
 /// The bad files of `kind`: the corpus, and the run-time cases in `scratch`. Returns the
@@ -279,6 +421,7 @@ fn bad_files(kind: Kind, scratch: &Path) -> (Vec<PathBuf>, Vec<String>) {
             Kind::Image => std::fs::copy(root().join("image/wrong_size.png"), &locked),
             Kind::Flo => std::fs::copy(root().join("flo/wrong_size.flo"), &locked),
             Kind::Mesh => std::fs::write(&locked, "v 0 0 0\n").map(|_| 0),
+            Kind::Npz => std::fs::write(&locked, b"PK").map(|_| 0),
         }
         .unwrap();
         std::fs::set_permissions(&locked, std::fs::Permissions::from_mode(0o000)).unwrap();
@@ -337,7 +480,8 @@ fn every_bad_file_through_every_subcommand_is_a_clean_error() {
         let good_file = match row.kind {
             Kind::Image => good.image.clone(),
             Kind::Flo => good.flo.clone(),
-            Kind::Mesh => good.mesh.clone(),
+            Kind::Mesh => good.mesh2.clone(),
+            Kind::Npz => good.model.join("model.npz"),
         };
         let args = (row.args)(&good_file, &good, &out);
         let (code, err, _) = run_with_timeout(&args, Duration::from_secs(60));
@@ -347,7 +491,7 @@ fn every_bad_file_through_every_subcommand_is_a_clean_error() {
     let mut failures = Vec::new();
     let mut files_seen = 0;
     let mut notes = Vec::new();
-    for kind in [Kind::Image, Kind::Flo, Kind::Mesh] {
+    for kind in [Kind::Image, Kind::Flo, Kind::Mesh, Kind::Npz] {
         let (files, skipped) = bad_files(kind, tmp.path());
         notes.extend(skipped);
         files_seen += files.len();
@@ -362,7 +506,11 @@ fn every_bad_file_through_every_subcommand_is_a_clean_error() {
                 let args = (row.args)(file, &good, &out);
                 let (code, err, timed_out) = run_with_timeout(&args, Duration::from_secs(60));
                 tried += 1;
-                let named = err.contains(&file.display().to_string());
+                let expected = match row.named {
+                    Some(f) => f(file, &out),
+                    None => file.clone(),
+                };
+                let named = err.contains(&expected.display().to_string());
                 let ok = !timed_out
                     && code.is_some_and(|c| c != 0)
                     && named

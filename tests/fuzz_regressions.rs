@@ -118,3 +118,12 @@ fn truth() {
         });
     }
 }
+
+#[test]
+fn npz() {
+    for (p, b) in inputs("npz") {
+        timed(&p, || {
+            let _ = uvtrack::model::ShapeModel::from_npz_bytes(&b, &p);
+        });
+    }
+}
