@@ -348,6 +348,10 @@ pub(crate) fn parse_npz(b: &[u8]) -> std::result::Result<Vec<(String, NpyArray)>
     let count = u16_at(eocd + 10)?;
     let mut at = u32_at(eocd + 16)?;
     let mut out = Vec::with_capacity(count);
+    // Members of a zip archive do not overlap, so their sizes add up to at most the
+    // archive's: a directory whose entries all point at one large member would otherwise
+    // cost count × size (found by fuzzing: 13 s for a 2.4 kB file).
+    let mut member_bytes = 0usize;
     for _ in 0..count {
         if u32_at(at)? != 0x0201_4b50 {
             return Err("corrupt zip central directory".into());
@@ -376,6 +380,12 @@ pub(crate) fn parse_npz(b: &[u8]) -> std::result::Result<Vec<(String, NpyArray)>
         let data = b
             .get(start..start + csize)
             .ok_or_else(|| format!("member {name} is truncated"))?;
+        member_bytes += csize;
+        if member_bytes > b.len() {
+            return Err(format!(
+                "member {name}: the members' sizes add up to more than the archive (overlapping members, corrupt archive)"
+            ));
+        }
         if crc32(data) != crc {
             return Err(format!("member {name}: CRC mismatch (corrupt archive)"));
         }
