@@ -231,8 +231,8 @@ fn the_whole_sample_meets_the_accuracy_bounds_far_below_the_no_flow_baseline() {
     eprintln!(
         "sample: mean {mean:.3} mm, p95 {p95:.3} mm, no flow {base_mean:.3} mm, folds {folds}"
     );
-    // measured 0.281 / 0.799 mm (no flow 8.1 mm) with 77 folds
+    // measured 0.279 / 0.801 mm (no flow 8.1 mm) with 3 folds, all in the jaw-open scan
     assert!(mean <= 0.3, "mean vertex error {mean}");
     assert!(p95 <= 1.0, "p95 vertex error {p95}");
-    assert!(folds < 120, "folds {folds}");
+    assert!(folds <= 10, "folds {folds}");
 }

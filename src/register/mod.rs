@@ -544,20 +544,34 @@ pub enum VertexStatus {
 
 /// Largest number of smoothing sweeps [`untangle`] spends.
 pub const UNTANGLE_SWEEPS: usize = 60;
+/// Passes of [`untangle`]'s kernel projection over the corners of folded triangles.
+pub const KERNEL_PASSES: usize = 40;
+/// Cyclic projections per corner and pass.
+pub const KERNEL_CYCLES: usize = 200;
+/// Farthest a corner may move in the kernel projection, in mean edge lengths of its ring.
+pub const KERNEL_MAX_MOVE: f64 = 0.5;
+/// Orientation margin of the kernel projection, as a fraction of the reference triangle's
+/// (doubled) area.
+pub const KERNEL_MARGIN: f64 = 0.01;
 
 /// Signed area (×2) of triangle `t` with corners at `q`.
 fn tri_area2(q: &[[f64; 2]], t: &[u32; 3]) -> f64 {
     area2_f64(q[t[0] as usize], q[t[1] as usize], q[t[2] as usize])
 }
 
-/// Removes folds from a flow-mapped UV layout where it can: the displacement
-/// (`mapped − uvs`) of each corner of a triangle whose orientation flipped is replaced by the
-/// mean displacement of its neighbours in `tris` (Jacobi sweeps, at most
-/// [`UNTANGLE_SWEEPS`]); corners of triangles that fold on the way join in. Only those
-/// corners move: the flow elsewhere is kept. Returns the number of folds left.
+/// Removes folds from a flow-mapped UV layout where a local repair can: first the
+/// displacement (`mapped − uvs`) of each corner of a triangle whose orientation flipped is
+/// replaced by the mean displacement of its neighbours in `tris` (Jacobi sweeps, at most
+/// [`UNTANGLE_SWEEPS`]; corners of triangles that fold on the way join in); then each corner
+/// of a triangle still folded moves to the nearest point where all its triangles have the
+/// reference orientation with a margin ([`KERNEL_MARGIN`]), found by cyclic projection onto
+/// the half-planes, if that point is within [`KERNEL_MAX_MOVE`] of its ring's mean edge
+/// length. Only those corners move: the flow elsewhere is kept. Returns the folds left.
 ///
 /// Widening the moved set by rings of neighbours, or averaging positions instead of
-/// displacements, was measured to make more folds than it removes on layouts with slivers.
+/// displacements, was measured to make more folds than it removes on layouts with slivers;
+/// letting the kernel step move a corner farther (one or two ring sizes) left more folds and
+/// more error on the sample.
 pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) -> usize {
     let uvs: Vec<[f64; 2]> = uvs.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
     let uvs = &uvs[..];
@@ -655,6 +669,76 @@ pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) ->
         }
         if !any {
             return 0;
+        }
+    }
+    // What averaging left: each corner of a folded triangle is moved to the nearest point
+    // (cyclic projections onto half-planes) where all its triangles have the reference's
+    // orientation with a margin: the kernel of its ring, when the ring has one.
+    let sign: Vec<f64> = tris.iter().map(|t| tri_area2(uvs, t).signum()).collect();
+    let margin: Vec<f64> = tris
+        .iter()
+        .map(|t| KERNEL_MARGIN * tri_area2(uvs, t).abs())
+        .collect();
+    // mean edge length of each vertex's ring in the reference layout
+    let ring_size: Vec<f64> = (0..n)
+        .map(|k| {
+            let ns = &nb[start[k]..start[k + 1]];
+            if ns.is_empty() {
+                return 0.0;
+            }
+            ns.iter()
+                .map(|&j| {
+                    let (a, b) = (uvs[k], uvs[j as usize]);
+                    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+                })
+                .sum::<f64>()
+                / ns.len() as f64
+        })
+        .collect();
+    for _ in 0..KERNEL_PASSES {
+        let bad: Vec<usize> = (0..tris.len())
+            .filter(|&f| folded(mapped, &tris[f]))
+            .collect();
+        if bad.is_empty() {
+            return 0;
+        }
+        for f in bad {
+            for &k in &tris[f] {
+                let k = k as usize;
+                let mut x = mapped[k];
+                for _ in 0..KERNEL_CYCLES {
+                    let mut ok = true;
+                    for &g in &vt[tstart[k]..tstart[k + 1]] {
+                        let t = tris[g as usize];
+                        let i = t.iter().position(|&j| j as usize == k).unwrap_or(0);
+                        let a = mapped[t[(i + 1) % 3] as usize];
+                        let b = mapped[t[(i + 2) % 3] as usize];
+                        let s = sign[g as usize];
+                        // area2(x, a, b) = a×b + (b − a)×x, linear in x
+                        let ba = [b[0] - a[0], b[1] - a[1]];
+                        let nrm = [-s * ba[1], s * ba[0]];
+                        let c = s * (a[0] * b[1] - a[1] * b[0]);
+                        let want = margin[g as usize] - c;
+                        let have = nrm[0] * x[0] + nrm[1] * x[1];
+                        let nn = nrm[0] * nrm[0] + nrm[1] * nrm[1];
+                        if have < want && nn > 0.0 {
+                            let step = (want - have) / nn;
+                            x = [x[0] + step * nrm[0], x[1] + step * nrm[1]];
+                            ok = false;
+                        }
+                    }
+                    if ok {
+                        break;
+                    }
+                }
+                // a corner moves at most about its ring's size: farther, the ring is
+                // tangled beyond a local repair and the fold is left (and reported)
+                let x0 = mapped[k];
+                let d = ((x[0] - x0[0]).powi(2) + (x[1] - x0[1]).powi(2)).sqrt();
+                if d <= KERNEL_MAX_MOVE * ring_size[k] {
+                    mapped[k] = x;
+                }
+            }
         }
     }
     tris.iter().filter(|t| folded(mapped, t)).count()
