@@ -70,7 +70,7 @@ fn frames_of_dir(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(out)
 }
 
-pub fn run(a: ExportArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCode> {
+pub fn run(a: ExportArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<ExitCode> {
     let paths: Vec<PathBuf> = if a.inputs.len() == 1 && a.inputs[0].is_dir() {
         frames_of_dir(&a.inputs[0])?
     } else {
@@ -86,11 +86,12 @@ pub fn run(a: ExportArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCo
         bail!("--fps {}: must be positive", a.fps);
     }
     let pb = super::progress_bar(paths.len() as u64, "load", quiet);
-    let frames_data = uvtrack::model::load_sequence(&paths, &|| pb.inc(1))?;
+    let frames_data = uvtrack::model::load_sequence(&paths, limits.max_vertices, &|| pb.inc(1))?;
     pb.finish_and_clear();
     let base_path = a.reference.clone().unwrap_or_else(|| paths[0].clone());
     let opts = LoadOptions {
-        max_texture_pixels: max_pixels,
+        max_texture_pixels: limits.max_pixels,
+        max_vertices: limits.max_vertices,
         ..Default::default()
     };
     let base = load_scan(&base_path, &opts)?;

@@ -36,12 +36,14 @@ pub struct FlipsArgs {
     pub texture: Option<PathBuf>,
 }
 
-pub fn run(args: FlipsArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCode> {
+pub fn run(args: FlipsArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<ExitCode> {
+    let max_pixels = limits.max_pixels;
     let opts = LoadOptions {
         load_texture: args.uv_image.is_some(),
         mtl_override: args.mtl.clone(),
         texture_override: args.texture.clone(),
         max_texture_pixels: max_pixels,
+        max_vertices: limits.max_vertices,
         ..Default::default()
     };
     let scan = load_scan(&args.mesh, &opts)?;
@@ -51,7 +53,15 @@ pub fn run(args: FlipsArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<Exit
     };
     let groups =
         (args.by_material && !scan.face_materials().is_empty()).then(|| scan.face_materials());
-    let report = analyse_flips_by_group(scan.uvs(), scan.uv_tris(), groups, &params)?;
+    let report = analyse_flips_by_group(scan.uvs(), scan.uv_tris(), groups, &params)
+        .with_context(|| format!("{}: UV layout", args.mesh.display()))?;
+    if report.degenerate == report.triangles {
+        anyhow::bail!(
+            "{}: every one of the {} UV triangles is degenerate: there is no UV layout to check",
+            args.mesh.display(),
+            report.triangles
+        );
+    }
     let group_name = |g: Option<u32>| {
         g.and_then(|g| scan.material_names().get(g as usize))
             .map(|n| {

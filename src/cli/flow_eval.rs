@@ -1,5 +1,6 @@
 //! `uvtrack flow-eval EST.flo GT.flo [--json]`
 
+use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -16,9 +17,9 @@ pub struct FlowEvalArgs {
     pub json: bool,
 }
 
-pub fn run(a: FlowEvalArgs) -> anyhow::Result<ExitCode> {
-    let est = Flow::read_flo(&a.estimate)?;
-    let gt = Flow::read_flo(&a.ground_truth)?;
+pub fn run(a: FlowEvalArgs, max_pixels: u64) -> anyhow::Result<ExitCode> {
+    let est = Flow::read_flo_with_limit(&a.estimate, max_pixels)?;
+    let gt = Flow::read_flo_with_limit(&a.ground_truth, max_pixels)?;
     if (est.width, est.height) != (gt.width, gt.height) {
         anyhow::bail!(
             "flow sizes differ: {} is {}×{}, {} is {}×{}",
@@ -30,7 +31,13 @@ pub fn run(a: FlowEvalArgs) -> anyhow::Result<ExitCode> {
             gt.height
         );
     }
-    let e = flow_error(&est, &gt)?;
+    let e = flow_error(&est, &gt).with_context(|| {
+        format!(
+            "{} against {}",
+            a.estimate.display(),
+            a.ground_truth.display()
+        )
+    })?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&e)?);
     } else {

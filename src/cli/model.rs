@@ -149,12 +149,12 @@ pub struct RenderArgs {
     pub yaw: Vec<f64>,
 }
 
-pub fn run(a: ModelArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCode> {
+pub fn run(a: ModelArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<ExitCode> {
     match a.command {
-        Some(ModelCommand::Build(b)) => run_build(b, quiet, max_pixels),
-        None => run_build(a.build, quiet, max_pixels),
+        Some(ModelCommand::Build(b)) => run_build(b, quiet, limits),
+        None => run_build(a.build, quiet, limits),
         Some(ModelCommand::Sample(s)) => run_sample(s, quiet),
-        Some(ModelCommand::Project(p)) => run_project(p, quiet),
+        Some(ModelCommand::Project(p)) => run_project(p, quiet, limits.max_vertices),
         Some(ModelCommand::Render(r)) => run_render(r, quiet),
     }
 }
@@ -191,7 +191,7 @@ fn modes_json(ratio: &[f64], variances: &[f64], kept: usize) -> Vec<serde_json::
         .collect()
 }
 
-fn run_build(a: BuildArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitCode> {
+fn run_build(a: BuildArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<ExitCode> {
     let t0 = Instant::now();
     let Some(out) = a.out.clone() else {
         bail!("--out DIR is required");
@@ -210,7 +210,13 @@ fn run_build(a: BuildArgs, quiet: bool, max_pixels: u64) -> anyhow::Result<ExitC
         bail!("--out {}: exists and is not a folder", out.display());
     }
     let pb = super::progress_bar(a.meshes.len() as u64, "load", quiet);
-    let mut data = load_corresponded(&a.meshes, a.texture, max_pixels, &|| pb.inc(1))?;
+    let mut data = load_corresponded(
+        &a.meshes,
+        a.texture,
+        limits.max_pixels,
+        limits.max_vertices,
+        &|| pb.inc(1),
+    )?;
     pb.finish_and_clear();
     if let Some(w) = a.texture_size {
         for t in data.textures.iter_mut() {
@@ -394,9 +400,13 @@ fn run_sample(a: SampleArgs, quiet: bool) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn run_project(a: ProjectArgs, quiet: bool) -> anyhow::Result<ExitCode> {
+fn run_project(a: ProjectArgs, quiet: bool, max_vertices: u64) -> anyhow::Result<ExitCode> {
     let model = load_model(&a.dir)?;
-    let scan = uvtrack::mesh::load_scan(&a.mesh, &uvtrack::mesh::LoadOptions::geometry_only())?;
+    let opts = uvtrack::mesh::LoadOptions {
+        max_vertices,
+        ..uvtrack::mesh::LoadOptions::geometry_only()
+    };
+    let scan = uvtrack::mesh::load_scan(&a.mesh, &opts)?;
     if scan.positions().len() != model.vertices() {
         bail!(
             "{}: has {} vertices, the model in {} has {} (project needs a mesh of the model's topology)",

@@ -78,15 +78,27 @@ pub fn load_corresponded(
     paths: &[PathBuf],
     textures: bool,
     max_texture_pixels: u64,
+    max_vertices: u64,
     each: &(dyn Fn() + Sync),
 ) -> Result<Corresponded> {
-    load_checked(paths, 2, textures, max_texture_pixels, each)
+    load_checked(paths, 2, textures, max_texture_pixels, max_vertices, each)
 }
 
 /// Reads a corresponded sequence (geometry only) with the checks of
 /// [`load_corresponded`]; one mesh is enough.
-pub fn load_sequence(paths: &[PathBuf], each: &(dyn Fn() + Sync)) -> Result<Corresponded> {
-    load_checked(paths, 1, false, crate::image::DEFAULT_MAX_PIXELS, each)
+pub fn load_sequence(
+    paths: &[PathBuf],
+    max_vertices: u64,
+    each: &(dyn Fn() + Sync),
+) -> Result<Corresponded> {
+    load_checked(
+        paths,
+        1,
+        false,
+        crate::image::DEFAULT_MAX_PIXELS,
+        max_vertices,
+        each,
+    )
 }
 
 fn load_checked(
@@ -94,6 +106,7 @@ fn load_checked(
     min_meshes: usize,
     textures: bool,
     max_texture_pixels: u64,
+    max_vertices: u64,
     each: &(dyn Fn() + Sync),
 ) -> Result<Corresponded> {
     if paths.len() < min_meshes.max(1) {
@@ -110,6 +123,7 @@ fn load_checked(
         load_texture: textures,
         require_texture: textures,
         max_texture_pixels,
+        max_vertices,
         ..LoadOptions::geometry_only()
     };
     let scans: Vec<Result<Scan>> = paths
@@ -783,7 +797,14 @@ impl ShapeModel {
     /// Reads a model from `model.npz` (as [`ShapeModel::save_npz`] writes it). The loaded
     /// PCA knows only the kept modes' variances.
     pub fn load_npz(path: &Path) -> Result<ShapeModel> {
-        let arrays = npz::read_npz(path)?;
+        let bytes = crate::fsutil::read(path)?;
+        Self::from_npz_bytes(&bytes, path)
+    }
+
+    /// [`ShapeModel::load_npz`] from the bytes of a `model.npz` held in memory; `path`
+    /// names the file in errors.
+    pub fn from_npz_bytes(bytes: &[u8], path: &Path) -> Result<ShapeModel> {
+        let arrays = npz::parse_npz(bytes).map_err(|m| Error::format(path, m))?;
         let get = |name: &str| -> Result<&NpyArray> {
             arrays
                 .iter()
@@ -900,6 +921,9 @@ fn load_texture_model<'a>(
         ));
     }
     let (h, w) = (ms[0], ms[1]);
+    if h == 0 || w == 0 {
+        return Err(bad("tex_mean", &format!("shape {ms:?}: an empty texture")));
+    }
     let mask = get("tex_mask")?;
     let NpyData::U8(m) = &mask.data else {
         return Err(bad("tex_mask", "expected uint8"));

@@ -169,14 +169,14 @@ impl NpyArray {
                 ))
             }
         };
-        if body.len() < n * size {
+        let bytes = n.checked_mul(size).ok_or("shape too large")?;
+        if body.len() < bytes {
             return Err(format!(
-                "array of shape {shape:?} needs {} bytes, the file holds {}",
-                n * size,
+                "array of shape {shape:?} needs {bytes} bytes, the file holds {}",
                 body.len()
             ));
         }
-        let body = &body[..n * size];
+        let body = &body[..bytes];
         let w4 = |c: &[u8]| [c[0], c[1], c[2], c[3]];
         let data = match descr {
             "<f4" => NpyData::F32(
@@ -325,7 +325,7 @@ pub fn read_npz(path: &Path) -> Result<Vec<(String, NpyArray)>> {
     parse_npz(&b).map_err(|m| Error::format(path, m))
 }
 
-fn parse_npz(b: &[u8]) -> std::result::Result<Vec<(String, NpyArray)>, String> {
+pub(crate) fn parse_npz(b: &[u8]) -> std::result::Result<Vec<(String, NpyArray)>, String> {
     let u16_at = |o: usize| -> std::result::Result<usize, String> {
         b.get(o..o + 2)
             .map(|s| u16::from_le_bytes([s[0], s[1]]) as usize)
