@@ -21,6 +21,23 @@ struct Level {
     weight: Vec<f32>,
 }
 
+/// Sum of the (up to) four texels of `plane` (`pw × ph`) under coarse texel (x, y).
+#[inline]
+fn block_sum(plane: &[f32], pw: usize, ph: usize, x: usize, y: usize) -> f32 {
+    let mut s = 0.0;
+    for (sx, sy) in [
+        (2 * x, 2 * y),
+        (2 * x + 1, 2 * y),
+        (2 * x, 2 * y + 1),
+        (2 * x + 1, 2 * y + 1),
+    ] {
+        if sx < pw && sy < ph {
+            s += plane[sy * pw + sx];
+        }
+    }
+    s
+}
+
 /// Replaces the texels of `img` where `mask` ≤ 0.5 by a smooth extension of the texels
 /// where it is above (all channels). Texels inside the mask are left exactly as they are.
 /// An empty mask (nothing inside) leaves the image unchanged.
@@ -118,17 +135,7 @@ pub fn fill_outside(img: &mut Image, mask: &[f32]) {
         let mut wsum = vec![0.0f32; nn];
         for y in 0..nh {
             for x in 0..nw {
-                let mut s = 0.0;
-                for (sx, sy) in [
-                    (2 * x, 2 * y),
-                    (2 * x + 1, 2 * y),
-                    (2 * x, 2 * y + 1),
-                    (2 * x + 1, 2 * y + 1),
-                ] {
-                    if sx < pw && sy < ph {
-                        s += l.weight[sy * pw + sx];
-                    }
-                }
+                let s = block_sum(&l.weight, pw, ph, x, y);
                 wsum[y * nw + x] = s;
                 weight[y * nw + x] = s.min(1.0);
             }
@@ -142,18 +149,7 @@ pub fn fill_outside(img: &mut Image, mask: &[f32]) {
                     if wsum[j] <= 0.0 {
                         continue;
                     }
-                    let mut s = 0.0;
-                    for (sx, sy) in [
-                        (2 * x, 2 * y),
-                        (2 * x + 1, 2 * y),
-                        (2 * x, 2 * y + 1),
-                        (2 * x + 1, 2 * y + 1),
-                    ] {
-                        if sx < pw && sy < ph {
-                            s += src[sy * pw + sx];
-                        }
-                    }
-                    dst[j] = s / wsum[j] * weight[j];
+                    dst[j] = block_sum(src, pw, ph, x, y) / wsum[j] * weight[j];
                 }
             }
         }
