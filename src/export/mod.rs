@@ -20,7 +20,6 @@ use crate::fsutil;
 use crate::mesh::Scan;
 use crate::model::npz::{write_npy, NpyArray, NpyData};
 use crate::model::render::vertex_normals;
-use std::collections::HashMap;
 use std::io::Write;
 use std::path::Path;
 
@@ -161,27 +160,9 @@ pub fn write_sequence_glb(
         }
     }
     // seam split: (vertex, uv) → glTF vertex; first N are the mesh's vertices
-    let mut first_uv: Vec<Option<u32>> = vec![None; n];
-    let mut map: HashMap<(u32, u32), u32> = HashMap::new();
-    let mut copies: Vec<(u32, u32)> = Vec::new();
-    let mut out_tris: Vec<u32> = Vec::with_capacity(base.tris().len() * 3);
-    for (t, u) in base.tris().iter().zip(base.uv_tris()) {
-        for k in 0..3 {
-            let key = (t[k], u[k]);
-            let o = match first_uv[t[k] as usize] {
-                None => {
-                    first_uv[t[k] as usize] = Some(u[k]);
-                    map.insert(key, t[k]);
-                    t[k]
-                }
-                Some(_) => *map.entry(key).or_insert_with(|| {
-                    copies.push(key);
-                    (n + copies.len() - 1) as u32
-                }),
-            };
-            out_tris.push(o);
-        }
-    }
+    let split = crate::mesh::split_seams(n, base.tris(), |f, k| base.uv_tris()[f][k]);
+    let (first_uv, copies) = (split.first, split.copies);
+    let out_tris: Vec<u32> = split.tris.into_iter().flatten().collect();
     let source: Vec<u32> = (0..n as u32).chain(copies.iter().map(|c| c.0)).collect();
     let total = source.len();
     let uv_of = |i: usize| -> [f32; 2] {

@@ -653,26 +653,37 @@ fn check_accessor(
     Ok(count)
 }
 
-/// Writes `scan` as a binary glTF (.glb) with its texture (if any) embedded as PNG,
-/// atomically; refuses to overwrite the scan's inputs. Vertices are split at UV (and
-/// normal) seams; see the [module docs](self) for the layout and the `extras` mapping.
-pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
-    ensure_not_scan_input(scan, &[path])?;
-    let n = scan.positions().len();
-    let has_n = !scan.normal_tris().is_empty();
-    // key: (vertex, uv, normal) → output vertex.
-    let mut first: Vec<Option<(u32, u32)>> = vec![None; n];
-    let mut map: HashMap<(u32, u32, u32), u32> = HashMap::new();
-    let mut copies: Vec<(u32, u32, u32)> = Vec::new();
-    let mut out_tris: Vec<[u32; 3]> = Vec::with_capacity(scan.tris().len());
-    for (f, (t, u)) in scan.tris().iter().zip(scan.uv_tris()).enumerate() {
-        let nt = if has_n { scan.normal_tris()[f] } else { [0; 3] };
+/// Vertices split at attribute seams, as glTF needs one index per vertex.
+pub(crate) struct SeamSplit<A> {
+    /// Per triangle, the output vertex of each corner.
+    pub tris: Vec<[u32; 3]>,
+    /// Per input vertex, the attribute of the first corner that uses it (output vertex v).
+    pub first: Vec<Option<A>>,
+    /// The copies appended after the `n` input vertices: (input vertex, attribute).
+    pub copies: Vec<(u32, A)>,
+}
+
+/// Splits the `n` vertices of `tris` where corners of one vertex carry different
+/// attributes (`attr(face, corner)`: UV index, normal index, ...). A vertex keeps its
+/// index for the attribute of the first corner that uses it; every other attribute gets one
+/// copy, numbered from `n` on in order of first use.
+pub(crate) fn split_seams<A: Copy + Eq + std::hash::Hash>(
+    n: usize,
+    tris: &[[u32; 3]],
+    attr: impl Fn(usize, usize) -> A,
+) -> SeamSplit<A> {
+    let mut first: Vec<Option<A>> = vec![None; n];
+    let mut map: HashMap<(u32, A), u32> = HashMap::new();
+    let mut copies: Vec<(u32, A)> = Vec::new();
+    let mut out: Vec<[u32; 3]> = Vec::with_capacity(tris.len());
+    for (f, t) in tris.iter().enumerate() {
         let mut o = [0u32; 3];
         for k in 0..3 {
-            let key = (t[k], u[k], nt[k]);
+            let a = attr(f, k);
+            let key = (t[k], a);
             o[k] = match first[t[k] as usize] {
                 None => {
-                    first[t[k] as usize] = Some((u[k], nt[k]));
+                    first[t[k] as usize] = Some(a);
                     map.insert(key, t[k]);
                     t[k]
                 }
@@ -682,8 +693,27 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
                 }),
             };
         }
-        out_tris.push(o);
+        out.push(o);
     }
+    SeamSplit {
+        tris: out,
+        first,
+        copies,
+    }
+}
+
+/// Writes `scan` as a binary glTF (.glb) with its texture (if any) embedded as PNG,
+/// atomically; refuses to overwrite the scan's inputs. Vertices are split at UV (and
+/// normal) seams; see the [module docs](self) for the layout and the `extras` mapping.
+pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
+    ensure_not_scan_input(scan, &[path])?;
+    let n = scan.positions().len();
+    let has_n = !scan.normal_tris().is_empty();
+    let split = split_seams(n, scan.tris(), |f, k| {
+        let nt = if has_n { scan.normal_tris()[f][k] } else { 0 };
+        (scan.uv_tris()[f][k], nt)
+    });
+    let (out_tris, first, copies) = (split.tris, split.first, split.copies);
     let total = n + copies.len();
     let mut pos: Vec<[f32; 3]> = Vec::with_capacity(total);
     let mut uv: Vec<[f32; 2]> = Vec::with_capacity(total);
@@ -706,8 +736,8 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
     for (v, f) in first.iter().enumerate() {
         push(v as u32, *f, &mut pos, &mut uv, &mut nor);
     }
-    for &(v, t, nn) in &copies {
-        push(v, Some((t, nn)), &mut pos, &mut uv, &mut nor);
+    for &(v, a) in &copies {
+        push(v, Some(a), &mut pos, &mut uv, &mut nor);
     }
     let png = match scan.texture() {
         Some(t) => Some(match source_texture_bytes(scan, t) {

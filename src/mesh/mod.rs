@@ -13,6 +13,7 @@
 mod gltf_io;
 mod obj;
 
+pub(crate) use gltf_io::split_seams;
 pub use gltf_io::{parse_gltf, read_gltf, write_glb};
 pub use obj::{parse_mtl, parse_obj, read_obj, write_obj};
 
