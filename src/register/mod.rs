@@ -572,8 +572,7 @@ fn dist(a: &[f32; 3], b: &[f32; 3]) -> f32 {
 }
 
 fn area2(a: [f32; 2], b: [f32; 2], c: [f32; 2]) -> f64 {
-    ((b[0] - a[0]) as f64) * ((c[1] - a[1]) as f64)
-        - ((b[1] - a[1]) as f64) * ((c[0] - a[0]) as f64)
+    area2_f64(a.map(f64::from), b.map(f64::from), c.map(f64::from))
 }
 
 fn area2_f64(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
