@@ -12,6 +12,7 @@
 //! point location: a folded part of a layout is not visible in its texture (a cylindrical
 //! unwrap folds over pockets such as the mouth or the nostrils).
 
+pub mod landmarks;
 pub mod report;
 pub mod sequence;
 pub mod truth;
