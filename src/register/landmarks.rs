@@ -253,7 +253,7 @@ impl LandmarkSet {
                 }
                 Location::Position(p) => {
                     if surface.is_none() {
-                        surface = Some(Surface::new(scan).map_err(|m| lerr(m))?);
+                        surface = Some(Surface::new(scan).map_err(&lerr)?);
                     }
                     let s = surface.as_ref().expect("built above");
                     let (tri, bary, d) = s.closest(*p);
