@@ -169,6 +169,38 @@ fn main() -> anyhow::Result<()> {
                 .filter(|&&f| tris[f as usize].iter().all(|&v| vis[v as usize] != 0))
                 .count();
         }
+        // confidence against true error over the visible vertices of every scan
+        let (mut lo, mut hi) = ((0.0f64, 0usize), (0.0f64, 0usize));
+        for x in &res {
+            let (Some(pos), Some(conf)) = (&x.positions, &x.vertex_confidence) else {
+                continue;
+            };
+            let t = &truth.scans[&x.name];
+            let vis = &truth.visible[&x.name];
+            for i in 0..t.len() {
+                if vis[i] == 0 {
+                    continue;
+                }
+                let e = ((pos[i][0] - t[i][0]).powi(2)
+                    + (pos[i][1] - t[i][1]).powi(2)
+                    + (pos[i][2] - t[i][2]).powi(2))
+                .sqrt() as f64;
+                let b = if conf[i] < 0.5 { &mut lo } else { &mut hi };
+                b.0 += e;
+                b.1 += 1;
+            }
+        }
+        if lo.1 + hi.1 > 0 {
+            eprintln!(
+                "{} {:?} confidence: {} visible vertices < 0.5, true error mean {:.3} mm; {} ≥ 0.5, {:.3} mm",
+                method.name(),
+                mode,
+                lo.1,
+                lo.0 / lo.1.max(1) as f64,
+                hi.1,
+                hi.0 / hi.1.max(1) as f64
+            );
+        }
         let n = res.len() as f64;
         println!(
             "| {} | {:?} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {folds} ({chart_folds}, {vis_folds}) | {:.2} |",

@@ -12,6 +12,7 @@
 //! point location: a folded part of a layout is not visible in its texture (a cylindrical
 //! unwrap folds over pockets such as the mouth or the nostrils).
 
+pub mod confidence;
 pub mod landmarks;
 pub mod report;
 pub mod sequence;
@@ -67,6 +68,8 @@ pub struct RegisterConfig {
     pub max_vertices: u64,
     /// Remove folds from the flow-mapped reference layout before resampling ([`untangle`]).
     pub untangle: bool,
+    /// Per-vertex confidence ([`confidence`]); `None` skips it and its backward flow.
+    pub confidence: Option<confidence::ConfidenceParams>,
 }
 
 impl RegisterConfig {
@@ -103,6 +106,7 @@ impl RegisterConfig {
             max_texture_pixels: crate::image::DEFAULT_MAX_PIXELS,
             max_vertices: crate::mesh::DEFAULT_MAX_VERTICES,
             untangle: true,
+            confidence: Some(confidence::ConfidenceParams::default()),
         }
     }
 }
@@ -516,6 +520,7 @@ impl PreparedReference {
             },
             seam_disagreement_max: seam_max,
             folds,
+            mapped_uv,
         })
     }
 
@@ -814,6 +819,8 @@ pub struct Registered {
     /// Folds whose three corners all landed inside the scan's charts (the others touch
     /// surface that the scan does not show: a pocket, a cut, a part out of view).
     pub folds_in_charts: usize,
+    /// Per reference UV point: where the flow (after untangling) maps it, in `uv` units.
+    pub mapped_uv: Vec<[f64; 2]>,
 }
 
 /// Alignment of the reference UV map and a warped scan UV map.

@@ -1,6 +1,7 @@
 //! A scan sequence through registration: modes, outputs, skipping of finished scans,
 //! sharding and per-scan failure handling.
 
+use super::confidence::{backward_flow, confidence_picture, vertex_confidence, ConfidenceSummary};
 use super::{compose, Mode, PreparedReference, PreparedScan};
 use crate::error::{Error, Result};
 use crate::flow::field::Flow;
@@ -54,8 +55,15 @@ pub struct ScanResult {
     pub output: Option<PathBuf>,
     /// Flow magnitude (max, pixels of the UV map).
     pub max_flow: f32,
+    /// Per-vertex confidence summary (when confidence is on).
+    pub confidence: Option<ConfidenceSummary>,
+    /// Seconds spent on the confidence (backward flow included).
+    pub confidence_seconds: f64,
     #[serde(skip)]
     pub positions: Option<Vec<[f32; 3]>>,
+    /// Per-vertex confidence in [0, 1] (reference vertex order).
+    #[serde(skip)]
+    pub vertex_confidence: Option<Vec<f32>>,
 }
 
 impl ScanResult {
@@ -79,7 +87,10 @@ impl ScanResult {
             usable_scan_triangles: 0.0,
             output: None,
             max_flow: 0.0,
+            confidence: None,
+            confidence_seconds: 0.0,
             positions: None,
+            vertex_confidence: None,
         }
     }
 }
@@ -156,8 +167,14 @@ pub fn register_sequence(
         let r = (|| -> Result<ScanResult> {
             let obj = opts.out_dir.join(format!("{name}.obj"));
             let flo = opts.out_dir.join(format!("{name}.flo"));
-            let outputs =
-                ["obj", "mtl", "png", "flo"].map(|e| opts.out_dir.join(format!("{name}.{e}")));
+            let conf_path = opts.out_dir.join(format!("{name}.confidence.npy"));
+            let mut outputs: Vec<PathBuf> = ["obj", "mtl", "png", "flo"]
+                .iter()
+                .map(|e| opts.out_dir.join(format!("{name}.{e}")))
+                .collect();
+            if reference.config.confidence.is_some() {
+                outputs.push(conf_path.clone());
+            }
             crate::fsutil::ensure_not_input(&obj, &[path.as_path(), reference.path.as_path()])?;
             let newest_input = [mtime(path), mtime(&reference.path)]
                 .into_iter()
@@ -202,6 +219,25 @@ pub fn register_sequence(
             let after = reference.alignment(&target, &flow);
             let out_scan =
                 reference.registered_scan(reg.positions.clone(), after.warped.clone(), path)?;
+            let tc = Instant::now();
+            let conf = match &reference.config.confidence {
+                Some(cp) => {
+                    let back = backward_flow(reference, &target, cp.backward_scale)?;
+                    Some(vertex_confidence(
+                        reference,
+                        &reg,
+                        &after.warped,
+                        Some(&back),
+                        cp,
+                    ))
+                }
+                None => None,
+            };
+            let confidence_seconds = tc.elapsed().as_secs_f64();
+            if let Some(c) = &conf {
+                let pic = confidence_picture(reference, &c.confidence, opts.picture_size)?;
+                crate::image::save_png(&pic, &pics.join(format!("{name}_confidence.png")))?;
+            }
             write_pictures(
                 reference,
                 &target,
@@ -214,6 +250,13 @@ pub fn register_sequence(
                 opts.picture_size,
             )?;
             crate::mesh::write_obj(&out_scan, &obj)?;
+            if let Some(c) = &conf {
+                let arr = crate::model::npz::NpyArray::new(
+                    &[c.confidence.len()],
+                    crate::model::npz::NpyData::F32(c.confidence.clone()),
+                )?;
+                crate::model::npz::write_npy(&conf_path, &arr)?;
+            }
             flow.write_flo(&flo)?;
             let res = ScanResult {
                 name: name.clone(),
@@ -242,7 +285,10 @@ pub fn register_sequence(
                 usable_scan_triangles: target.usable_fraction(),
                 output: Some(obj),
                 max_flow: flow.max_magnitude(),
+                confidence: conf.as_ref().map(|c| c.summary(&reg.status)),
+                confidence_seconds,
                 positions: Some(reg.positions),
+                vertex_confidence: conf.map(|c| c.confidence),
             };
             prev_flow = Some(flow);
             prev_scan = Some(target);
