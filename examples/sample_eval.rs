@@ -127,6 +127,7 @@ fn main() -> anyhow::Result<()> {
             force: true,
             shard: None,
             picture_size: 256,
+            temporal: None,
         };
         let t = Instant::now();
         let res = register_sequence(&r, &scans, &opts, &mut |_| {})?;

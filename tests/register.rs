@@ -263,3 +263,83 @@ fn the_whole_sample_meets_the_accuracy_bounds_far_below_the_no_flow_baseline() {
     assert!(low.1 > 100 && high.1 > 10 * low.1, "{} / {}", low.1, high.1);
     assert!(lm > 3.0 * hm, "low-confidence error {lm} vs high {hm}");
 }
+
+#[test]
+#[cfg_attr(
+    debug_assertions,
+    ignore = "registers UV maps: run with cargo test --release"
+)]
+fn temporal_smoothing_writes_smoothed_meshes_that_share_the_textures() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = Truth::read(&sample("truth.json")).unwrap();
+    // five scans: a quadratic through three frames would fit them exactly
+    let names = ["scan_01", "scan_02", "scan_03", "scan_04", "scan_05"];
+    let files: Vec<PathBuf> = names
+        .iter()
+        .map(|n| {
+            let obj = sample(&format!("{n}.obj"));
+            if obj.exists() {
+                obj
+            } else {
+                sample(&format!("{n}.glb"))
+            }
+        })
+        .collect();
+    let o = bin()
+        .args(["register", "--quiet", "--resolution", "256"])
+        .args(["--temporal-smooth", "1.0", "--reference"])
+        .arg(sample("neutral.obj"))
+        .args(&files)
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("report.json")).unwrap()).unwrap();
+    for (k, name) in names.iter().enumerate() {
+        let raw = uvtrack::mesh::load_scan(
+            &dir.path().join(format!("{name}.obj")),
+            &uvtrack::mesh::LoadOptions::geometry_only(),
+        )
+        .unwrap();
+        // the smoothed mesh loads with its texture: the registered scan's PNG
+        let sm = uvtrack::mesh::load_scan(
+            &dir.path().join("smoothed").join(format!("{name}.obj")),
+            &uvtrack::mesh::LoadOptions::default(),
+        )
+        .unwrap();
+        assert_eq!(sm.positions().len(), raw.positions().len());
+        assert_eq!(sm.tris(), raw.tris());
+        assert!(sm.texture().is_some());
+        let mtl = std::fs::read_to_string(dir.path().join(format!("smoothed/{name}.mtl"))).unwrap();
+        assert!(mtl.contains(&format!("map_Kd ../{name}.png")), "{mtl}");
+        assert!(!dir.path().join(format!("smoothed/{name}.png")).exists());
+        // the scans are different expressions, not a smooth sequence: the smoothing moves
+        // vertices, by less than the expression changes between them
+        let s = &report["scans"][k];
+        let mean = s["smoothing_change_mean"].as_f64().unwrap();
+        assert!(mean > 0.0 && mean < 5.0, "{name}: {mean}");
+        assert!(s["smoothed_output"].as_str().unwrap().ends_with(".obj"));
+        assert!(s["confidence"]["mean"].as_f64().unwrap() > 0.3);
+        let (vis, _) = truth.evaluate(name, sm.positions()).unwrap();
+        assert!(vis.mean.is_finite());
+    }
+    // --temporal-smooth cannot be sharded, and σ must be positive
+    for bad in [
+        vec!["--temporal-smooth", "1", "--shard", "0/2"],
+        vec!["--temporal-smooth=0"],
+    ] {
+        let o = bin()
+            .args(["register", "--quiet", "--reference"])
+            .arg(sample("neutral.obj"))
+            .arg(sample("scan_01.obj"))
+            .arg("--out")
+            .arg(dir.path().join("bad"))
+            .args(&bad)
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--temporal-smooth"));
+    }
+}

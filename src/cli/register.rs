@@ -39,6 +39,13 @@ pub struct RegisterArgs {
     /// Process every N-th scan starting at I (0-based), e.g. --shard 3/16.
     #[arg(long)]
     pub shard: Option<String>,
+    /// Skip the per-vertex confidence (and its backward flow, about a quarter of the time).
+    #[arg(long)]
+    pub no_confidence: bool,
+    /// Temporal smoothing post-pass over the sequence, weighted by confidence: writes
+    /// OUT/smoothed/<scan>.obj. The value is the σ of the time weight in frames.
+    #[arg(long, num_args = 0..=1, default_missing_value = "2.0", value_name = "SIGMA")]
+    pub temporal_smooth: Option<f32>,
 }
 
 fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
@@ -60,6 +67,24 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
     cfg.resolution = a.resolution;
     cfg.max_texture_pixels = max_pixels;
     cfg.max_vertices = limits.max_vertices;
+    if a.no_confidence {
+        cfg.confidence = None;
+    }
+    let temporal = match a.temporal_smooth {
+        Some(s) if s.is_finite() && s > 0.0 && s <= 100.0 => {
+            if shard.is_some() {
+                anyhow::bail!(
+                    "--temporal-smooth needs the whole sequence: it cannot be used with --shard"
+                );
+            }
+            Some(uvtrack::register::temporal::TemporalParams {
+                sigma: s,
+                ..Default::default()
+            })
+        }
+        Some(s) => anyhow::bail!("--temporal-smooth {s}: need a σ in frames, 0 < σ ≤ 100"),
+        None => None,
+    };
     if let Some(m) = &a.mask {
         cfg.mask = Some(uvtrack::image::load_with_limit(m, max_pixels)?);
     }
@@ -73,6 +98,7 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         force: a.force,
         shard,
         picture_size: 512,
+        temporal,
     };
     let results = register_sequence(&reference, &a.scans, &opts, &mut |r| {
         let line = match r.status.as_str() {

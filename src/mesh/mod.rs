@@ -15,7 +15,7 @@ mod obj;
 
 pub(crate) use gltf_io::split_seams;
 pub use gltf_io::{parse_gltf, read_gltf, write_glb};
-pub use obj::{parse_mtl, parse_obj, read_obj, write_obj};
+pub use obj::{parse_mtl, parse_obj, read_obj, write_obj, write_obj_with_texture_ref};
 
 /// Meshes with more vertices (or texture coordinates, normals or triangles) than this are
 /// refused unless the caller raises the limit (`--max-vertices`): 20 million, several

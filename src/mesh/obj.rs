@@ -464,13 +464,35 @@ fn resolve(raw: i64, n: usize) -> std::result::Result<u32, String> {
 /// as `<stem>.png` next to the OBJ. All files are written
 /// atomically; none may be one of the scan's inputs.
 pub fn write_obj(scan: &Scan, path: &Path) -> Result<()> {
+    write_obj_impl(scan, path, None)
+}
+
+/// Writes `scan` as OBJ with `<stem>.mtl` naming `texture` (a path relative to the OBJ's
+/// folder, e.g. `../scan_01.png`) as the map of every material, without writing an image:
+/// for meshes that share a texture already on disk (the temporally smoothed sequence
+/// shares the registered scans' textures). The scan's own texture, if any, is ignored.
+pub fn write_obj_with_texture_ref(scan: &Scan, path: &Path, texture: &str) -> Result<()> {
+    if texture.is_empty() || texture.contains(['\n', '\r']) {
+        return Err(Error::invalid(format!(
+            "{}: texture reference {texture:?} is not a one-line path",
+            path.display()
+        )));
+    }
+    write_obj_impl(scan, path, Some(texture))
+}
+
+fn write_obj_impl(scan: &Scan, path: &Path, texture_ref: Option<&str>) -> Result<()> {
     let stem = path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .ok_or_else(|| Error::format(path, "output path has no file name"))?;
     let mtl_path = path.with_file_name(format!("{stem}.mtl"));
     let png_path = path.with_file_name(format!("{stem}.png"));
-    let textured = scan.texture().is_some();
+    let textured = scan.texture().is_some() || texture_ref.is_some();
+    let map_name = match texture_ref {
+        Some(t) => t.to_string(),
+        None => format!("{stem}.png"),
+    };
     // Material names to write: the scan's (an empty name becomes "default"), or one
     // "texture" material for a textured scan without materials.
     let names: Vec<String> = if scan.face_materials().is_empty() {
@@ -491,19 +513,23 @@ pub fn write_obj(scan: &Scan, path: &Path) -> Result<()> {
             })
             .collect()
     };
-    let outs: Vec<&Path> = if textured {
-        vec![path, &mtl_path, &png_path]
-    } else {
-        vec![path]
+    let outs: Vec<&Path> = match (textured, texture_ref) {
+        (true, None) => vec![path, &mtl_path, &png_path],
+        (true, Some(_)) => vec![path, &mtl_path],
+        (false, _) => vec![path],
     };
     ensure_not_scan_input(scan, &outs)?;
-    if let Some(tex) = scan.texture() {
-        crate::image::save_png(tex, &png_path)?;
+    if textured {
+        if texture_ref.is_none() {
+            if let Some(tex) = scan.texture() {
+                crate::image::save_png(tex, &png_path)?;
+            }
+        }
         fsutil::write_atomic(&mtl_path, |w| {
             let io = |e| Error::io(&mtl_path, e);
             writeln!(w, "# written by uvtrack").map_err(io)?;
             for name in &names {
-                writeln!(w, "newmtl {name}\nKd 1 1 1\nmap_Kd {stem}.png").map_err(io)?;
+                writeln!(w, "newmtl {name}\nKd 1 1 1\nmap_Kd {map_name}").map_err(io)?;
             }
             Ok(())
         })?;

@@ -16,6 +16,7 @@ pub mod confidence;
 pub mod landmarks;
 pub mod report;
 pub mod sequence;
+pub mod temporal;
 pub mod truth;
 
 use crate::error::{Error, Result};

@@ -20,6 +20,9 @@ pub struct SequenceOptions {
     pub shard: Option<(usize, usize)>,
     /// Largest side of the pictures written for report.html.
     pub picture_size: usize,
+    /// Temporal smoothing post-pass ([`super::temporal`]): smoothed meshes are written to
+    /// `out_dir/smoothed/<scan>.obj`, sharing the registered scans' textures.
+    pub temporal: Option<super::temporal::TemporalParams>,
 }
 
 /// Alignment figures of one scan (before = identity flow, after = estimated flow).
@@ -59,6 +62,11 @@ pub struct ScanResult {
     pub confidence: Option<ConfidenceSummary>,
     /// Seconds spent on the confidence (backward flow included).
     pub confidence_seconds: f64,
+    /// The temporally smoothed mesh (with `--temporal-smooth`).
+    pub smoothed_output: Option<PathBuf>,
+    /// Mean and largest vertex displacement by the temporal smoothing.
+    pub smoothing_change_mean: f64,
+    pub smoothing_change_max: f64,
     #[serde(skip)]
     pub positions: Option<Vec<[f32; 3]>>,
     /// Per-vertex confidence in [0, 1] (reference vertex order).
@@ -89,6 +97,9 @@ impl ScanResult {
             max_flow: 0.0,
             confidence: None,
             confidence_seconds: 0.0,
+            smoothed_output: None,
+            smoothing_change_mean: 0.0,
+            smoothing_change_max: 0.0,
             positions: None,
             vertex_confidence: None,
         }
@@ -287,6 +298,9 @@ pub fn register_sequence(
                 max_flow: flow.max_magnitude(),
                 confidence: conf.as_ref().map(|c| c.summary(&reg.status)),
                 confidence_seconds,
+                smoothed_output: None,
+                smoothing_change_mean: 0.0,
+                smoothing_change_max: 0.0,
                 positions: Some(reg.positions),
                 vertex_confidence: conf.map(|c| c.confidence),
             };
@@ -307,7 +321,83 @@ pub fn register_sequence(
         on_done(&res);
         results.push(res);
     }
+    if let Some(tp) = &opts.temporal {
+        smooth_outputs(reference, &mut results, &opts.out_dir, tp)?;
+    }
     Ok(results)
+}
+
+/// The temporal post-pass over the scans that were registered (or skipped as up to date:
+/// their positions and confidence are read back from their outputs), in order; failed
+/// scans are left out of the sequence.
+fn smooth_outputs(
+    reference: &PreparedReference,
+    results: &mut [ScanResult],
+    out_dir: &Path,
+    params: &super::temporal::TemporalParams,
+) -> Result<()> {
+    let mut idx = Vec::new();
+    let mut frames = Vec::new();
+    let mut conf = Vec::new();
+    let nv = reference.scan.positions().len();
+    for (k, r) in results.iter().enumerate() {
+        if r.status == "failed" {
+            continue;
+        }
+        let name = &r.name;
+        let pos = match &r.positions {
+            Some(p) => p.clone(),
+            None => crate::mesh::load_scan(
+                &out_dir.join(format!("{name}.obj")),
+                &crate::mesh::LoadOptions::geometry_only(),
+            )?
+            .positions()
+            .to_vec(),
+        };
+        let c = match &r.vertex_confidence {
+            Some(c) => c.clone(),
+            None => {
+                let p = out_dir.join(format!("{name}.confidence.npy"));
+                if p.is_file() {
+                    crate::model::npz::read_npy(&p)?
+                        .to_f32()
+                        .filter(|c| c.len() == nv)
+                        .ok_or_else(|| Error::format(&p, "not one f32 per reference vertex"))?
+                } else {
+                    vec![1.0; nv]
+                }
+            }
+        };
+        if pos.len() != nv {
+            return Err(Error::invalid(format!(
+                "{name}: {} vertices, the reference has {nv}",
+                pos.len()
+            )));
+        }
+        idx.push(k);
+        frames.push(pos);
+        conf.push(c);
+    }
+    let smoothed = super::temporal::smooth_sequence(&frames, Some(&conf), params)?;
+    let dir = out_dir.join("smoothed");
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    crate::fsutil::remove_stale_temps(&dir)?;
+    for ((k, raw), sm) in idx.into_iter().zip(&frames).zip(smoothed) {
+        let r = &mut results[k];
+        let d: Vec<f64> = raw
+            .iter()
+            .zip(&sm)
+            .map(|(a, b)| super::dist(a, b) as f64)
+            .collect();
+        r.smoothing_change_mean = d.iter().sum::<f64>() / d.len().max(1) as f64;
+        r.smoothing_change_max = d.iter().cloned().fold(0.0, f64::max);
+        // the texture is not written: the smoothed mesh names the registered scan's
+        let scan = reference.registered_scan(sm, Image::new(1, 1, 3), &r.input)?;
+        let path = dir.join(format!("{}.obj", r.name));
+        crate::mesh::write_obj_with_texture_ref(&scan, &path, &format!("../{}.png", r.name))?;
+        r.smoothed_output = Some(path);
+    }
+    Ok(())
 }
 
 /// The flow from the previous scan's UV map to this scan's (chain mode), with the previous
