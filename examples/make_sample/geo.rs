@@ -142,3 +142,183 @@ impl Cylinder {
         (p[0] - self.cx).hypot(p[2] - self.cz)
     }
 }
+
+/// Standard normal deviate (Box–Muller on two uniforms).
+pub fn gauss01(rng: &mut Rng) -> f64 {
+    let u1 = rng.f64().max(1e-300);
+    let u2 = rng.f64();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// Closest point on triangle (a, b, c) to p (Ericson, Real-Time Collision Detection 5.1.5).
+pub fn closest_on_tri(p: V3, a: V3, b: V3, c: V3) -> V3 {
+    let ab = sub(b, a);
+    let ac = sub(c, a);
+    let ap = sub(p, a);
+    let d1 = dot(ab, ap);
+    let d2 = dot(ac, ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return a;
+    }
+    let bp = sub(p, b);
+    let d3 = dot(ab, bp);
+    let d4 = dot(ac, bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return add(a, scale(ab, d1 / (d1 - d3)));
+    }
+    let cp = sub(p, c);
+    let d5 = dot(ab, cp);
+    let d6 = dot(ac, cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return add(a, scale(ac, d2 / (d2 - d6)));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        return add(b, scale(sub(c, b), (d4 - d3) / ((d4 - d3) + (d5 - d6))));
+    }
+    let denom = 1.0 / (va + vb + vc);
+    add(a, add(scale(ab, vb * denom), scale(ac, vc * denom)))
+}
+
+/// Barycentric coordinates of a point q of triangle (a, b, c) (q in the triangle's plane),
+/// clamped to ≥ 0 and renormalised.
+pub fn bary_of(q: V3, a: V3, b: V3, c: V3) -> [f64; 3] {
+    let n = cross(sub(b, a), sub(c, a));
+    let nn = dot(n, n);
+    if nn < 1e-30 {
+        return [1.0, 0.0, 0.0];
+    }
+    let l1 = dot(cross(sub(q, a), sub(c, a)), n) / nn;
+    let l2 = dot(cross(sub(b, a), sub(q, a)), n) / nn;
+    let mut w = [(1.0 - l1 - l2).max(0.0), l1.max(0.0), l2.max(0.0)];
+    let s = w[0] + w[1] + w[2];
+    for x in &mut w {
+        *x /= s;
+    }
+    w
+}
+
+/// Closest point of one triangle of a mesh: its barycentric coordinates and the point.
+pub fn closest_in_face(pos: &[V3], t: [u32; 3], p: V3) -> ([f64; 3], V3) {
+    let (a, b, c) = (pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
+    let q = closest_on_tri(p, a, b, c);
+    (bary_of(q, a, b, c), q)
+}
+
+/// Closest-point queries on a triangle mesh: a uniform grid of triangle bounding boxes
+/// (`cell` mm), searched around p; brute force when nothing is near.
+pub struct Grid3 {
+    cell: f64,
+    lo: V3,
+    dims: [usize; 3],
+    cells: Vec<Vec<u32>>,
+}
+
+impl Grid3 {
+    /// Indexes the triangles `tris` (all of them, or those with `keep[f]`).
+    pub fn new(pos: &[V3], tris: &[[u32; 3]], keep: Option<&[bool]>, cell: f64) -> Grid3 {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in pos {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let dims = [0, 1, 2].map(|k| ((hi[k] - lo[k]) / cell) as usize + 1);
+        let mut cells = vec![Vec::new(); dims[0] * dims[1] * dims[2]];
+        for (f, t) in tris.iter().enumerate() {
+            if keep.is_some_and(|k| !k[f]) {
+                continue;
+            }
+            let ps = t.map(|i| pos[i as usize]);
+            let c = |k: usize, max: bool| {
+                let v = if max {
+                    ps.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max)
+                } else {
+                    ps.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min)
+                };
+                (((v - lo[k]) / cell) as usize).min(dims[k] - 1)
+            };
+            for z in c(2, false)..=c(2, true) {
+                for y in c(1, false)..=c(1, true) {
+                    for x in c(0, false)..=c(0, true) {
+                        cells[(z * dims[1] + y) * dims[0] + x].push(f as u32);
+                    }
+                }
+            }
+        }
+        Grid3 {
+            cell,
+            lo,
+            dims,
+            cells,
+        }
+    }
+
+    /// The closest indexed triangle to p: (distance, triangle, closest point).
+    pub fn nearest(&self, pos: &[V3], tris: &[[u32; 3]], p: V3) -> (f64, usize, V3) {
+        let tri_d = |f: usize| {
+            let t = tris[f];
+            let q = closest_on_tri(
+                p,
+                pos[t[0] as usize],
+                pos[t[1] as usize],
+                pos[t[2] as usize],
+            );
+            (norm(sub(p, q)), f, q)
+        };
+        let better = |a: (f64, usize, V3), b: (f64, usize, V3)| {
+            if b.0 < a.0 || (b.0 == a.0 && b.1 < a.1) {
+                b
+            } else {
+                a
+            }
+        };
+        let c = [0, 1, 2].map(|k| ((p[k] - self.lo[k]) / self.cell).floor() as i64);
+        let mut best = (f64::INFINITY, usize::MAX, p);
+        for z in c[2] - 1..=c[2] + 1 {
+            for y in c[1] - 1..=c[1] + 1 {
+                for x in c[0] - 1..=c[0] + 1 {
+                    if x < 0
+                        || y < 0
+                        || z < 0
+                        || x >= self.dims[0] as i64
+                        || y >= self.dims[1] as i64
+                        || z >= self.dims[2] as i64
+                    {
+                        continue;
+                    }
+                    for &f in &self.cells
+                        [((z as usize) * self.dims[1] + y as usize) * self.dims[0] + x as usize]
+                    {
+                        best = better(best, tri_d(f as usize));
+                    }
+                }
+            }
+        }
+        if best.0 <= self.cell {
+            best
+        } else {
+            // Nothing within one cell: every indexed triangle.
+            self.cells
+                .iter()
+                .flatten()
+                .map(|&f| tri_d(f as usize))
+                .fold(best, better)
+        }
+    }
+
+    /// Distance from p to the closest indexed triangle.
+    pub fn dist(&self, pos: &[V3], tris: &[[u32; 3]], p: V3) -> f64 {
+        self.nearest(pos, tris, p).0
+    }
+}

@@ -32,134 +32,6 @@ fn load(path: &Path) -> Result<Mesh> {
     })
 }
 
-/// Closest point on triangle (a, b, c) to p (Ericson, Real-Time Collision Detection 5.1.5).
-fn closest_on_tri(p: V3, a: V3, b: V3, c: V3) -> V3 {
-    let ab = sub(b, a);
-    let ac = sub(c, a);
-    let ap = sub(p, a);
-    let d1 = dot(ab, ap);
-    let d2 = dot(ac, ap);
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return a;
-    }
-    let bp = sub(p, b);
-    let d3 = dot(ab, bp);
-    let d4 = dot(ac, bp);
-    if d3 >= 0.0 && d4 <= d3 {
-        return b;
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        return add(a, scale(ab, d1 / (d1 - d3)));
-    }
-    let cp = sub(p, c);
-    let d5 = dot(ab, cp);
-    let d6 = dot(ac, cp);
-    if d6 >= 0.0 && d5 <= d6 {
-        return c;
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        return add(a, scale(ac, d2 / (d2 - d6)));
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        return add(b, scale(sub(c, b), (d4 - d3) / ((d4 - d3) + (d5 - d6))));
-    }
-    let denom = 1.0 / (va + vb + vc);
-    add(a, add(scale(ab, vb * denom), scale(ac, vc * denom)))
-}
-
-/// Distance from p to the closest triangle of a mesh: a uniform grid of triangle bounding
-/// boxes (`cell` mm), searched around p; brute force when nothing is near.
-struct Grid3 {
-    cell: f64,
-    lo: V3,
-    dims: [usize; 3],
-    cells: Vec<Vec<u32>>,
-}
-
-impl Grid3 {
-    fn new(m: &Mesh, cell: f64) -> Grid3 {
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in &m.pos {
-            for k in 0..3 {
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
-            }
-        }
-        let dims = [0, 1, 2].map(|k| ((hi[k] - lo[k]) / cell) as usize + 1);
-        let mut cells = vec![Vec::new(); dims[0] * dims[1] * dims[2]];
-        for (f, t) in m.tris.iter().enumerate() {
-            let ps = t.map(|i| m.pos[i as usize]);
-            let c = |k: usize, max: bool| {
-                let v = if max {
-                    ps.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max)
-                } else {
-                    ps.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min)
-                };
-                (((v - lo[k]) / cell) as usize).min(dims[k] - 1)
-            };
-            for z in c(2, false)..=c(2, true) {
-                for y in c(1, false)..=c(1, true) {
-                    for x in c(0, false)..=c(0, true) {
-                        cells[(z * dims[1] + y) * dims[0] + x].push(f as u32);
-                    }
-                }
-            }
-        }
-        Grid3 {
-            cell,
-            lo,
-            dims,
-            cells,
-        }
-    }
-
-    fn dist(&self, m: &Mesh, p: V3) -> f64 {
-        let tri_d = |f: usize| {
-            let t = m.tris[f];
-            norm(sub(
-                p,
-                closest_on_tri(
-                    p,
-                    m.pos[t[0] as usize],
-                    m.pos[t[1] as usize],
-                    m.pos[t[2] as usize],
-                ),
-            ))
-        };
-        let c = [0, 1, 2].map(|k| ((p[k] - self.lo[k]) / self.cell).floor() as i64);
-        let mut best = f64::INFINITY;
-        for z in c[2] - 1..=c[2] + 1 {
-            for y in c[1] - 1..=c[1] + 1 {
-                for x in c[0] - 1..=c[0] + 1 {
-                    if x < 0
-                        || y < 0
-                        || z < 0
-                        || x >= self.dims[0] as i64
-                        || y >= self.dims[1] as i64
-                        || z >= self.dims[2] as i64
-                    {
-                        continue;
-                    }
-                    for &f in &self.cells
-                        [((z as usize) * self.dims[1] + y as usize) * self.dims[0] + x as usize]
-                    {
-                        best = best.min(tri_d(f as usize));
-                    }
-                }
-            }
-        }
-        if best <= self.cell {
-            best
-        } else {
-            (0..m.tris.len()).map(tri_d).fold(f64::INFINITY, f64::min)
-        }
-    }
-}
-
 fn uv_area(m: &Mesh, f: usize) -> f64 {
     let t = m.tri_vt[f];
     let (a, b, c) = (
@@ -306,8 +178,14 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
     sorted.sort_unstable();
     sorted.dedup();
     let a_ok = sorted.len() == counts.len();
-    println!("(a) vertex counts {:?}: all different: {}", counts, a_ok);
-    ok &= a_ok;
+    // Every scan must differ from the reference; among many frames an equal count of two
+    // scans is possible by chance and only reported.
+    let a_ref = counts[1..].iter().all(|&c| c != n);
+    println!(
+        "(a) vertex counts {:?}: all different: {a_ok}; all different from the reference: {a_ref}",
+        counts
+    );
+    ok &= a_ref && (a_ok || counts.len() > 8);
     // (c) UV orientation and range.
     for (name, m) in &meshes {
         let pos = (0..m.tris.len()).filter(|&f| uv_area(m, f) > 0.0).count();
@@ -357,6 +235,15 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
             );
         }
     }
+    // (f) landmarks of the reference.
+    let lm_truth: serde_json::Value = {
+        let p = dir.join("landmarks_truth.json");
+        serde_json::from_slice(
+            &std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?,
+        )
+        .with_context(|| format!("parsing {}", p.display()))?
+    };
+    ok &= landmarks_neutral(dir, &meshes[0].1, &truth, &lm_truth)?;
     // (b) truth on the scan surfaces; (e) no-flow baseline.
     let ngrid = &meshes[0].1;
     // Neutral per-vertex UV: the vt of its first corner.
@@ -386,7 +273,7 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
             bail!("truth {name}: {} points, expected {n}", tp.len());
         }
         use rayon::prelude::*;
-        let g3 = Grid3::new(m, 5.0);
+        let g3 = Grid3::new(&m.pos, &m.tris, None, 5.0);
         // the scans hold the outer surface only: the truth of a vertex visible in the scan
         // lies on it (a pocket's vertex has no surface to lie on)
         let seen: Vec<bool> = truth["visible"][name]
@@ -399,9 +286,13 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
             .par_iter()
             .zip(&seen)
             .filter(|(_, &s)| s)
-            .map(|(&p, _)| g3.dist(m, p))
+            .map(|(&p, _)| g3.dist(&m.pos, &m.tris, p))
             .reduce(|| 0.0, f64::max);
-        let b_ok = dmax < 1e-3;
+        // Remeshed scans: the truth lies off the scan's triangles by the chordal error the
+        // generator recorded (plus the files' 3-decimal rounding); it must stay ≪ 0.1 mm.
+        let chordal = truth["stats"][name]["chordal_max_mm"].as_f64();
+        let tol = chordal.map_or(1e-3, |c| c + 2e-3);
+        let b_ok = dmax < tol && chordal.is_none_or(|c| c < 0.1);
         ok &= b_ok;
         let grid = UvGrid::new(m, 256);
         let cyl = Cylinder::fit(&m.pos);
@@ -442,14 +333,17 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
         let vmean = ev.iter().sum::<f64>() / nv as f64;
         let vp95 = percentile(&mut ev, 0.95);
         println!(
-            "(b) {name}: max distance of the visible vertices' truth points to the scan surface {dmax:.2e} mm: {}",
+            "(b) {name}: max distance of the visible vertices' truth points to the scan surface {dmax:.2e} mm (tolerance {tol:.2e}{}): {}",
+            chordal.map_or(String::new(), |c| format!(", recorded chordal error {c:.4} mm")),
             if b_ok { "ok" } else { "FAIL" }
         );
+        ok &= landmarks_scan(dir, name, m, &g3, &lm_truth)?;
         println!("(e) {name}: no-flow baseline, all {n} vertices: mean {mean:.3} mm, p95 {p95:.3} mm, max {max:.3} mm; {nv} visible vertices: mean {vmean:.3} mm, p95 {vp95:.3} mm ({outside} reference UVs outside every scan triangle, nearest used)");
     }
     // (d) side-by-side preview of the neutral and scan_01 textures.
     let a = uvtrack::image::load(&dir.join("neutral.jpg"))?;
-    let b = uvtrack::image::load(&dir.join("scan_01.jpg"))?;
+    let first = scans.keys().next().context("truth.json: no scans")?;
+    let b = uvtrack::image::load(&dir.join(format!("{first}.jpg")))?;
     let s = 320;
     let (a, b) = (
         uvtrack::image::resize(&a, s, s),
@@ -484,4 +378,150 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
     }
     println!("all checks passed");
     Ok(())
+}
+
+/// Reads a landmark file (docs/landmarks.md) as (name, landmark object) pairs, checking the
+/// header and that names are unique and non-empty.
+fn read_landmarks(path: &Path) -> Result<Vec<(String, serde_json::Value)>> {
+    let v: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(path).with_context(|| format!("reading {}", path.display()))?,
+    )
+    .with_context(|| format!("parsing {}", path.display()))?;
+    if v["format"] != "uvtrack-landmarks" || v["version"] != 1 {
+        bail!("{}: not a uvtrack-landmarks version 1 file", path.display());
+    }
+    let mut out: Vec<(String, serde_json::Value)> = Vec::new();
+    for (i, l) in v["landmarks"]
+        .as_array()
+        .with_context(|| format!("{}: no landmarks array", path.display()))?
+        .iter()
+        .enumerate()
+    {
+        let name = l["name"].as_str().unwrap_or("");
+        if name.is_empty() || out.iter().any(|(n, _)| n == name) {
+            bail!(
+                "{}: landmark {i}: missing or duplicate name",
+                path.display()
+            );
+        }
+        let locs = ["face", "position", "uv"]
+            .iter()
+            .filter(|k| l.get(**k).is_some())
+            .count();
+        if locs != 1 {
+            bail!("{}: landmark {name}: {locs} locations", path.display());
+        }
+        out.push((name.to_string(), l.clone()));
+    }
+    Ok(out)
+}
+
+fn v3(v: &serde_json::Value) -> Option<V3> {
+    let a = v.as_array()?;
+    if a.len() != 3 {
+        return None;
+    }
+    Some([a[0].as_f64()?, a[1].as_f64()?, a[2].as_f64()?])
+}
+
+/// (f) The reference's landmarks: `face` + `bary` valid, the point (on the triangles as
+/// uvtrack loads neutral.obj) where the generator made it, on a triangle inside the UV
+/// charts (counter-clockwise) with its corners visible.
+fn landmarks_neutral(
+    dir: &Path,
+    m: &Mesh,
+    truth: &serde_json::Value,
+    lt: &serde_json::Value,
+) -> Result<bool> {
+    let path = dir.join("neutral.landmarks.json");
+    let lms = read_landmarks(&path)?;
+    let vis: Vec<bool> = truth["visible_reference"]
+        .as_array()
+        .context("truth: no visible_reference")?
+        .iter()
+        .map(|v| v.as_u64() == Some(1))
+        .collect();
+    let (mut worst, mut bad) = (0.0f64, 0usize);
+    for (name, l) in &lms {
+        let f = l["face"]
+            .as_u64()
+            .with_context(|| format!("{}: {name}: face not an index", path.display()))?
+            as usize;
+        let b = v3(&l["bary"]).with_context(|| format!("{}: {name}: bad bary", path.display()))?;
+        if f >= m.tris.len()
+            || b.iter().any(|&x| x < -1e-6)
+            || (b[0] + b[1] + b[2] - 1.0).abs() > 1e-4
+        {
+            bail!(
+                "{}: {name}: face {f} or barycentric coordinates {b:?} invalid",
+                path.display()
+            );
+        }
+        let t = m.tris[f];
+        let mut p = [0.0; 3];
+        for k in 0..3 {
+            p = add(p, scale(m.pos[t[k] as usize], b[k]));
+        }
+        let want = lt["landmarks"]
+            .as_array()
+            .and_then(|a| a.iter().find(|x| x["name"] == name.as_str()))
+            .and_then(|x| v3(&x["neutral"]))
+            .with_context(|| format!("landmarks_truth.json: no neutral position for {name}"))?;
+        let d = norm(sub(p, want));
+        worst = worst.max(d);
+        let inside = uv_area(m, f) > 0.0 && t.iter().all(|&v| vis[v as usize]);
+        if d > 2e-3 || !inside {
+            bad += 1;
+            println!("(f) neutral landmark {name}: face {f} gives a point {d:.4} mm from its truth, in the charts and visible: {inside}: FAIL");
+        }
+    }
+    println!(
+        "(f) neutral: {} landmarks (face + bary), worst distance to the generator's point {worst:.1e} mm, all inside the UV charts and visible: {}",
+        lms.len(),
+        if bad == 0 { "ok" } else { "FAIL" }
+    );
+    Ok(bad == 0 && !lms.is_empty())
+}
+
+/// (g) A scan's landmarks: each position snapped onto the scan's surface (as uvtrack does)
+/// lies within the noise of the true position: at most 5 σ (+ the chordal tolerance) away.
+fn landmarks_scan(
+    dir: &Path,
+    name: &str,
+    m: &Mesh,
+    g3: &Grid3,
+    lt: &serde_json::Value,
+) -> Result<bool> {
+    let path = dir.join(format!("{name}.landmarks.json"));
+    let lms = read_landmarks(&path)?;
+    let sigma = lt["noise_sigma_mm"]
+        .as_f64()
+        .context("landmarks_truth.json: no noise_sigma_mm")?;
+    let (mut sum, mut max, mut snap_max) = (0.0, 0.0f64, 0.0f64);
+    let tol = 5.0 * sigma + 0.02;
+    let mut bad = 0;
+    for (lname, l) in &lms {
+        let p = v3(&l["position"])
+            .with_context(|| format!("{}: {lname}: no 3-D position", path.display()))?;
+        let want = v3(&lt["scans"][name][lname.as_str()])
+            .with_context(|| format!("landmarks_truth.json: no {name} position for {lname}"))?;
+        let (snap_d, _, q) = g3.nearest(&m.pos, &m.tris, p);
+        let e = norm(sub(q, want));
+        sum += e;
+        max = max.max(e);
+        snap_max = snap_max.max(snap_d);
+        if e > tol || snap_d > 5.0 {
+            bad += 1;
+            println!("(g) {name} landmark {lname}: snapped {snap_d:.3} mm, {e:.3} mm from the truth: FAIL");
+        }
+    }
+    let k = lms.len().max(1) as f64;
+    println!(
+        "(g) {name}: {} landmarks, snapped at most {snap_max:.3} mm; after snapping mean {:.3} mm (expected ≈ {:.3} = 1.25 σ), max {max:.3} mm from the truth (limit {tol:.3}): {}",
+        lms.len(),
+        sum / k,
+        1.2533 * sigma,
+        if bad == 0 { "ok" } else { "FAIL" }
+    );
+    Ok(bad == 0)
 }

@@ -1,6 +1,6 @@
 //! Output writers: OBJ + MTL, JPEG, truth.json, README.md. All through atomic writes.
 
-use super::face::Landmarks;
+use super::face::{Landmarks, Named};
 use super::geo::V3;
 use super::{Args, ScanInfo};
 use anyhow::Result;
@@ -141,7 +141,94 @@ pub fn truth(
             info.name, info.what, info.verts, info.visible, info.skin_max, info.skin_mean, info.total_max, info.total_mean,
             info.rot_deg[0], info.rot_deg[1], info.rot_deg[2], info.trans_mm[0], info.trans_mm[1], info.trans_mm[2]
         );
+        if info.remesh {
+            // Remeshed scans: the truth lies off the scan's triangles by the chordal error.
+            s.pop();
+            let _ = write!(
+                s,
+                ", \"chordal_max_mm\": {:.5}, \"chordal_mean_mm\": {:.5}, \"lighting_gain\": {:.4}}}",
+                info.chordal_max, info.chordal_mean, info.gain
+            );
+        }
         s.push_str(if k + 1 < infos.len() { ",\n" } else { "\n" });
+    }
+    s.push_str("  }\n}\n");
+    write_bytes_atomic(path, s.as_bytes())?;
+    Ok(())
+}
+
+/// `neutral.landmarks.json`: every landmark as `face` + `bary` (exact), in the format of
+/// docs/landmarks.md.
+pub fn landmarks_neutral(path: &Path, named: &[Named]) -> Result<()> {
+    let mut s = String::from(
+        "{\n  \"format\": \"uvtrack-landmarks\",\n  \"version\": 1,\n  \"units\": \"mm\",\n  \"landmarks\": [\n",
+    );
+    for (k, l) in named.iter().enumerate() {
+        let _ = write!(
+            s,
+            "    {{ \"name\": \"{}\", \"face\": {}, \"bary\": [{:.8}, {:.8}, {:.8}] }}",
+            l.name, l.face, l.bary[0], l.bary[1], l.bary[2]
+        );
+        s.push_str(if k + 1 < named.len() { ",\n" } else { "\n" });
+    }
+    s.push_str("  ]\n}\n");
+    write_bytes_atomic(path, s.as_bytes())?;
+    Ok(())
+}
+
+/// `<scan>.landmarks.json`: noisy 3-D positions (as a landmark detector gives).
+pub fn landmarks_scan(path: &Path, pts: &[(&str, V3)]) -> Result<()> {
+    let mut s = String::from(
+        "{\n  \"format\": \"uvtrack-landmarks\",\n  \"version\": 1,\n  \"units\": \"mm\",\n  \"landmarks\": [\n",
+    );
+    for (k, (name, p)) in pts.iter().enumerate() {
+        let _ = write!(
+            s,
+            "    {{ \"name\": \"{name}\", \"position\": [{:.4}, {:.4}, {:.4}] }}",
+            p[0], p[1], p[2]
+        );
+        s.push_str(if k + 1 < pts.len() { ",\n" } else { "\n" });
+    }
+    s.push_str("  ]\n}\n");
+    write_bytes_atomic(path, s.as_bytes())?;
+    Ok(())
+}
+
+/// `landmarks_truth.json`: the landmarks' exact positions on the neutral mesh and, per scan,
+/// the true (noise-free) position of each landmark's material point.
+pub fn landmark_truth(
+    path: &Path,
+    sigma: f64,
+    named: &[Named],
+    infos: &[ScanInfo],
+    pts: &[Vec<V3>],
+) -> Result<()> {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{{\n  \"units\": \"mm\",\n  \"noise_sigma_mm\": {sigma},\n  \"noise\": \"scan landmark files: true position + Gaussian noise in the tangent plane, sigma per axis\","
+    );
+    s.push_str("  \"landmarks\": [\n");
+    for (k, l) in named.iter().enumerate() {
+        let _ = write!(
+            s,
+            "    {{\"name\": \"{}\", \"face\": {}, \"bary\": [{:.8},{:.8},{:.8}], \"neutral\": [{:.4},{:.4},{:.4}], \"how\": \"{}\"}}",
+            l.name, l.face, l.bary[0], l.bary[1], l.bary[2], l.p[0], l.p[1], l.p[2], l.how
+        );
+        s.push_str(if k + 1 < named.len() { ",\n" } else { "\n" });
+    }
+    s.push_str("  ],\n  \"scans\": {\n");
+    for (k, (info, p)) in infos.iter().zip(pts).enumerate() {
+        let _ = write!(s, "    \"{}\": {{", info.name);
+        for (j, (l, q)) in named.iter().zip(p).enumerate() {
+            let sep = if j == 0 { "" } else { ", " };
+            let _ = write!(
+                s,
+                "{sep}\"{}\": [{:.4},{:.4},{:.4}]",
+                l.name, q[0], q[1], q[2]
+            );
+        }
+        s.push_str(if k + 1 < infos.len() { "},\n" } else { "}\n" });
     }
     s.push_str("  }\n}\n");
     write_bytes_atomic(path, s.as_bytes())?;
@@ -155,6 +242,7 @@ pub fn readme(
     s: f64,
     width: f64,
     lm: &Landmarks,
+    named: &[Named],
     n: usize,
     ntris: usize,
     nf: (usize, usize),
@@ -162,28 +250,55 @@ pub fn readme(
 ) -> Result<()> {
     let mut r = String::new();
     let _ = writeln!(r, "# Synthetic capture sequence with exact ground truth\n");
+    let preset = args.preset;
+    let remesh = infos.iter().any(|i| i.remesh);
+    let what = match preset {
+        super::Preset::Standard => format!("{} expression scans", infos.len()),
+        super::Preset::Hard => format!("{} hard expression scans (extreme expressions, strong head motion, 10 % lighting change)", infos.len()),
+        super::Preset::Sequence => format!("a 4-D sequence of {} frames (expressions rising and falling, head-motion and lighting drift)", infos.len()),
+    };
     let _ = writeln!(
         r,
-        "A reference scan and five expression scans of one real head, each with its own triangulation,\nvertex order, cylindrical UV layout and baked colour texture, plus the true position of every\nreference vertex on every scan. Made for testing registration (UV optical flow + resampling).\n"
+        "Preset **{}**: a reference scan and {what} of one real head, each with its own triangulation,\nvertex order, cylindrical UV layout and baked colour texture, plus the true position of every\nreference vertex on every scan and facial landmark files. Made for testing registration (UV\noptical flow + resampling).\n",
+        preset.name()
     );
-    let _ = writeln!(r, "## Regenerate\n\n```\ncargo run --release --example make_sample -- --head {} --texture {} --out {} --seed {}\n```\n\nWith the source scan in `meshes/lee_perry_smith/`, the defaults give the same meshes,\ntextures and truth:\n`cargo run --release --example make_sample`. Check with\n`cargo run --release --example make_sample -- --verify`.\n", args.head.display(), args.texture.display(), args.out.display(), args.seed);
-    let _ = writeln!(r, "Deterministic: the same command gives the same bytes. `--verify` checks an existing folder\n(vertex counts, truth on the scan surfaces, UV orientation and range, no-flow baseline: each\nreference vertex's neutral UV looked up in the scan's UV layout and compared with the truth)\nand writes `docs/sample_textures.png`.\n");
+    let out = args.dir.display();
+    let extra = match preset {
+        super::Preset::Standard => String::new(),
+        super::Preset::Sequence => format!(" --preset sequence --frames {}", infos.len()),
+        p => format!(" --preset {}", p.name()),
+    };
+    let noise = if args.landmark_noise == 0.5 {
+        String::new()
+    } else {
+        format!(" --landmark-noise {}", args.landmark_noise)
+    };
+    let size = if args.size == 1024 {
+        String::new()
+    } else {
+        format!(" --size {}", args.size)
+    };
+    let _ = writeln!(r, "## Regenerate\n\n```\ncargo run --release --example make_sample -- --head {} --texture {} --out {out} --seed {}{extra}{size}{noise}\n```\n", args.head.display(), args.texture.display(), args.seed);
+    let _ = writeln!(r, "With the source scan in `meshes/lee_perry_smith/`, the presets are:\n\n- `cargo run --release --example make_sample` (`standard`, the shipped `meshes/sample`)\n- `cargo run --release --example make_sample -- --preset hard --out target/samples/hard`\n- `cargo run --release --example make_sample -- --preset sequence --out target/samples/sequence` (`--frames N`, default 30)\n\nCheck a folder with `cargo run --release --example make_sample -- --verify --out {out}`.\nOnly `meshes/sample` is committed; the other folders are made on demand (made in {:.0} s\nof wall-clock, all scans together).\n", infos.iter().map(|i| i.secs).sum::<f64>());
+    let _ = writeln!(r, "Deterministic: the same command gives the same bytes. `--verify` checks an existing folder\n(vertex counts, truth on the scan surfaces, UV orientation and range, no-flow baseline: each\nreference vertex's neutral UV looked up in the scan's UV layout and compared with the truth)\nlandmarks: the reference's faces and barycentric coordinates, the scans' landmarks snapped onto\ntheir surfaces within the noise of the truth; the chordal error) and writes\n`docs/sample_textures.png` (`--preview` elsewhere).\n");
     let _ = writeln!(r, "## Files\n");
     let _ = writeln!(r, "| file | what |\n| --- | --- |");
-    let _ = writeln!(r, "| `neutral.obj` `.mtl` `.jpg` | the reference: the source head's own {n} vertices (same order) and {ntris} triangles, in mm; its own cylindrical UV layout; 1024² texture baked from `Map-COL.jpg` |");
+    let _ = writeln!(r, "| `neutral.obj` `.mtl` `.jpg` | the reference: the source head's own {n} vertices (same order) and {ntris} triangles, in mm; its own cylindrical UV layout; {sz}² texture baked from `Map-COL.jpg` |", sz = args.size);
     for i in infos {
-        let files = if super::GLB_SCANS.contains(&i.name.as_str()) {
+        let files = if i.glb {
             format!("`{}.glb` (binary glTF, texture embedded; written from the OBJ by uvtrack's GLB writer)", i.name)
         } else {
             format!("`{}.obj` `.mtl` `.jpg`", i.name)
         };
         let _ = writeln!(
             r,
-            "| {0} | {1}: {2} vertices, {3} triangles |",
-            files, i.what, i.verts, i.tris
+            "| {0} | {1}: {2} vertices, {3} triangles; landmarks in `{4}.landmarks.json` ({5} of {6}) |",
+            files, i.what, i.verts, i.tris, i.name, i.landmarks.0, i.landmarks.1
         );
     }
     let _ = writeln!(r, "| `truth.json` | per scan, for every reference vertex i (neutral.obj order) its true position on the scan, mm, 3 decimals (as the scans' vertices); `stats` per scan |");
+    let _ = writeln!(r, "| `neutral.landmarks.json` | {} named landmarks on the reference as `face` + `bary` (exact; format: docs/landmarks.md) |", named.len());
+    let _ = writeln!(r, "| `landmarks_truth.json` | per landmark its face, barycentric coordinates, neutral position and how it was found; per scan the true (noise-free) position of each landmark's material point |");
     let _ = writeln!(
         r,
         "| `Infinite-Scan_License.txt` | licence notice of the source scan (verbatim) |\n"
@@ -231,21 +346,60 @@ pub fn readme(
             p[0], p[1], p[2]
         );
     }
+    let _ = writeln!(r, "\n## Landmark files\n");
+    let _ = writeln!(r, "In the format of `docs/landmarks.md` (`uvtrack-landmarks` version 1), paired by name. Names\nfollow the subject: `left` is the subject's left (+x). The reference's file gives each\nlandmark as `face` + `bary`: the triangle index counts triangles as uvtrack loads\n`neutral.obj` (its `f` lines in order, all triangles) — checked by reading the file back.\nEach scan's file gives 3-D `position`s in the scan's coordinates: the true position of the\nlandmark's material point (deformed and moved like the skin) plus Gaussian noise in the\ntangent plane of the deformed surface, σ = {} mm per axis (`--landmark-noise MM`, seeded\nby `--seed`), as a landmark detector gives. A landmark whose neutral triangle is not\nvisible in a scan is left out of that scan's file. The true positions are in\n`landmarks_truth.json`.\n", args.landmark_noise);
+    let _ = writeln!(
+        r,
+        "| landmark | face | x | y | z | how |\n| --- | --- | --- | --- | --- | --- |"
+    );
+    for l in named {
+        let _ = writeln!(
+            r,
+            "| {} | {} | {:.2} | {:.2} | {:.2} | {} |",
+            l.name, l.face, l.p[0], l.p[1], l.p[2], l.how
+        );
+    }
     let _ = writeln!(r, "\n## How it was made\n");
     let _ = writeln!(r, "- **UV layouts** (every mesh its own, computed from its own shape, as a scanner's cylindrical\n  unwrap): u = angle around a vertical axis (u = 0.5 at the face front, growing towards +x,\n  seam at the back of the head), v = height normalised to the mesh's own vertical range; both\n  mapped into [0.02, 0.98] × [0.01, 0.99]. The axis passes through the x-centre of the\n  cranium's bounding box (top 40 % of the height) and, in depth, halfway between the cranium's\n  centre and the neck's (slab at 25–30 % of the height): an axis through the cranium alone runs\n  about a centimetre from the front of the neck, which sits well behind the head. Triangles\n  across the seam get their own texture coordinates (duplicated `vt`, u shifted by one\n  period); the few triangles around the two poles (where the axis pierces the top of the skull\n  and the bottom cap) are clamped into [0, 1].\n- **Folds and visibility**: the source mesh is closed and has inward pockets (mouth, eye\n  sockets, nostrils, backs of the ears, the bottom cap under the shoulders). Their triangles\n  face the axis and fold over in the cylindrical projection ({} of {ntris} neutral triangles are\n  clockwise in UV) — surfaces a cylindrical scanner would not see. Where UV triangles overlap,\n  the baker keeps the outermost surface (largest distance from the axis). `truth.json` has\n  `visible_reference` (1 = reference vertex on the outermost surface of neutral.obj: {} of {n})\n  and, per scan, `visible` (1 = visible in neutral and in that scan). Registration can only\n  be expected to recover visible vertices; evaluate on those.\n- **What a scan holds**: like a cylindrical scanner, each scan keeps only the triangles of the\n  outermost surface (all corners visible from its axis, not folded in UV); the pockets are\n  dropped from the scans (faces, and the vertices only they used). The\n  reference keeps its whole topology, so registered outputs have every reference vertex.", nf.0, nf.1);
-    let _ = writeln!(r, "- **Textures**: 1024², baked per texel: the texel centre's barycentric coordinates in its UV\n  triangle give the point on the source surface (every output triangle lies inside one source\n  triangle), whose atlas UV samples `Map-COL.jpg` bilinearly. Uncovered texels: colours\n  dilated 4 texels outward, the rest grey. JPEG quality 90. Scans also get a lighting change:\n  a global gain, a ±1 % colour tint and a smooth multiplicative gain of up to ±5 % over the\n  (moved) surface.");
-    let _ = writeln!(r, "- **Expressions**: smooth procedural displacement fields on the neutral surface placed by the\n  landmarks above: jaw open (rotation of the lower face about a left-right hinge 95 mm behind\n  the chin, chin moving ~11.5 mm, faded out on the neck and above the mouth line), smile\n  (Gaussian pulls of the mouth corners up/out/back plus cheek raise), brow raise (Gaussians at\n  the brows and forehead), pucker (lips forward, corners inward); then a small rigid head motion\n  (rotation about the head centre, then translation), different per scan.");
-    let _ = writeln!(r, "- **Triangulations**: per scan (own seed), the centroid of a random 20–40 % of the neutral\n  triangles is inserted (1 → 3 split), so vertex counts differ and every scan triangle lies\n  inside one source triangle; then the vertex order is shuffled. The reference vertices are\n  vertices of each scan, so the truth lies exactly on each scan's surface.\n");
+    let light = match args.preset {
+        super::Preset::Standard => "a global gain of up to ±4 %, a ±1 % colour tint and a smooth multiplicative gain of up to ±5 % over the\n  (moved) surface",
+        super::Preset::Hard => "a global gain of 7–10 % (either sign), a ±3 % colour tint and a smooth multiplicative\n  shading of up to ±10 % over the (moved) surface",
+        super::Preset::Sequence => "a slowly drifting global gain (±4 %), colour tint (±2 %) and a smooth multiplicative\n  shading of up to ±4 % whose pattern drifts across the (moved) surface over the sequence",
+    };
+    let motion = match args.preset {
+        super::Preset::Standard => "a small rigid head motion\n  (rotation 1.5–4° about x and y, 1–3° about z, about the head centre, then 1–4 mm translation per axis), different per scan",
+        super::Preset::Hard => "a strong rigid head motion\n  (rotation 8–15° about the vertical axis y, 3–6° about x, 2–5° about z, about the head centre,\n  then a 5–10 mm translation in a random direction), different per scan. Extreme weights (jaw\n  2.2: chin ~25 mm; pucker 1.8) go well beyond the standard sample's (1.0)",
+        super::Preset::Sequence => "a smooth rigid head-motion\n  drift (sines: up to 2.5°/4°/1.5° about x/y/z and 3/2/3 mm). Over t ∈ [0, 1] the weights are\n  raised-cosine bumps: jaw open 1.2 at t = 0.28 (±0.22) and 0.6 at 0.85 (±0.12), smile 1.0 at\n  0.52 (±0.22), brow raise 0.9 at 0.42 (±0.28), pucker 1.0 at 0.74 (±0.16), overlapping",
+    };
+    let _ = writeln!(r, "- **Textures**: {}², baked per texel: the texel centre's barycentric coordinates in its UV\n  triangle give the point on the source surface (every output triangle lies inside one source\n  triangle), whose atlas UV samples `Map-COL.jpg` bilinearly. Uncovered texels: colours\n  dilated 4 texels outward, the rest grey. JPEG quality 90. Scans also get a lighting change:\n  {light}.", args.size);
+    let _ = writeln!(r, "- **Expressions**: smooth procedural displacement fields on the neutral surface placed by the\n  landmarks above: jaw open (rotation of the lower face about a left-right hinge 95 mm behind\n  the chin, chin moving ~11.5 mm, faded out on the neck and above the mouth line), smile\n  (Gaussian pulls of the mouth corners up/out/back plus cheek raise), brow raise (Gaussians at\n  the brows and forehead), pucker (lips forward, corners inward), weighted per scan; then {motion}.");
+    if remesh {
+        let _ = writeln!(r, "- **Triangulations** (remeshed: the scans do not contain the reference vertices): per scan\n  (own seed), every neutral triangle is subdivided 1 → 4 at its edge midpoints, the centroid\n  of a random 10–20 % of the sub-triangles is inserted (1 → 3), and every vertex is moved to\n  a random point of one of the neutral triangles it lies in (10–35 % of the way towards a\n  uniform random point of that triangle); a move is halved, up to 8 times and then undone,\n  while a triangle around it would flip (normal more than 60° off) or shrink below a fifth\n  of its area. Then the vertex order is shuffled. Every scan vertex is a point of the neutral\n  surface, deformed and moved; the truth is the deformed, moved position of each reference\n  vertex's own material point, which lies off the scan's (chordal) triangles by the\n  **chordal error** listed per scan (distance of the visible truth points to the scan's\n  triangles). Textures: a texel's point on a scan triangle maps (through the corners'\n  neutral-space positions) to the closest point of the neutral surface, whose atlas UV\n  samples the colour map.\n");
+    } else {
+        let _ = writeln!(r, "- **Triangulations**: per scan (own seed), the centroid of a random 20–40 % of the neutral\n  triangles is inserted (1 → 3 split), so vertex counts differ and every scan triangle lies\n  inside one source triangle; then the vertex order is shuffled. The reference vertices are\n  vertices of each scan, so the truth lies exactly on each scan's surface.\n");
+    }
     let _ = writeln!(r, "## Scans\n");
-    let _ = writeln!(r, "| scan | expression | vertices | split | head rotation (deg, x/y/z) | head translation (mm) | skin motion max / mean (mm) | with head motion max / mean (mm) | folded UV triangles | reference vertices visible in both |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    let mut remesh_lines: Vec<String> = Vec::new();
+    let _ = writeln!(r, "| scan | expression | vertices | split | head rotation (deg, x/y/z) | head translation (mm) | skin motion max / mean (mm) | with head motion max / mean (mm) | folded UV triangles | reference vertices visible in both | lighting gain / tint (r, g, b) / shading | chordal error max / mean (mm) | landmarks |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for i in infos {
         let _ = writeln!(
             r,
-            "| {} | {} | {} | {:.0} % | {:.2}, {:.2}, {:.2} | {:.2}, {:.2}, {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {} | {} |",
+            "| {} | {} | {} | {:.0} % | {:.2}, {:.2}, {:.2} | {:.2}, {:.2}, {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {} | {} | {:+.3} / {:+.3}, {:+.3}, {:+.3} / ±{:.2} | {} | {} of {} |",
             i.name, i.what, i.verts, 100.0 * i.split_frac, i.rot_deg[0], i.rot_deg[1], i.rot_deg[2],
             i.trans_mm[0], i.trans_mm[1], i.trans_mm[2], i.skin_max, i.skin_mean, i.total_max, i.total_mean,
-            i.folded, i.visible
+            i.folded, i.visible, i.gain, i.tint[0], i.tint[1], i.tint[2], i.shading,
+            if i.remesh { format!("{:.4} / {:.4}", i.chordal_max, i.chordal_mean) } else { "0 (reference vertices are scan vertices)".into() },
+            i.landmarks.0, i.landmarks.1
         );
+        if i.remesh {
+            remesh_lines.push(format!(
+                "- {}: {} vertices moved ({} with shrunk moves), {} left in place",
+                i.name, i.moved.0, i.moved.1, i.moved.2
+            ));
+        }
+    }
+    if !remesh_lines.is_empty() {
+        let _ = writeln!(r, "\nRemeshing:\n\n{}", remesh_lines.join("\n"));
     }
     let _ = writeln!(r, "\n## Licence and attribution\n");
     let _ = writeln!(r, "Derived from \"Infinite, 3D Head Scan by Lee Perry-Smith / Infinite-Realities, based on a work at\nwww.triplegangers.com, CC BY 3.0\" (Creative Commons Attribution 3.0 Unported). The meshes are\nthe scan's mesh, scaled, deformed and re-triangulated; the colour maps are derived from its\n`Map-COL.jpg` (re-baked into new UV layouts, with lighting changes on the scans). The licence\nnotice that came with the scan is in `Infinite-Scan_License.txt`. These derived files are\nunder the same CC BY 3.0 licence.");
