@@ -128,6 +128,7 @@ fn main() -> anyhow::Result<()> {
             shard: None,
             picture_size: 256,
             temporal: None,
+            landmarks: None,
         };
         let t = Instant::now();
         let res = register_sequence(&r, &scans, &opts, &mut |_| {})?;

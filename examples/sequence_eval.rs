@@ -115,6 +115,7 @@ fn main() -> Result<()> {
                 shard: None,
                 picture_size: 128,
                 temporal: None,
+                landmarks: None,
             };
             let t = std::time::Instant::now();
             let res = register_sequence(&r, &scans, &opts, &mut |s| {

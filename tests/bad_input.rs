@@ -21,6 +21,8 @@ enum Kind {
     Mesh,
     /// A model's `model.npz` (the rows put it into a model folder).
     Npz,
+    /// A landmark file (docs/landmarks.md).
+    Landmarks,
 }
 
 impl Kind {
@@ -30,6 +32,7 @@ impl Kind {
             Kind::Flo => "flo",
             Kind::Mesh => "mesh",
             Kind::Npz => "npz",
+            Kind::Landmarks => "landmarks",
         }
     }
     fn ext(self) -> &'static str {
@@ -38,6 +41,7 @@ impl Kind {
             Kind::Flo => "flo",
             Kind::Mesh => "obj",
             Kind::Npz => "npz",
+            Kind::Landmarks => "json",
         }
     }
 }
@@ -51,6 +55,8 @@ struct Good {
     mesh2: PathBuf,
     /// A model folder built from the two.
     model: PathBuf,
+    /// A landmark file of the good mesh.
+    landmarks: PathBuf,
 }
 
 /// A model folder in `out` whose `model.npz` is (a link to) `npz`; the file an error about
@@ -64,6 +70,20 @@ fn model_dir(npz: &Path, out: &Path) -> PathBuf {
     std::os::unix::fs::symlink(npz, &link).unwrap();
     #[cfg(not(unix))]
     std::fs::copy(npz, &link).unwrap();
+    d
+}
+
+/// A folder in `out` where `good.landmarks.json` (the good scan's landmark file) is (a link
+/// to) `bad`; the file an error about it names.
+fn scan_landmark_dir(bad: &Path, out: &Path) -> PathBuf {
+    let d = out.join("scan_landmarks");
+    std::fs::create_dir_all(&d).unwrap();
+    let link = d.join("good.landmarks.json");
+    let _ = std::fs::remove_file(&link);
+    #[cfg(unix)]
+    std::os::unix::fs::symlink(bad, &link).unwrap();
+    #[cfg(not(unix))]
+    std::fs::copy(bad, &link).unwrap();
     d
 }
 
@@ -187,6 +207,49 @@ fn rows() -> Vec<Row> {
                 ])
             },
             named: None,
+        },
+        Row {
+            name: "register --landmarks",
+            kind: Kind::Landmarks,
+            args: |b, g, o| {
+                os(&[
+                    &"register",
+                    &"--reference",
+                    &g.mesh,
+                    &g.mesh,
+                    &"--landmarks",
+                    &b,
+                    &"--out",
+                    &o.join("reg"),
+                    &"--resolution",
+                    &"16",
+                ])
+            },
+            named: None,
+        },
+        Row {
+            name: "register --scan-landmarks",
+            kind: Kind::Landmarks,
+            args: |b, g, o| {
+                let good_ref = o.join("ref.landmarks.json");
+                std::fs::write(&good_ref, r#"{"landmarks":[{"name":"a","uv":[0.5,0.5]}]}"#)
+                    .unwrap();
+                os(&[
+                    &"register",
+                    &"--reference",
+                    &g.mesh,
+                    &g.mesh,
+                    &"--landmarks",
+                    &good_ref,
+                    &"--scan-landmarks",
+                    &scan_landmark_dir(b, o),
+                    &"--out",
+                    &o.join("reg"),
+                    &"--resolution",
+                    &"16",
+                ])
+            },
+            named: Some(|_, o| o.join("scan_landmarks/good.landmarks.json")),
         },
         Row {
             name: "flips MESH",
@@ -374,12 +437,19 @@ fn good_inputs(dir: &Path) -> Good {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let landmarks = dir.join("good_landmarks.json");
+    std::fs::write(
+        &landmarks,
+        r#"{"format":"uvtrack-landmarks","version":1,"landmarks":[{"name":"a","uv":[0.5,0.5]},{"name":"b","face":3,"bary":[0.2,0.3,0.5]}]}"#,
+    )
+    .unwrap();
     Good {
         image,
         flo,
         mesh,
         mesh2,
         model,
+        landmarks,
     }
 }
 
@@ -422,6 +492,7 @@ fn bad_files(kind: Kind, scratch: &Path) -> (Vec<PathBuf>, Vec<String>) {
             Kind::Flo => std::fs::copy(root().join("flo/wrong_size.flo"), &locked),
             Kind::Mesh => std::fs::write(&locked, "v 0 0 0\n").map(|_| 0),
             Kind::Npz => std::fs::write(&locked, b"PK").map(|_| 0),
+            Kind::Landmarks => std::fs::write(&locked, b"{\"landmarks\":[]}").map(|_| 0),
         }
         .unwrap();
         std::fs::set_permissions(&locked, std::fs::Permissions::from_mode(0o000)).unwrap();
@@ -482,6 +553,7 @@ fn every_bad_file_through_every_subcommand_is_a_clean_error() {
             Kind::Flo => good.flo.clone(),
             Kind::Mesh => good.mesh2.clone(),
             Kind::Npz => good.model.join("model.npz"),
+            Kind::Landmarks => good.landmarks.clone(),
         };
         let args = (row.args)(&good_file, &good, &out);
         let (code, err, _) = run_with_timeout(&args, Duration::from_secs(60));
@@ -491,7 +563,13 @@ fn every_bad_file_through_every_subcommand_is_a_clean_error() {
     let mut failures = Vec::new();
     let mut files_seen = 0;
     let mut notes = Vec::new();
-    for kind in [Kind::Image, Kind::Flo, Kind::Mesh, Kind::Npz] {
+    for kind in [
+        Kind::Image,
+        Kind::Flo,
+        Kind::Mesh,
+        Kind::Npz,
+        Kind::Landmarks,
+    ] {
         let (files, skipped) = bad_files(kind, tmp.path());
         notes.extend(skipped);
         files_seen += files.len();

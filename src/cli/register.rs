@@ -6,7 +6,9 @@ use std::process::ExitCode;
 use std::time::Instant;
 use uvtrack::flow::Method;
 use uvtrack::register::report::{write_html, write_json, RunInfo};
-use uvtrack::register::sequence::{register_sequence, select_shard, SequenceOptions};
+use uvtrack::register::sequence::{
+    register_sequence, select_shard, LandmarkInputs, SequenceOptions,
+};
 use uvtrack::register::{Mode, PreparedReference, RegisterConfig};
 
 #[derive(Args, Debug)]
@@ -46,6 +48,14 @@ pub struct RegisterArgs {
     /// OUT/smoothed/<scan>.obj. The value is the σ of the time weight in frames.
     #[arg(long, num_args = 0..=1, default_missing_value = "2.0", value_name = "SIGMA")]
     pub temporal_smooth: Option<f32>,
+    /// The reference's landmark file (docs/landmarks.md); each scan's is
+    /// <scan stem>.landmarks.json beside the scan (or in --scan-landmarks). Landmarks
+    /// paired by name become sparse constraints of the flow.
+    #[arg(long, value_name = "REF.json")]
+    pub landmarks: Option<PathBuf>,
+    /// Folder of the scans' <stem>.landmarks.json files (default: beside each scan).
+    #[arg(long, value_name = "DIR", requires = "landmarks")]
+    pub scan_landmarks: Option<PathBuf>,
 }
 
 fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
@@ -99,6 +109,10 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         shard,
         picture_size: 512,
         temporal,
+        landmarks: a.landmarks.as_ref().map(|r| LandmarkInputs {
+            reference: r.clone(),
+            scan_dir: a.scan_landmarks.clone(),
+        }),
     };
     let results = register_sequence(&reference, &a.scans, &opts, &mut |r| {
         let line = match r.status.as_str() {

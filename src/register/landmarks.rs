@@ -49,6 +49,9 @@ pub struct LandmarkSet {
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Placed {
     pub name: String,
+    /// The triangle (as the mesh is loaded) and barycentric coordinates of the point.
+    pub face: u32,
+    pub bary: [f64; 3],
     /// Texture coordinates on the mesh (u right, v up).
     pub uv: [f64; 2],
     /// The surface point.
@@ -256,6 +259,15 @@ impl LandmarkSet {
                         surface = Some(Surface::new(scan).map_err(&lerr)?);
                     }
                     let s = surface.as_ref().expect("built above");
+                    // far outside the mesh's box: no closest-point query (parry3d works in
+                    // f32 and a point like 1e30 overflows it)
+                    let gap = s.box_distance(*p);
+                    if gap.is_nan() || gap > self.max_snap {
+                        return Err(lerr(format!(
+                            "position {p:?} is at least {gap:.3} from the surface, farther than max_snap {}",
+                            self.max_snap
+                        )));
+                    }
                     let (tri, bary, d) = s.closest(*p);
                     if d > self.max_snap {
                         return Err(lerr(format!(
@@ -291,6 +303,8 @@ impl LandmarkSet {
             }
             out.push(Placed {
                 name: l.name.clone(),
+                face: tri as u32,
+                bary,
                 uv,
                 position: pos,
                 snap_distance: snap,
@@ -299,6 +313,41 @@ impl LandmarkSet {
         }
         Ok(out)
     }
+}
+
+/// The mean and largest 3-D distance between where the registered mesh (reference topology,
+/// `positions` one per reference vertex) puts the reference's landmarks and where the scan's
+/// landmarks are, over the pairs; `None` without pairs.
+pub fn landmark_error(
+    reference: &Scan,
+    positions: &[[f32; 3]],
+    ref_placed: &[Placed],
+    scan_placed: &[Placed],
+) -> Option<(f64, f64)> {
+    let by_name: BTreeMap<&str, &Placed> =
+        scan_placed.iter().map(|p| (p.name.as_str(), p)).collect();
+    let (mut sum, mut max, mut n) = (0.0f64, 0.0f64, 0usize);
+    for r in ref_placed {
+        let Some(s) = by_name.get(r.name.as_str()) else {
+            continue;
+        };
+        let t = reference.tris().get(r.face as usize)?;
+        let mut p = [0.0f64; 3];
+        for k in 0..3 {
+            let x = positions.get(t[k] as usize)?;
+            for c in 0..3 {
+                p[c] += r.bary[k] * x[c] as f64;
+            }
+        }
+        let d = (0..3)
+            .map(|c| (p[c] - s.position[c] as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        sum += d;
+        max = max.max(d);
+        n += 1;
+    }
+    (n > 0).then(|| (sum / n as f64, max))
 }
 
 /// Pairs the reference's and a scan's placed landmarks by name (in the reference's order).
@@ -337,6 +386,9 @@ pub fn scan_landmark_path(scan: &Path, dir: Option<&Path>) -> PathBuf {
 /// Closest-point queries on a scan's surface (parry3d's BVH over its non-degenerate
 /// triangles).
 struct Surface {
+    /// Bounding box of the vertices.
+    lo: [f64; 3],
+    hi: [f64; 3],
     mesh: parry3d::shape::TriMesh,
     /// Index in the scan of each triangle of `mesh`.
     tri_of: Vec<usize>,
@@ -362,8 +414,30 @@ impl Surface {
         if tris.is_empty() {
             return Err("the mesh has no triangle of non-zero area to snap to".into());
         }
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in scan.positions() {
+            for c in 0..3 {
+                lo[c] = lo[c].min(p[c] as f64);
+                hi[c] = hi[c].max(p[c] as f64);
+            }
+        }
         let mesh = parry3d::shape::TriMesh::new(verts, tris);
-        Ok(Surface { mesh, tri_of })
+        Ok(Surface {
+            lo,
+            hi,
+            mesh,
+            tri_of,
+        })
+    }
+
+    /// Distance from `p` to the vertices' bounding box (a lower bound of the distance to
+    /// the surface).
+    fn box_distance(&self, p: [f64; 3]) -> f64 {
+        (0..3)
+            .map(|c| (self.lo[c] - p[c]).max(p[c] - self.hi[c]).max(0.0).powi(2))
+            .sum::<f64>()
+            .sqrt()
     }
 
     /// Closest triangle (scan index), barycentric coordinates and distance.

@@ -23,6 +23,31 @@ pub struct SequenceOptions {
     /// Temporal smoothing post-pass ([`super::temporal`]): smoothed meshes are written to
     /// `out_dir/smoothed/<scan>.obj`, sharing the registered scans' textures.
     pub temporal: Option<super::temporal::TemporalParams>,
+    /// Landmarks: the reference's file, and where the scans' files are.
+    pub landmarks: Option<LandmarkInputs>,
+}
+
+/// Where the landmark files of a run are (see `docs/landmarks.md`).
+#[derive(Clone, Debug)]
+pub struct LandmarkInputs {
+    /// The reference's landmark file.
+    pub reference: PathBuf,
+    /// Folder of the scans' `<stem>.landmarks.json` files; `None` = beside each scan.
+    pub scan_dir: Option<PathBuf>,
+}
+
+/// Landmark figures of one scan.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct LandmarkFigures {
+    pub file: Option<PathBuf>,
+    /// Pairs used as flow constraints.
+    pub pairs: usize,
+    /// Names found in only one of the two files.
+    pub unpaired: Vec<String>,
+    /// After registration: distance between the registered reference landmarks and the
+    /// scan's landmarks (mean, max), in the meshes' units.
+    pub error_mean: Option<f64>,
+    pub error_max: Option<f64>,
 }
 
 /// Alignment figures of one scan (before = identity flow, after = estimated flow).
@@ -60,6 +85,8 @@ pub struct ScanResult {
     pub max_flow: f32,
     /// Per-vertex confidence summary (when confidence is on).
     pub confidence: Option<ConfidenceSummary>,
+    /// Landmarks (with `--landmarks`).
+    pub landmarks: Option<LandmarkFigures>,
     /// Seconds spent on the confidence (backward flow included).
     pub confidence_seconds: f64,
     /// The temporally smoothed mesh (with `--temporal-smooth`).
@@ -96,6 +123,7 @@ impl ScanResult {
             output: None,
             max_flow: 0.0,
             confidence: None,
+            landmarks: None,
             confidence_seconds: 0.0,
             smoothed_output: None,
             smoothing_change_mean: 0.0,
@@ -163,6 +191,13 @@ pub fn register_sequence(
         }
     }
     let scans = select_shard(scans, opts.shard);
+    // the reference's landmarks: a bad file stops the run before any scan
+    let ref_landmarks = match &opts.landmarks {
+        Some(li) => {
+            Some(super::landmarks::LandmarkSet::read(&li.reference)?.place(&reference.scan)?)
+        }
+        None => None,
+    };
     save_picture(
         &reference.map,
         &pics.join("reference.png"),
@@ -210,6 +245,29 @@ pub fn register_sequence(
             )?;
             let target = PreparedScan::new(scan, reference.width, reference.height)
                 .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+            // this scan's landmarks, paired with the reference's (a missing or bad file
+            // fails the scan)
+            let (mut lm_fig, scan_landmarks, _lm_pairs) = match (&opts.landmarks, &ref_landmarks) {
+                (Some(li), Some(rl)) => {
+                    let lp = super::landmarks::scan_landmark_path(path, li.scan_dir.as_deref());
+                    if !lp.exists() {
+                        return Err(Error::format(
+                            &lp,
+                            "no such landmark file: with --landmarks every scan needs one (an empty list, {\"landmarks\": []}, where a frame has none)",
+                        ));
+                    }
+                    let placed = super::landmarks::LandmarkSet::read(&lp)?.place(&target.scan)?;
+                    let pairs = super::landmarks::pair(rl, &placed);
+                    let fig = LandmarkFigures {
+                        file: Some(lp),
+                        pairs: pairs.pairs.len(),
+                        unpaired: pairs.unpaired.clone(),
+                        ..Default::default()
+                    };
+                    (Some(fig), placed, pairs)
+                }
+                _ => (None, Vec::new(), super::landmarks::Pairs::default()),
+            };
             let tf = Instant::now();
             let flow = if up_to_date {
                 Flow::read_flo(&flo)?
@@ -225,6 +283,17 @@ pub fn register_sequence(
             };
             let flow_seconds = tf.elapsed().as_secs_f64();
             let reg = reference.resample(&target, &flow)?;
+            if let (Some(fig), Some(rl)) = (lm_fig.as_mut(), &ref_landmarks) {
+                if let Some((m, x)) = super::landmarks::landmark_error(
+                    &reference.scan,
+                    &reg.positions,
+                    rl,
+                    &scan_landmarks,
+                ) {
+                    fig.error_mean = Some(m);
+                    fig.error_max = Some(x);
+                }
+            }
             let before =
                 reference.alignment(&target, &Flow::zeros(reference.width, reference.height));
             let after = reference.alignment(&target, &flow);
@@ -297,6 +366,7 @@ pub fn register_sequence(
                 output: Some(obj),
                 max_flow: flow.max_magnitude(),
                 confidence: conf.as_ref().map(|c| c.summary(&reg.status)),
+                landmarks: lm_fig,
                 confidence_seconds,
                 smoothed_output: None,
                 smoothing_change_mean: 0.0,
