@@ -196,7 +196,6 @@ fn bad_landmark_files_name_the_file_and_the_landmark() {
     let o = bin()
         .args([
             "register",
-            "--quiet",
             "--resolution",
             "64",
             "--no-confidence",
