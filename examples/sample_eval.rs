@@ -26,7 +26,11 @@ fn main() -> anyhow::Result<()> {
             }
         })
         .collect();
-    let args: Vec<String> = std::env::args().skip(1).collect();
+    // arguments: `x` = laplacian direct only; `landmarks` = use the sample's landmark files
+    // (neutral.landmarks.json and <scan>.landmarks.json beside the scans)
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let landmarks = args.iter().any(|a| a == "landmarks");
+    args.retain(|a| a != "landmarks");
     let runs: Vec<(Method, Mode)> = if args.is_empty() {
         vec![
             (Method::Laplacian, Mode::Direct),
@@ -128,7 +132,10 @@ fn main() -> anyhow::Result<()> {
             shard: None,
             picture_size: 256,
             temporal: None,
-            landmarks: None,
+            landmarks: landmarks.then(|| uvtrack::register::sequence::LandmarkInputs {
+                reference: dir.join("neutral.landmarks.json"),
+                scan_dir: None,
+            }),
         };
         let t = Instant::now();
         let res = register_sequence(&r, &scans, &opts, &mut |_| {})?;
