@@ -28,6 +28,9 @@ struct Run {
     error: Vec<f64>,
     p95: Vec<f64>,
     mi: Vec<f64>,
+    /// RMS over visible vertices and inner frames of the second time difference of the
+    /// error vector (estimate − truth): frame-to-frame jitter, blind to smooth bias (mm).
+    jitter: f64,
     seconds_per_frame: f64,
 }
 
@@ -92,6 +95,27 @@ fn main() -> Result<()> {
         let (vis, _) = truth.evaluate(name, pos)?;
         Ok((vis.mean, vis.p95))
     };
+    let jitter = |pos: &[Vec<[f32; 3]>]| -> f64 {
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for t in 1..pos.len().saturating_sub(1) {
+            let names = [&frames[t - 1], &frames[t], &frames[t + 1]];
+            let tr = names.map(|k| &truth.scans[k]);
+            let vis = names.map(|k| &truth.visible[k]);
+            for v in 0..pos[t].len() {
+                if vis.iter().any(|m| m[v] == 0) {
+                    continue;
+                }
+                let mut d2 = 0.0f64;
+                for c in 0..3 {
+                    let e = |k: usize| (pos[t - 1 + k][v][c] - tr[k][v][c]) as f64;
+                    d2 += (e(0) - 2.0 * e(1) + e(2)).powi(2);
+                }
+                sum += d2;
+                n += 1;
+            }
+        }
+        (sum / n.max(1) as f64).sqrt()
+    };
     let mut runs: Vec<Run> = Vec::new();
     for method in [Method::Laplacian, Method::Brox, Method::Hs] {
         for mode in [Mode::Tracked, Mode::Chain] {
@@ -129,6 +153,7 @@ fn main() -> Result<()> {
                 error: vec![],
                 p95: vec![],
                 mi: vec![],
+                jitter: 0.0,
                 seconds_per_frame: secs,
             };
             let mut all_pos = Vec::new();
@@ -147,34 +172,44 @@ fn main() -> Result<()> {
                     all_conf.push(c.clone());
                 }
             }
+            run.jitter = jitter(&all_pos);
+            let mi = run.mi.clone();
             runs.push(run);
             if all_conf.len() == all_pos.len() && !all_conf.is_empty() {
-                let sm = smooth_sequence(&all_pos, Some(&all_conf), &TemporalParams::default())?;
-                let mut srun = Run {
-                    method: method.name().into(),
-                    mode: "tracked + temporal smoothing".into(),
-                    error: vec![],
-                    p95: vec![],
-                    mi: runs.last().map(|r| r.mi.clone()).unwrap_or_default(),
-                    seconds_per_frame: secs,
-                };
-                for (s, p) in res.iter().zip(&sm) {
-                    let (m, q) = evaluate(&s.name, p)?;
-                    srun.error.push(m);
-                    srun.p95.push(q);
+                // the post-pass at its default σ (drawn) and at others (table only)
+                for sigma in [TemporalParams::default().sigma, 0.75, 1.0, 1.5, 3.0] {
+                    let params = TemporalParams {
+                        sigma,
+                        ..Default::default()
+                    };
+                    let sm = smooth_sequence(&all_pos, Some(&all_conf), &params)?;
+                    let mut srun = Run {
+                        method: method.name().into(),
+                        mode: format!("tracked + temporal smoothing σ {sigma}"),
+                        error: vec![],
+                        p95: vec![],
+                        mi: mi.clone(),
+                        jitter: jitter(&sm),
+                        seconds_per_frame: secs,
+                    };
+                    for (s, p) in res.iter().zip(&sm) {
+                        let (m, q) = evaluate(&s.name, p)?;
+                        srun.error.push(m);
+                        srun.p95.push(q);
+                    }
+                    runs.push(srun);
                 }
-                runs.push(srun);
             }
             let _ = std::fs::remove_dir_all(&out);
         }
     }
-    println!("| method | mode | mean error (mm) | p95 (mm) | first third | last third | slope (mm / frame) | MI first → last | s / frame |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| method | mode | mean error (mm) | p95 (mm) | first third | last third | slope (mm / frame) | jitter (mm) | MI first → last | s / frame |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for r in &runs {
         let n = r.error.len();
         let third = (n / 3).max(1);
         println!(
-            "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:+.4} | {:.3} → {:.3} | {:.2} |",
+            "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:+.4} | {:.3} | {:.3} → {:.3} | {:.2} |",
             r.method,
             r.mode,
             mean(&r.error),
@@ -182,12 +217,22 @@ fn main() -> Result<()> {
             mean(&r.error[..third]),
             mean(&r.error[n - third..]),
             slope(&r.error),
+            r.jitter,
             r.mi.first().copied().unwrap_or(0.0),
             r.mi.last().copied().unwrap_or(0.0),
             r.seconds_per_frame
         );
     }
-    draw(&plot, &runs)?;
+    // the plot shows the smoothing at its default σ only
+    let default_mode = format!(
+        "tracked + temporal smoothing σ {}",
+        TemporalParams::default().sigma
+    );
+    let drawn: Vec<&Run> = runs
+        .iter()
+        .filter(|r| !r.mode.contains("smoothing") || r.mode == default_mode)
+        .collect();
+    draw(&plot, &drawn)?;
     let json = plot.with_extension("json");
     uvtrack::fsutil::write_atomic(&json, |w| {
         serde_json::to_writer_pretty(w, &runs).map_err(|e| uvtrack::Error::invalid(e.to_string()))
@@ -204,7 +249,7 @@ fn colour(method: &str) -> RGBColor {
     }
 }
 
-fn draw(path: &Path, runs: &[Run]) -> Result<()> {
+fn draw(path: &Path, runs: &[&Run]) -> Result<()> {
     plotters::style::register_font(
         "sans-serif",
         FontStyle::Normal,
@@ -252,6 +297,8 @@ fn draw(path: &Path, runs: &[Run]) -> Result<()> {
             .configure_mesh()
             .x_desc("frame")
             .y_desc("mean error, visible vertices (mm, log)")
+            .y_labels(15)
+            .y_label_formatter(&|v| format!("{v:.2}"))
             .label_style(("sans-serif", 14))
             .axis_desc_style(("sans-serif", 15))
             .draw()?;
