@@ -17,6 +17,7 @@ pub mod field;
 pub mod laplacian;
 pub mod median;
 pub mod metrics;
+pub mod parametric;
 pub mod variational;
 
 pub use classic::{lucas_kanade, LkParams};
