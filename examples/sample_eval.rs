@@ -120,6 +120,23 @@ fn main() -> anyhow::Result<()> {
         if let Ok(v) = std::env::var("UVT_GAMMA") {
             cfg.flow.variational.gamma = v.parse()?;
         }
+        // pre-alignment and lighting (none|translation|affine|homography;
+        // none|structure-texture|local-norm)
+        if let Ok(v) = std::env::var("UVT_PREALIGN") {
+            use clap::ValueEnum;
+            cfg.prealign = match v.as_str() {
+                "none" => None,
+                m => Some(
+                    uvtrack::flow::parametric::Motion::from_str(m, true)
+                        .map_err(|e| anyhow::anyhow!("UVT_PREALIGN: {e}"))?,
+                ),
+            };
+        }
+        if let Ok(v) = std::env::var("UVT_LIGHTING") {
+            use clap::ValueEnum;
+            cfg.lighting = uvtrack::image::Lighting::from_str(&v, true)
+                .map_err(|e| anyhow::anyhow!("UVT_LIGHTING: {e}"))?;
+        }
         let r = PreparedReference::new(&dir.join("neutral.obj"), &cfg)?;
         let opts = SequenceOptions {
             mode,
@@ -141,6 +158,14 @@ fn main() -> anyhow::Result<()> {
                 .ok_or_else(|| anyhow::anyhow!("{} failed: {:?}", x.name, x.error))?;
             let (vis, all) = truth.evaluate(&x.name, pos)?;
             let (f1, f2) = face_err(&x.name, pos)?;
+            if let Some(p) = &x.prealign {
+                eprintln!(
+                    "  prealign {:.3} s: {:?} {}",
+                    p.seconds,
+                    p.fit.as_ref().map(|f| (f.matrix, f.iterations, f.inliers)),
+                    p.error.as_deref().unwrap_or("")
+                );
+            }
             eprintln!(
                 "{} {:?} {}: face {:.3}/{:.3}, visible mean {:.3} p95 {:.3} (all {:.3}) folds {}",
                 method.name(),

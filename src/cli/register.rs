@@ -4,7 +4,9 @@ use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
+use uvtrack::flow::parametric::Motion;
 use uvtrack::flow::Method;
+use uvtrack::image::Lighting;
 use uvtrack::register::report::{write_html, write_json, RunInfo};
 use uvtrack::register::sequence::{register_sequence, select_shard, SequenceOptions};
 use uvtrack::register::{Mode, PreparedReference, RegisterConfig};
@@ -39,6 +41,33 @@ pub struct RegisterArgs {
     /// Process every N-th scan starting at I (0-based), e.g. --shard 3/16.
     #[arg(long)]
     pub shard: Option<String>,
+    /// Global pre-alignment of the UV maps before the dense flow (when it has no initial
+    /// flow: direct mode, first scan of tracked, chain steps).
+    #[arg(long, value_enum, default_value_t = PrealignArg::None)]
+    pub prealign: PrealignArg,
+    /// Lighting normalisation of both UV maps for the flow only (outputs keep the colours).
+    #[arg(long, value_enum, default_value_t = Lighting::None)]
+    pub lighting: Lighting,
+}
+
+/// `--prealign`: a motion model or none.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PrealignArg {
+    None,
+    Translation,
+    Affine,
+    Homography,
+}
+
+impl PrealignArg {
+    fn motion(self) -> Option<Motion> {
+        match self {
+            PrealignArg::None => None,
+            PrealignArg::Translation => Some(Motion::Translation),
+            PrealignArg::Affine => Some(Motion::Affine),
+            PrealignArg::Homography => Some(Motion::Homography),
+        }
+    }
 }
 
 fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
@@ -60,6 +89,8 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
     cfg.resolution = a.resolution;
     cfg.max_texture_pixels = max_pixels;
     cfg.max_vertices = limits.max_vertices;
+    cfg.prealign = a.prealign.motion();
+    cfg.lighting = a.lighting;
     if let Some(m) = &a.mask {
         cfg.mask = Some(uvtrack::image::load_with_limit(m, max_pixels)?);
     }

@@ -6,11 +6,16 @@
 mod fill;
 mod filter;
 mod io;
+mod normalize;
 mod sample;
 
 pub use fill::fill_outside;
 pub use filter::{deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, Pyramid};
 pub use io::{decode, load, load_with_limit, save_png, save_rgb8_png, DEFAULT_MAX_PIXELS};
+pub use normalize::{
+    local_normalize, normalize, rof, structure_texture, Lighting, LOCAL_EPS_FRACTION,
+    LOCAL_SIGMA_FRACTION, OUTPUT_MEAN, OUTPUT_STD, ROF_ITERS, ROF_THETA, STRUCTURE_WEIGHT,
+};
 pub use sample::{bilinear_stencil, resize, sample_bicubic, sample_bilinear, warp, warp_into};
 
 /// A planar f32 image: `channels` planes of `width × height`, row-major within a plane.

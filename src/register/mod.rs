@@ -19,8 +19,9 @@ pub mod truth;
 use crate::error::{Error, Result};
 use crate::flow::field::Flow;
 use crate::flow::metrics::{mutual_information, ncc};
+use crate::flow::parametric::{Motion, Parametric, ParametricParams};
 use crate::flow::{FlowConfig, Method, Reference};
-use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image};
+use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image, Lighting};
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
 use std::path::{Path, PathBuf};
@@ -66,6 +67,50 @@ pub struct RegisterConfig {
     pub max_vertices: u64,
     /// Remove folds from the flow-mapped reference layout before resampling ([`untangle`]).
     pub untangle: bool,
+    /// Global parametric pre-alignment of the UV maps ([`crate::flow::parametric`]), the
+    /// dense flow's initial flow wherever it has none (direct mode, the first scan of
+    /// tracked mode, chain steps); `None` = start from zero. Not used by `lk`.
+    pub prealign: Option<Motion>,
+    /// Lighting normalisation of both UV maps for the flow (and the pre-alignment) only;
+    /// output textures are resampled from the original maps.
+    pub lighting: Lighting,
+}
+
+/// A pre-alignment as run for one scan: the fit (or why there is none) and its time.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Prealignment {
+    pub fit: Option<Parametric>,
+    /// Why the fit failed; the dense flow then started from zero.
+    pub error: Option<String>,
+    pub seconds: f64,
+}
+
+/// Fits `cfg.prealign` from map `a` (mask `ma`) to map `b` (mask `mb`): the initial flow
+/// and the record; `None` when pre-alignment is off. A failed fit is recorded and gives no
+/// initial flow.
+pub(crate) fn prealign_maps(
+    motion: Option<Motion>,
+    a: &Image,
+    ma: &[f32],
+    b: &Image,
+    mb: &[f32],
+) -> Option<(Option<Flow>, Prealignment)> {
+    let motion = motion?;
+    let t = std::time::Instant::now();
+    let r =
+        crate::flow::parametric::align(a, Some(ma), b, Some(mb), &ParametricParams::new(motion));
+    let (flow, fit, error) = match r {
+        Ok(p) => (Some(p.to_flow(a.width, a.height)), Some(p), None),
+        Err(e) => (None, None, Some(e.to_string())),
+    };
+    Some((
+        flow,
+        Prealignment {
+            fit,
+            error,
+            seconds: t.elapsed().as_secs_f64(),
+        },
+    ))
 }
 
 impl RegisterConfig {
@@ -102,6 +147,8 @@ impl RegisterConfig {
             max_texture_pixels: crate::image::DEFAULT_MAX_PIXELS,
             max_vertices: crate::mesh::DEFAULT_MAX_VERTICES,
             untangle: true,
+            prealign: None,
+            lighting: Lighting::None,
         }
     }
 }
@@ -175,6 +222,19 @@ fn halve(img: &Image) -> Image {
         }
     }
     out
+}
+
+/// `map` normalised for the flow (over `mask`), or `None` for [`Lighting::None`].
+pub(crate) fn lit(map: &Image, mask: &[f32], lighting: Lighting) -> Result<Option<Image>> {
+    if lighting == Lighting::None {
+        return Ok(None);
+    }
+    let m = if mask.iter().any(|v| *v > 0.5) {
+        Some(mask)
+    } else {
+        None
+    };
+    crate::image::normalize(map, m, lighting).map(Some)
 }
 
 /// Triangles of a layout that are neither flipped nor degenerate in UV.
@@ -300,6 +360,8 @@ pub struct PreparedReference {
     pub hidden: Vec<bool>,
     /// The usable UV triangles (those of `good`).
     pub good_uv_tris: Vec<[u32; 3]>,
+    /// `map` normalised for the flow ([`RegisterConfig::lighting`]); `None` = `map`.
+    pub flow_map: Option<Image>,
 }
 
 impl PreparedReference {
@@ -355,7 +417,9 @@ impl PreparedReference {
         let mesh = crate::uv::texel_mesh(scan.uvs(), &good_tris, width, height)?;
         let mut cfg = config.flow.clone();
         cfg.mesh = crate::flow::MeshSpec::Mesh(mesh);
-        let flow = crate::flow::prepare_reference(&map, Some(&mask), &cfg)?;
+        let flow_map = lit(&map, &mask, config.lighting)?;
+        let flow =
+            crate::flow::prepare_reference(flow_map.as_ref().unwrap_or(&map), Some(&mask), &cfg)?;
         let nv = scan.positions().len();
         let mut vertex_uvs: Vec<Vec<u32>> = vec![Vec::new(); nv];
         let mut hidden = vec![true; nv];
@@ -383,11 +447,22 @@ impl PreparedReference {
             good,
             hidden,
             good_uv_tris: good_tris,
+            flow_map,
         })
     }
 
     /// Flow from the reference UV map to a prepared scan's UV map.
     pub fn flow_to(&self, target: &PreparedScan, init: Option<&Flow>) -> Result<Flow> {
+        Ok(self.flow_to_prealigned(target, init)?.0)
+    }
+
+    /// [`PreparedReference::flow_to`], pre-aligned ([`RegisterConfig::prealign`]) when there
+    /// is no `init`, with the pre-alignment's record.
+    pub fn flow_to_prealigned(
+        &self,
+        target: &PreparedScan,
+        init: Option<&Flow>,
+    ) -> Result<(Flow, Option<Prealignment>)> {
         if self.config.flow.method == Method::Lk {
             let r = crate::flow::lucas_kanade(
                 &self.map,
@@ -395,10 +470,25 @@ impl PreparedReference {
                 &self.config.flow.lk,
                 &mut |_, _| {},
             )?;
-            return Ok(r.flow);
+            return Ok((r.flow, None));
         }
-        self.flow
-            .flow_to_masked(&target.map, Some(&target.mask), init, &mut |_, _| {})
+        let tmap = lit(&target.map, &target.mask, self.config.lighting)?;
+        let tmap = tmap.as_ref().unwrap_or(&target.map);
+        let pre = match init {
+            Some(_) => None,
+            None => prealign_maps(
+                self.config.prealign,
+                self.flow_map.as_ref().unwrap_or(&self.map),
+                &self.mask,
+                tmap,
+                &target.mask,
+            ),
+        };
+        let init = init.or(pre.as_ref().and_then(|p| p.0.as_ref()));
+        let flow = self
+            .flow
+            .flow_to_masked(tmap, Some(&target.mask), init, &mut |_, _| {})?;
+        Ok((flow, pre.map(|p| p.1)))
     }
 
     /// Resamples the scan through `flow` into the reference topology.

@@ -54,6 +54,8 @@ pub struct ScanResult {
     pub output: Option<PathBuf>,
     /// Flow magnitude (max, pixels of the UV map).
     pub max_flow: f32,
+    /// The global pre-alignment that initialised the flow, if one ran.
+    pub prealign: Option<super::Prealignment>,
     #[serde(skip)]
     pub positions: Option<Vec<[f32; 3]>>,
 }
@@ -79,6 +81,7 @@ impl ScanResult {
             usable_scan_triangles: 0.0,
             output: None,
             max_flow: 0.0,
+            prealign: None,
             positions: None,
         }
     }
@@ -183,16 +186,18 @@ pub fn register_sequence(
             let target = PreparedScan::new(scan, reference.width, reference.height)
                 .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
             let tf = Instant::now();
-            let flow = if up_to_date {
-                Flow::read_flo(&flo)?
+            let (flow, prealign) = if up_to_date {
+                (Flow::read_flo(&flo)?, None)
             } else {
                 match (opts.mode, &prev_flow, &prev_scan) {
-                    (Mode::Tracked, Some(pf), _) => reference.flow_to(&target, Some(pf))?,
-                    (Mode::Chain, Some(pf), Some(ps)) => {
-                        let step = chain_step(reference, ps, &target)?;
-                        compose(pf, &step)
+                    (Mode::Tracked, Some(pf), _) => {
+                        reference.flow_to_prealigned(&target, Some(pf))?
                     }
-                    _ => reference.flow_to(&target, None)?,
+                    (Mode::Chain, Some(pf), Some(ps)) => {
+                        let (step, pre) = chain_step(reference, ps, &target)?;
+                        (compose(pf, &step), pre)
+                    }
+                    _ => reference.flow_to_prealigned(&target, None)?,
                 }
             };
             let flow_seconds = tf.elapsed().as_secs_f64();
@@ -242,6 +247,7 @@ pub fn register_sequence(
                 usable_scan_triangles: target.usable_fraction(),
                 output: Some(obj),
                 max_flow: flow.max_magnitude(),
+                prealign,
                 positions: Some(reg.positions),
             };
             prev_flow = Some(flow);
@@ -265,18 +271,30 @@ pub fn register_sequence(
 }
 
 /// The flow from the previous scan's UV map to this scan's (chain mode), with the previous
-/// scan's own layout as the Laplacian mesh.
+/// scan's own layout as the Laplacian mesh, pre-aligned as configured.
 fn chain_step(
     reference: &PreparedReference,
     prev: &PreparedScan,
     target: &PreparedScan,
-) -> Result<Flow> {
+) -> Result<(Flow, Option<super::Prealignment>)> {
     let (w, h) = (reference.width, reference.height);
     let mut cfg = reference.config.flow.clone();
     let good = super::usable(prev.scan.uv_tris(), &prev.good);
     cfg.mesh = crate::flow::MeshSpec::Mesh(crate::uv::texel_mesh(prev.scan.uvs(), &good, w, h)?);
-    let r = crate::flow::prepare_reference(&prev.map, Some(&prev.mask), &cfg)?;
-    r.flow_to_masked(&target.map, Some(&target.mask), None, &mut |_, _| {})
+    let lighting = reference.config.lighting;
+    let (pm, tm) = (
+        super::lit(&prev.map, &prev.mask, lighting)?,
+        super::lit(&target.map, &target.mask, lighting)?,
+    );
+    let (pm, tm) = (
+        pm.as_ref().unwrap_or(&prev.map),
+        tm.as_ref().unwrap_or(&target.map),
+    );
+    let r = crate::flow::prepare_reference(pm, Some(&prev.mask), &cfg)?;
+    let pre = super::prealign_maps(reference.config.prealign, pm, &prev.mask, tm, &target.mask);
+    let init = pre.as_ref().and_then(|p| p.0.as_ref());
+    let flow = r.flow_to_masked(tm, Some(&target.mask), init, &mut |_, _| {})?;
+    Ok((flow, pre.map(|p| p.1)))
 }
 
 fn scaled(img: &Image, max_side: usize) -> Image {
