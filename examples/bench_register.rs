@@ -12,11 +12,26 @@ fn main() -> anyhow::Result<()> {
         .nth(1)
         .map(std::path::PathBuf::from)
         .unwrap_or(dir.join("scan_01.obj"));
+    let mut cfg = RegisterConfig::new(Method::Laplacian);
+    // UVT_PREALIGN=none|translation|affine|homography, UVT_LIGHTING=none|structure-texture|local-norm
+    {
+        use clap::ValueEnum;
+        if let Ok(v) = std::env::var("UVT_PREALIGN") {
+            cfg.prealign = match v.as_str() {
+                "none" => None,
+                m => Some(
+                    uvtrack::flow::parametric::Motion::from_str(m, true)
+                        .map_err(|e| anyhow::anyhow!("UVT_PREALIGN: {e}"))?,
+                ),
+            };
+        }
+        if let Ok(v) = std::env::var("UVT_LIGHTING") {
+            cfg.lighting = uvtrack::image::Lighting::from_str(&v, true)
+                .map_err(|e| anyhow::anyhow!("UVT_LIGHTING: {e}"))?;
+        }
+    }
     let t = Instant::now();
-    let reference = PreparedReference::new(
-        &dir.join("neutral.obj"),
-        &RegisterConfig::new(Method::Laplacian),
-    )?;
+    let reference = PreparedReference::new(&dir.join("neutral.obj"), &cfg)?;
     let t_ref = t.elapsed().as_secs_f64();
     let out = std::env::temp_dir().join("uvtrack_bench_register");
     std::fs::create_dir_all(&out)?;
@@ -27,8 +42,9 @@ fn main() -> anyhow::Result<()> {
         let t1 = Instant::now();
         let target = PreparedScan::new(scan, reference.width, reference.height)?;
         let t2 = Instant::now();
-        let flow = reference.flow_to(&target, None)?;
+        let (flow, pre) = reference.flow_to_prealigned(&target, None)?;
         let t3 = Instant::now();
+        let pre_s = pre.map_or(0.0, |p| p.seconds);
         let reg = reference.resample(&target, &flow)?;
         let after = reference.alignment(&target, &flow);
         let t4 = Instant::now();
@@ -36,9 +52,10 @@ fn main() -> anyhow::Result<()> {
         uvtrack::mesh::write_obj(&s, &out.join("bench.obj"))?;
         flow.write_flo(&out.join("bench.flo"))?;
         let t5 = Instant::now();
-        rows.push([t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t5 - t0].map(|d| d.as_secs_f64()));
+        let d = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t5 - t0].map(|d| d.as_secs_f64());
+        rows.push([d[0], d[1], pre_s, d[2] - pre_s, d[3], d[4], d[5]]);
     }
-    rows.sort_by(|a, b| a[5].total_cmp(&b[5]));
+    rows.sort_by(|a, b| a[6].total_cmp(&b[6]));
     let r = rows[1];
     println!(
         "{} threads, {}×{} UV maps; reference preparation (once per sequence) {:.2} s",
@@ -51,7 +68,8 @@ fn main() -> anyhow::Result<()> {
     for (name, v) in [
         "load scan + texture",
         "UV map, chart mask, locator",
-        "flow",
+        "pre-alignment (UVT_PREALIGN)",
+        "flow (lighting normalisation of the scan map included)",
         "resampling + alignment metrics",
         "writing OBJ/MTL/PNG/.flo",
         "total per scan",

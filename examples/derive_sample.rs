@@ -3,7 +3,7 @@
 //!
 //! - `move`: every scan's UV layout is moved by an affine map in texel space (rotation by
 //!   4° about the map centre, shift (+45, −35) texels at 1024², scale 0.96 so the charts
-//!   stay in the map): its texture coordinates are transformed and its texture resampled
+//!   stay in the map; `move:DX:DY:DEG:SCALE` sets them): its texture coordinates are transformed and its texture resampled
 //!   by the same map, so texture and layout still agree. The 3D surfaces are the same, so
 //!   `truth.json` is unchanged (a strong head motion, as a cylindrical unwrap sees it).
 //! - `light`: every scan's texture is multiplied by a smooth gain, 0.6 → 1.3 from left
@@ -19,10 +19,13 @@ use uvtrack::uv::{texel_from_uv, uv_from_texel};
 
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().skip(1).collect();
-    anyhow::ensure!(a.len() == 3, "usage: derive_sample SRC OUT move|light");
+    anyhow::ensure!(
+        a.len() == 3,
+        "usage: derive_sample SRC OUT move[:DX:DY:DEG:SCALE]|light"
+    );
     let (src, out, what) = (PathBuf::from(&a[0]), PathBuf::from(&a[1]), a[2].as_str());
     anyhow::ensure!(
-        what == "move" || what == "light",
+        what.starts_with("move") || what == "light",
         "move or light, not {what}"
     );
     std::fs::create_dir_all(&out)?;
@@ -58,12 +61,20 @@ fn derive(src: &Path, dst: &Path, what: &str) -> anyhow::Result<()> {
     let (w, h) = (tex.width, tex.height);
     let mut parts = scan.into_parts();
     let mut out = Image::new(w, h, tex.channels);
-    if what == "move" {
+    if let Some(spec) = what.strip_prefix("move") {
         // texel map A: t' = c + s·R(t − c) + d
+        let v: Vec<f64> = match spec.strip_prefix(':') {
+            Some(list) => list
+                .split(':')
+                .map(|x| x.parse::<f64>())
+                .collect::<Result<_, _>>()?,
+            None => vec![45.0, -35.0, 4.0, 0.96],
+        };
+        anyhow::ensure!(v.len() == 4, "move:DX:DY:DEG:SCALE, got {spec}");
         let k = w as f64 / 1024.0;
-        let (th, s) = (4.0f64.to_radians(), 0.96);
+        let (th, s) = (v[2].to_radians(), v[3]);
         let (d, c) = (
-            [45.0 * k, -35.0 * k],
+            [v[0] * k, v[1] * k],
             [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0],
         );
         let fwd = |t: [f64; 2]| {

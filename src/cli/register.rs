@@ -135,6 +135,8 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         reference: a.reference.display().to_string(),
         mode: format!("{:?}", a.mode).to_lowercase(),
         method: a.method.name().into(),
+        prealign: a.prealign.motion().map_or("none", |m| m.name()).into(),
+        lighting: a.lighting.name().into(),
         width: reference.width,
         height: reference.height,
         reference_vertices: reference.scan.positions().len(),

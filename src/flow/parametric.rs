@@ -87,27 +87,30 @@ pub struct ParametricParams {
     /// level).
     pub tolerance: f64,
     /// Exhaustive integer-shift search on the coarsest level (zero-mean normalised
-    /// cross-correlation) within this many pixels of that level, before Lucas-Kanade; 0 =
-    /// none. Widens the capture range beyond Lucas-Kanade's (about the blur scale).
-    pub search_radius: usize,
+    /// cross-correlation) within this fraction of the images' larger side, before
+    /// Lucas-Kanade; 0 = none. Widens the capture range beyond Lucas-Kanade's (about the
+    /// blur scale of the coarsest level).
+    pub search_fraction: f64,
     /// Robust IRLS weights (Tukey biweight); off = plain least squares.
     pub robust: bool,
 }
 
 impl ParametricParams {
-    /// Defaults for `motion`: growing model, factor-2 pyramid down to 16 pixels, fit up to
-    /// 512-pixel levels, 30 iterations a level, 0.005-pixel tolerance, ±6-pixel search on
-    /// the coarsest level (±96 texels at 512 with a 16-wide coarsest level), robust weights.
+    /// Defaults for `motion`: growing model, factor-2 pyramid down to 48 pixels (coarser
+    /// levels of a UV map hold too little of the face for the shift search), fit up to
+    /// 256-pixel levels (an initial flow for the dense flow needs no more; 0.5 s → 0.2 s a
+    /// 1024² scan), 30 iterations a level, 0.01-pixel tolerance, shift search over
+    /// ±20 % of the image side on the coarsest level, robust weights.
     pub fn new(motion: Motion) -> Self {
         ParametricParams {
             motion,
             grow: true,
             ratio: 0.5,
-            min_size: 16,
-            max_side: 512,
+            min_size: 48,
+            max_side: 256,
             max_iters: 30,
-            tolerance: 0.005,
-            search_radius: 6,
+            tolerance: 0.01,
+            search_fraction: 0.2,
             robust: true,
         }
     }
@@ -129,6 +132,12 @@ impl ParametricParams {
             return Err(Error::invalid(format!(
                 "tolerance must be positive, got {}",
                 self.tolerance
+            )));
+        }
+        if !(self.search_fraction >= 0.0 && self.search_fraction <= 0.5) {
+            return Err(Error::invalid(format!(
+                "search_fraction must be in [0, 0.5], got {}",
+                self.search_fraction
             )));
         }
         if self.max_iters == 0 {
@@ -500,9 +509,10 @@ pub fn align(
     let scale_of = |lv: &Level| (lv.w as f64 / w0 as f64, lv.h as f64 / h0 as f64);
     // H0: finest-level texels → finest-level texels
     let mut h_full = IDENTITY;
-    if params.search_radius > 0 {
+    if params.search_fraction > 0.0 {
         let lv = levels[nl - 1].as_ref().expect("coarsest level");
-        if let Some((dx, dy)) = shift_search(lv, params.search_radius) {
+        let r = (params.search_fraction * lv.w.max(lv.h) as f64).ceil() as usize;
+        if let Some((dx, dy)) = shift_search(lv, r) {
             let (sx, sy) = scale_of(lv);
             h_full[0][2] = dx as f64 / sx;
             h_full[1][2] = dy as f64 / sy;
@@ -648,8 +658,64 @@ fn robust_sigma(e: &[f32], buf: &mut Vec<f32>) -> f64 {
     1.4826 * *m as f64
 }
 
+/// Residuals `i2(H x) − i1(x)` at every reference texel with data (NaN where the texel
+/// has none, maps outside the target, or lands outside its mask).
+fn residuals(lv: &Level, m: &M3, nscale: f64, e: &mut [f32]) {
+    let (w, h) = (lv.w, lv.h);
+    let (cx, cy) = (0.5 * (w as f64 - 1.0), 0.5 * (h as f64 - 1.0));
+    e.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let yn = (y as f64 - cy) / nscale;
+        for x in 0..w {
+            let i = y * w + x;
+            row[x] = f32::NAN;
+            if lv.wref[i] <= 0.0 {
+                continue;
+            }
+            let xn = (x as f64 - cx) / nscale;
+            let Some((qx, qy)) = apply(m, xn, yn) else {
+                continue;
+            };
+            let (px, py) = (qx * nscale + cx, qy * nscale + cy);
+            if !(px >= 0.0 && py >= 0.0 && px <= (w - 1) as f64 && py <= (h - 1) as f64) {
+                continue;
+            }
+            let (pxf, pyf) = (px as f32, py as f32);
+            if let Some(mi) = &lv.mi {
+                if sample_bilinear(mi, w, h, pxf, pyf) < 0.999 {
+                    continue;
+                }
+            }
+            row[x] = sample_bilinear(&lv.i, w, h, pxf, pyf) - lv.t[i];
+        }
+    });
+}
+
+/// Robust cost: the mean of Tukey's ρ over the matched texels (plain least squares, c = ∞:
+/// e²/2), and the number of matched texels. Texels that lose their match (outside the
+/// target or its mask) drop out, as in Baker and Matthews: a penalty for them would favour
+/// the identity over any true motion that moves texels across the border.
+fn cost(e: &[f32], c: f64) -> (f64, f64) {
+    let (sum, n): (f64, f64) = e
+        .par_iter()
+        .filter(|v| !v.is_nan())
+        .map(|&r| {
+            let r = r as f64;
+            let v = if c.is_finite() {
+                let q = (r / c).clamp(-1.0, 1.0);
+                c * c / 6.0 * (1.0 - (1.0 - q * q).powi(3))
+            } else {
+                0.5 * r * r
+            };
+            (v, 1.0)
+        })
+        .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    (sum / n.max(1.0), n)
+}
+
 /// Inverse-compositional iterations on one level. `hn` (normalised coordinates) is updated
-/// in place. Returns (fit usable, iterations, converged, last accumulator).
+/// in place. A step that raises the robust cost ([`cost`]) or leaves less than half the
+/// reference's texels matched is halved (up to 5 times, then the level stops). The robust scale is re-estimated every 5 accepted steps. Returns
+/// (fit usable, iterations, converged, last accumulator).
 fn fit_level(
     lv: &Level,
     motion: Motion,
@@ -660,49 +726,48 @@ fn fit_level(
     let (w, h) = (lv.w, lv.h);
     let np = motion.dof();
     let (cx, cy) = (0.5 * (w as f64 - 1.0), 0.5 * (h as f64 - 1.0));
+    let n_ref = lv.wref.iter().filter(|v| **v > 0.0).count() as f64;
     let mut e = vec![f32::NAN; w * h];
     let mut buf: Vec<f32> = Vec::with_capacity(w * h);
     let mut acc = Acc::zero();
-    let corners = [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)].map(|(a, b)| {
-        (
-            a * cx / nscale,
-            b * cy / nscale, // image corners in normalised coordinates
-        )
-    });
+    // image corners in normalised coordinates
+    let corners = [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)]
+        .map(|(a, b): (f64, f64)| (a * cx / nscale, b * cy / nscale));
+    let mut c = f64::INFINITY;
+    // the last accepted state: warp, its cost, its step
+    let mut accepted: Option<(M3, f64, Vec<f64>)> = None;
+    let mut halvings = 0;
+    let mut n_accepted = 0usize;
     for it in 0..params.max_iters {
-        // residuals at the current warp
-        let m = *hn;
-        e.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-            let yn = (y as f64 - cy) / nscale;
-            for x in 0..w {
-                let i = y * w + x;
-                row[x] = f32::NAN;
-                if lv.wref[i] <= 0.0 {
-                    continue;
-                }
-                let xn = (x as f64 - cx) / nscale;
-                let Some((qx, qy)) = apply(&m, xn, yn) else {
-                    continue;
-                };
-                let (px, py) = (qx * nscale + cx, qy * nscale + cy);
-                if !(px >= 0.0 && py >= 0.0 && px <= (w - 1) as f64 && py <= (h - 1) as f64) {
-                    continue;
-                }
-                let (pxf, pyf) = (px as f32, py as f32);
-                if let Some(mi) = &lv.mi {
-                    if sample_bilinear(mi, w, h, pxf, pyf) < 0.999 {
-                        continue;
-                    }
-                }
-                row[x] = sample_bilinear(&lv.i, w, h, pxf, pyf) - lv.t[i];
+        residuals(lv, hn, nscale, &mut e);
+        if params.robust && (accepted.is_none() || n_accepted.is_multiple_of(5)) && halvings == 0 {
+            c = TUKEY_C * robust_sigma(&e, &mut buf).max(1e-4);
+            if let Some(a) = accepted.as_mut() {
+                a.1 = f64::INFINITY; // the scale changed: costs are not comparable
             }
-        });
-        let sigma = if params.robust {
-            robust_sigma(&e, &mut buf).max(1e-4)
-        } else {
-            f64::INFINITY
-        };
-        let c = TUKEY_C * sigma;
+        }
+        let (cur, n_matched) = cost(&e, c);
+        if let Some((h_prev, c_prev, dp_prev)) = &accepted {
+            // a step must lower the cost and keep half the reference's texels matched
+            if cur > *c_prev || n_matched < 0.5 * n_ref {
+                // reject: back to the accepted warp with half the step
+                halvings += 1;
+                if halvings > 5 {
+                    *hn = *h_prev;
+                    return Ok((true, it, false, acc));
+                }
+                let k = 0.5f64.powi(halvings);
+                let dp: Vec<f64> = dp_prev.iter().map(|v| v * k).collect();
+                let Some(dw_inv) = inv(&warp_of(motion, &dp)) else {
+                    *hn = *h_prev;
+                    return Ok((true, it, false, acc));
+                };
+                *hn = normalised(&mul(h_prev, &dw_inv));
+                continue;
+            }
+        }
+        halvings = 0;
+        n_accepted += 1;
         acc = e
             .par_chunks(w)
             .enumerate()
@@ -744,27 +809,27 @@ fn fit_level(
             })
             .reduce(Acc::zero, |a, b| a.add(&b));
         if acc.n_in < (2 * np) as f64 {
-            return Ok((false, it, false, acc));
+            return Ok((accepted.is_some(), it, false, acc));
         }
         let hess = nalgebra::DMatrix::from_fn(np, np, |i, j| acc.a[i.min(j)][i.max(j)]);
         let rhs = nalgebra::DVector::from_fn(np, |i, _| acc.b[i]);
         let Some(chol) = nalgebra::linalg::Cholesky::new(hess) else {
-            if it == 0 {
+            if accepted.is_none() {
                 return Err(Error::invalid(
                     "parametric alignment: the images have too little texture inside the masks (singular system)",
                 ));
             }
             return Ok((true, it, false, acc));
         };
-        let dp = chol.solve(&rhs);
-        let dp: Vec<f64> = dp.iter().copied().collect();
+        let dp: Vec<f64> = chol.solve(&rhs).iter().copied().collect();
         if dp.iter().any(|v| !v.is_finite()) {
-            return Ok((it > 0, it, false, acc));
+            return Ok((accepted.is_some(), it, false, acc));
         }
         let dw = warp_of(motion, &dp);
         let Some(dw_inv) = inv(&dw) else {
-            return Ok((it > 0, it, false, acc));
+            return Ok((accepted.is_some(), it, false, acc));
         };
+        accepted = Some((*hn, cur, dp));
         *hn = normalised(&mul(hn, &dw_inv));
         // convergence: the largest corner displacement of the update, in level pixels
         let moved = corners

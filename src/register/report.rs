@@ -11,6 +11,10 @@ pub struct RunInfo {
     pub reference: String,
     pub mode: String,
     pub method: String,
+    /// Pre-alignment model ("none", "translation", "affine", "homography").
+    pub prealign: String,
+    /// Lighting normalisation of the UV maps for the flow.
+    pub lighting: String,
     pub width: usize,
     pub height: usize,
     pub reference_vertices: usize,
