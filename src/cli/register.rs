@@ -43,7 +43,7 @@ pub struct RegisterArgs {
     pub shard: Option<String>,
     /// Global pre-alignment of the UV maps before the dense flow (when it has no initial
     /// flow: direct mode, first scan of tracked, chain steps).
-    #[arg(long, value_enum, default_value_t = PrealignArg::None)]
+    #[arg(long, value_enum, default_value_t = PrealignArg::Affine)]
     pub prealign: PrealignArg,
     /// Lighting normalisation of both UV maps for the flow only (outputs keep the colours).
     #[arg(long, value_enum, default_value_t = Lighting::None)]

@@ -50,6 +50,15 @@ pub const REGISTER_WARPS: usize = 4;
 /// SOR sweeps per fixed-point iteration of the registration flow.
 pub const REGISTER_SOR_ITERS: usize = 10;
 
+/// Default pre-alignment of the registration flow. Measured (visible-vertex mean / p95,
+/// mm; README, "Registration"): the same on the shipped sample (0.279 / 0.801 without,
+/// 0.279 / 0.801 affine) and on a held-out sample (seed 11: 0.284 / 0.824 → 0.284 / 0.823),
+/// the same on the sample with every scan's UV layout moved by 45 texels and 4° (0.319 /
+/// 0.886 → 0.320 / 0.890), and 15.2 / 70.3 → 0.48 / 1.45 mm (469 → 4 folds) with 100
+/// texels and 8°, which the dense flow alone does not capture. Homography gave the same
+/// figures with more folds on the large motion (8 vs 4); about 0.2 s per 1024² scan.
+pub const REGISTER_PREALIGN: Option<Motion> = Some(Motion::Affine);
+
 /// Registration settings.
 #[derive(Clone, Debug)]
 pub struct RegisterConfig {
@@ -69,7 +78,8 @@ pub struct RegisterConfig {
     pub untangle: bool,
     /// Global parametric pre-alignment of the UV maps ([`crate::flow::parametric`]), the
     /// dense flow's initial flow wherever it has none (direct mode, the first scan of
-    /// tracked mode, chain steps); `None` = start from zero. Not used by `lk`.
+    /// tracked mode, chain steps); `None` = start from zero. Not used by `lk`. Default
+    /// affine ([`REGISTER_PREALIGN`]).
     pub prealign: Option<Motion>,
     /// Lighting normalisation of both UV maps for the flow (and the pre-alignment) only;
     /// output textures are resampled from the original maps.
@@ -147,7 +157,7 @@ impl RegisterConfig {
             max_texture_pixels: crate::image::DEFAULT_MAX_PIXELS,
             max_vertices: crate::mesh::DEFAULT_MAX_VERTICES,
             untangle: true,
-            prealign: None,
+            prealign: REGISTER_PREALIGN,
             lighting: Lighting::None,
         }
     }
