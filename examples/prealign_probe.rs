@@ -36,8 +36,8 @@ fn main() -> anyhow::Result<()> {
         )?;
         let m = f.matrix;
         println!(
-            "scan_0{k}: [{:.4} {:.4} {:.2}; {:.4} {:.4} {:.2}; {:.2e} {:.2e}] its {} conv {} residual {:.4} inliers {:.3} ({:.2} s)",
-            m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1],
+            "scan_0{k}: [{:.4} {:.4} {:.2}; {:.4} {:.4} {:.2}; {:.2e} {:.2e}] ncc {:.4} (identity {:.4}) its {} conv {} residual {:.4} inliers {:.3} ({:.2} s)",
+            m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], f.ncc, f.ncc_identity,
             f.iterations, f.converged, f.residual, f.inliers, t0.elapsed().as_secs_f64()
         );
     }

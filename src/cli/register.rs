@@ -53,9 +53,13 @@ pub struct RegisterArgs {
 /// `--prealign`: a motion model or none.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PrealignArg {
+    /// The dense flow starts from zero.
     None,
+    /// A global shift.
     Translation,
+    /// Shift, rotation, scale and shear.
     Affine,
+    /// A projective map.
     Homography,
 }
 

@@ -154,6 +154,13 @@ pub struct Parametric {
     pub motion: Motion,
     /// Row-major 3×3 map from reference texels to target texels (homogeneous, `[2][2] = 1`).
     pub matrix: [[f64; 3]; 3],
+    /// Zero-mean normalised cross-correlation of the reference and the target mapped by
+    /// `matrix`, over the texels with data in both, on the finest level used (of the images
+    /// as fitted, in grey).
+    pub ncc: f64,
+    /// The same for the identity map: a fit with `ncc < ncc_identity` made the alignment
+    /// worse, and a caller should not use it.
+    pub ncc_identity: f64,
     /// Gauss-Newton iterations, all levels.
     pub iterations: usize,
     /// Mean absolute grey residual over the texels with a non-zero robust weight, on the
@@ -166,8 +173,9 @@ pub struct Parametric {
     pub levels: usize,
     /// Whether the last level met the tolerance within `max_iters`.
     pub converged: bool,
-    /// Width and height of the images fitted.
+    /// Width of the images fitted.
     pub width: usize,
+    /// Height of the images fitted.
     pub height: usize,
 }
 
@@ -567,9 +575,23 @@ pub fn align(
             "parametric alignment diverged (the fitted homography folds the image)",
         ));
     }
+    // the fit against the identity, in a lighting-blind measure, on the finest level used
+    let lv = levels[first].as_ref().expect("finest level");
+    let (sx, sy) = scale_of(lv);
+    let (s, (n, nscale)) = (level_scale(sx, sy), normaliser(lv.w, lv.h));
+    let to_level = |h: &M3| {
+        normalised(&mul(
+            &mul(&n, &mul(&s, &mul(h, &inv(&s).expect("scale")))),
+            &inv(&n).expect("normaliser"),
+        ))
+    };
+    let ncc = ncc_at(lv, &to_level(&h_full), nscale);
+    let ncc_identity = ncc_at(lv, &IDENTITY, nscale);
     Ok(Parametric {
         motion,
         matrix: h_full,
+        ncc,
+        ncc_identity,
         iterations,
         residual: if last.n_in > 0.0 {
             last.abs / last.n_in
@@ -586,6 +608,37 @@ pub fn align(
         width: w0,
         height: h0,
     })
+}
+
+/// Zero-mean normalised cross-correlation of the reference and the target mapped by `hn`
+/// (normalised coordinates of the level) over the texels with data in both; 0 when fewer
+/// than 16 or flat.
+fn ncc_at(lv: &Level, hn: &M3, nscale: f64) -> f64 {
+    let mut e = vec![0.0f32; lv.w * lv.h];
+    residuals(lv, hn, nscale, &mut e);
+    let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for (i, r) in e.iter().enumerate() {
+        if r.is_nan() {
+            continue;
+        }
+        let a = lv.t[i] as f64;
+        let b = a + *r as f64;
+        n += 1.0;
+        sa += a;
+        sb += b;
+        saa += a * a;
+        sbb += b * b;
+        sab += a * b;
+    }
+    if n < 16.0 {
+        return 0.0;
+    }
+    let va = saa - sa * sa / n;
+    let vb = sbb - sb * sb / n;
+    if va <= 1e-12 || vb <= 1e-12 {
+        return 0.0;
+    }
+    (sab - sa * sb / n) / (va * vb).sqrt()
 }
 
 /// Integer shift (dx, dy) within ±r maximising the zero-mean normalised cross-correlation
@@ -872,6 +925,8 @@ mod tests {
         let p = Parametric {
             motion: Motion::Translation,
             matrix: [[1.0, 0.0, 2.5], [0.0, 1.0, -1.0], [0.0, 0.0, 1.0]],
+            ncc: 1.0,
+            ncc_identity: 0.0,
             iterations: 0,
             residual: 0.0,
             inliers: 1.0,

@@ -59,6 +59,15 @@ pub const REGISTER_SOR_ITERS: usize = 10;
 /// figures with more folds on the large motion (8 vs 4); about 0.2 s per 1024² scan.
 pub const REGISTER_PREALIGN: Option<Motion> = Some(Motion::Affine);
 
+/// Smallest correlation (NCC of the grey UV maps after the fit, on the fit's finest level)
+/// at which a pre-alignment is used. Measured: the fits on the shipped sample, the seed-11
+/// sample and the two moved-layout cases scored 0.61–0.89; fits dragged by a 0.6 → 1.3
+/// lighting gain scored 0.13–0.23 (they were up to 300 texels off; the identity scored
+/// 0.15–0.20 there). Only for maps without lighting normalisation: normalised maps keep
+/// texture only and correlate less (0.12 for a good fit of scan_04 at 256² with
+/// `local-norm`), so there only the comparison with the identity applies.
+pub const PREALIGN_MIN_NCC: f64 = 0.5;
+
 /// Registration settings.
 #[derive(Clone, Debug)]
 pub struct RegisterConfig {
@@ -89,9 +98,12 @@ pub struct RegisterConfig {
 /// A pre-alignment as run for one scan: the fit (or why there is none) and its time.
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct Prealignment {
+    /// The fitted motion (reference texel → scan texel); `None` if the fit failed.
     pub fit: Option<Parametric>,
-    /// Why the fit failed; the dense flow then started from zero.
+    /// Why the fit failed or was not used (it correlated worse than the identity); the
+    /// dense flow then started from zero.
     pub error: Option<String>,
+    /// Wall-clock time of the fit.
     pub seconds: f64,
 }
 
@@ -100,6 +112,7 @@ pub struct Prealignment {
 /// initial flow.
 pub(crate) fn prealign_maps(
     motion: Option<Motion>,
+    lighting: Lighting,
     a: &Image,
     ma: &[f32],
     b: &Image,
@@ -110,6 +123,17 @@ pub(crate) fn prealign_maps(
     let r =
         crate::flow::parametric::align(a, Some(ma), b, Some(mb), &ParametricParams::new(motion));
     let (flow, fit, error) = match r {
+        // a fit that correlates worse than the identity, or poorly, is not used (nor hidden)
+        Ok(p)
+            if p.ncc < p.ncc_identity
+                || (lighting == Lighting::None && p.ncc < PREALIGN_MIN_NCC) =>
+        {
+            let e = format!(
+                "fit not used: NCC {:.4} (identity {:.4}; on maps without lighting normalisation at least {PREALIGN_MIN_NCC})",
+                p.ncc, p.ncc_identity
+            );
+            (None, Some(p), Some(e))
+        }
         Ok(p) => (Some(p.to_flow(a.width, a.height)), Some(p), None),
         Err(e) => (None, None, Some(e.to_string())),
     };
@@ -488,6 +512,7 @@ impl PreparedReference {
             Some(_) => None,
             None => prealign_maps(
                 self.config.prealign,
+                self.config.lighting,
                 self.flow_map.as_ref().unwrap_or(&self.map),
                 &self.mask,
                 tmap,

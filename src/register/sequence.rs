@@ -291,7 +291,14 @@ fn chain_step(
         tm.as_ref().unwrap_or(&target.map),
     );
     let r = crate::flow::prepare_reference(pm, Some(&prev.mask), &cfg)?;
-    let pre = super::prealign_maps(reference.config.prealign, pm, &prev.mask, tm, &target.mask);
+    let pre = super::prealign_maps(
+        reference.config.prealign,
+        lighting,
+        pm,
+        &prev.mask,
+        tm,
+        &target.mask,
+    );
     let init = pre.as_ref().and_then(|p| p.0.as_ref());
     let flow = r.flow_to_masked(tm, Some(&target.mask), init, &mut |_, _| {})?;
     Ok((flow, pre.map(|p| p.1)))
