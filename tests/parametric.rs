@@ -120,6 +120,13 @@ fn recovers_large_translations() {
         assert!(e < 0.05, "shift ({tx}, {ty}): corner error {e}");
         assert!(r.converged);
         assert_eq!(r.motion, Motion::Translation);
+        // the fit correlates (almost) perfectly, better than the identity
+        assert!(
+            r.ncc > 0.999 && r.ncc > r.ncc_identity,
+            "{} {}",
+            r.ncc,
+            r.ncc_identity
+        );
         // the flow is the shift everywhere
         let f = r.to_flow(W, H);
         assert!(f.u.iter().all(|u| (*u as f64 - tx).abs() < 0.05));
