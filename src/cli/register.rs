@@ -4,7 +4,9 @@ use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
+use uvtrack::flow::parametric::Motion;
 use uvtrack::flow::Method;
+use uvtrack::image::Lighting;
 use uvtrack::register::report::{write_html, write_json, RunInfo};
 use uvtrack::register::sequence::{
     register_sequence, select_shard, LandmarkInputs, SequenceOptions,
@@ -56,6 +58,37 @@ pub struct RegisterArgs {
     /// Folder of the scans' <stem>.landmarks.json files (default: beside each scan).
     #[arg(long, value_name = "DIR", requires = "landmarks")]
     pub scan_landmarks: Option<PathBuf>,
+    /// Global pre-alignment of the UV maps before the dense flow (when it has no initial
+    /// flow: direct mode, first scan of tracked, chain steps).
+    #[arg(long, value_enum, default_value_t = PrealignArg::Affine)]
+    pub prealign: PrealignArg,
+    /// Lighting normalisation of both UV maps for the flow only (outputs keep the colours).
+    #[arg(long, value_enum, default_value_t = Lighting::None)]
+    pub lighting: Lighting,
+}
+
+/// `--prealign`: a motion model or none.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PrealignArg {
+    /// The dense flow starts from zero.
+    None,
+    /// A global shift.
+    Translation,
+    /// Shift, rotation, scale and shear.
+    Affine,
+    /// A projective map.
+    Homography,
+}
+
+impl PrealignArg {
+    fn motion(self) -> Option<Motion> {
+        match self {
+            PrealignArg::None => None,
+            PrealignArg::Translation => Some(Motion::Translation),
+            PrealignArg::Affine => Some(Motion::Affine),
+            PrealignArg::Homography => Some(Motion::Homography),
+        }
+    }
 }
 
 fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
@@ -95,6 +128,8 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         Some(s) => anyhow::bail!("--temporal-smooth {s}: need a σ in frames, 0 < σ ≤ 100"),
         None => None,
     };
+    cfg.prealign = a.prealign.motion();
+    cfg.lighting = a.lighting;
     if let Some(m) = &a.mask {
         cfg.mask = Some(uvtrack::image::load_with_limit(m, max_pixels)?);
     }
@@ -144,6 +179,8 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         reference: a.reference.display().to_string(),
         mode: format!("{:?}", a.mode).to_lowercase(),
         method: a.method.name().into(),
+        prealign: a.prealign.motion().map_or("none", |m| m.name()).into(),
+        lighting: a.lighting.name().into(),
         width: reference.width,
         height: reference.height,
         reference_vertices: reference.scan.positions().len(),

@@ -22,8 +22,9 @@ pub mod truth;
 use crate::error::{Error, Result};
 use crate::flow::field::Flow;
 use crate::flow::metrics::{mutual_information, ncc};
+use crate::flow::parametric::{Motion, Parametric, ParametricParams};
 use crate::flow::{FlowConfig, Method, Reference};
-use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image};
+use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image, Lighting};
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
 use std::path::{Path, PathBuf};
@@ -52,6 +53,24 @@ pub const REGISTER_WARPS: usize = 4;
 /// SOR sweeps per fixed-point iteration of the registration flow.
 pub const REGISTER_SOR_ITERS: usize = 10;
 
+/// Default pre-alignment of the registration flow. Measured (visible-vertex mean / p95,
+/// mm; README, "Registration"): the same on the shipped sample (0.279 / 0.801 without,
+/// 0.279 / 0.801 affine) and on a held-out sample (seed 11: 0.284 / 0.824 → 0.284 / 0.823),
+/// the same on the sample with every scan's UV layout moved by 45 texels and 4° (0.319 /
+/// 0.886 → 0.320 / 0.890), and 15.2 / 70.3 → 0.48 / 1.45 mm (469 → 4 folds) with 100
+/// texels and 8°, which the dense flow alone does not capture. Homography gave the same
+/// figures with more folds on the large motion (8 vs 4); about 0.2 s per 1024² scan.
+pub const REGISTER_PREALIGN: Option<Motion> = Some(Motion::Affine);
+
+/// Smallest correlation (NCC of the grey UV maps after the fit, on the fit's finest level)
+/// at which a pre-alignment is used. Measured: the fits on the shipped sample, the seed-11
+/// sample and the two moved-layout cases scored 0.61–0.89; fits dragged by a 0.6 → 1.3
+/// lighting gain scored 0.13–0.23 (they were up to 300 texels off; the identity scored
+/// 0.15–0.20 there). Only for maps without lighting normalisation: normalised maps keep
+/// texture only and correlate less (0.12 for a good fit of scan_04 at 256² with
+/// `local-norm`), so there only the comparison with the identity applies.
+pub const PREALIGN_MIN_NCC: f64 = 0.5;
+
 /// Registration settings.
 #[derive(Clone, Debug)]
 pub struct RegisterConfig {
@@ -71,6 +90,66 @@ pub struct RegisterConfig {
     pub untangle: bool,
     /// Per-vertex confidence ([`confidence`]); `None` skips it and its backward flow.
     pub confidence: Option<confidence::ConfidenceParams>,
+    /// Global parametric pre-alignment of the UV maps ([`crate::flow::parametric`]), the
+    /// dense flow's initial flow wherever it has none (direct mode, the first scan of
+    /// tracked mode, chain steps); `None` = start from zero. Not used by `lk`. Default
+    /// affine ([`REGISTER_PREALIGN`]).
+    pub prealign: Option<Motion>,
+    /// Lighting normalisation of both UV maps for the flow (and the pre-alignment) only;
+    /// output textures are resampled from the original maps.
+    pub lighting: Lighting,
+}
+
+/// A pre-alignment as run for one scan: the fit (or why there is none) and its time.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Prealignment {
+    /// The fitted motion (reference texel → scan texel); `None` if the fit failed.
+    pub fit: Option<Parametric>,
+    /// Why the fit failed or was not used (it correlated worse than the identity); the
+    /// dense flow then started from zero.
+    pub error: Option<String>,
+    /// Wall-clock time of the fit.
+    pub seconds: f64,
+}
+
+/// Fits `cfg.prealign` from map `a` (mask `ma`) to map `b` (mask `mb`): the initial flow
+/// and the record; `None` when pre-alignment is off. A failed fit is recorded and gives no
+/// initial flow.
+pub(crate) fn prealign_maps(
+    motion: Option<Motion>,
+    lighting: Lighting,
+    a: &Image,
+    ma: &[f32],
+    b: &Image,
+    mb: &[f32],
+) -> Option<(Option<Flow>, Prealignment)> {
+    let motion = motion?;
+    let t = std::time::Instant::now();
+    let r =
+        crate::flow::parametric::align(a, Some(ma), b, Some(mb), &ParametricParams::new(motion));
+    let (flow, fit, error) = match r {
+        // a fit that correlates worse than the identity, or poorly, is not used (nor hidden)
+        Ok(p)
+            if p.ncc < p.ncc_identity
+                || (lighting == Lighting::None && p.ncc < PREALIGN_MIN_NCC) =>
+        {
+            let e = format!(
+                "fit not used: NCC {:.4} (identity {:.4}; on maps without lighting normalisation at least {PREALIGN_MIN_NCC})",
+                p.ncc, p.ncc_identity
+            );
+            (None, Some(p), Some(e))
+        }
+        Ok(p) => (Some(p.to_flow(a.width, a.height)), Some(p), None),
+        Err(e) => (None, None, Some(e.to_string())),
+    };
+    Some((
+        flow,
+        Prealignment {
+            fit,
+            error,
+            seconds: t.elapsed().as_secs_f64(),
+        },
+    ))
 }
 
 impl RegisterConfig {
@@ -108,6 +187,8 @@ impl RegisterConfig {
             max_vertices: crate::mesh::DEFAULT_MAX_VERTICES,
             untangle: true,
             confidence: Some(confidence::ConfidenceParams::default()),
+            prealign: REGISTER_PREALIGN,
+            lighting: Lighting::None,
         }
     }
 }
@@ -181,6 +262,19 @@ fn halve(img: &Image) -> Image {
         }
     }
     out
+}
+
+/// `map` normalised for the flow (over `mask`), or `None` for [`Lighting::None`].
+pub(crate) fn lit(map: &Image, mask: &[f32], lighting: Lighting) -> Result<Option<Image>> {
+    if lighting == Lighting::None {
+        return Ok(None);
+    }
+    let m = if mask.iter().any(|v| *v > 0.5) {
+        Some(mask)
+    } else {
+        None
+    };
+    crate::image::normalize(map, m, lighting).map(Some)
 }
 
 /// Triangles of a layout that are neither flipped nor degenerate in UV.
@@ -306,6 +400,8 @@ pub struct PreparedReference {
     pub hidden: Vec<bool>,
     /// The usable UV triangles (those of `good`).
     pub good_uv_tris: Vec<[u32; 3]>,
+    /// `map` normalised for the flow ([`RegisterConfig::lighting`]); `None` = `map`.
+    pub flow_map: Option<Image>,
 }
 
 impl PreparedReference {
@@ -361,7 +457,9 @@ impl PreparedReference {
         let mesh = crate::uv::texel_mesh(scan.uvs(), &good_tris, width, height)?;
         let mut cfg = config.flow.clone();
         cfg.mesh = crate::flow::MeshSpec::Mesh(mesh);
-        let flow = crate::flow::prepare_reference(&map, Some(&mask), &cfg)?;
+        let flow_map = lit(&map, &mask, config.lighting)?;
+        let flow =
+            crate::flow::prepare_reference(flow_map.as_ref().unwrap_or(&map), Some(&mask), &cfg)?;
         let nv = scan.positions().len();
         let mut vertex_uvs: Vec<Vec<u32>> = vec![Vec::new(); nv];
         let mut hidden = vec![true; nv];
@@ -389,11 +487,22 @@ impl PreparedReference {
             good,
             hidden,
             good_uv_tris: good_tris,
+            flow_map,
         })
     }
 
     /// Flow from the reference UV map to a prepared scan's UV map.
     pub fn flow_to(&self, target: &PreparedScan, init: Option<&Flow>) -> Result<Flow> {
+        Ok(self.flow_to_prealigned(target, init)?.0)
+    }
+
+    /// [`PreparedReference::flow_to`], pre-aligned ([`RegisterConfig::prealign`]) when there
+    /// is no `init`, with the pre-alignment's record.
+    pub fn flow_to_prealigned(
+        &self,
+        target: &PreparedScan,
+        init: Option<&Flow>,
+    ) -> Result<(Flow, Option<Prealignment>)> {
         if self.config.flow.method == Method::Lk {
             let r = crate::flow::lucas_kanade(
                 &self.map,
@@ -401,10 +510,26 @@ impl PreparedReference {
                 &self.config.flow.lk,
                 &mut |_, _| {},
             )?;
-            return Ok(r.flow);
+            return Ok((r.flow, None));
         }
-        self.flow
-            .flow_to_masked(&target.map, Some(&target.mask), init, &mut |_, _| {})
+        let tmap = lit(&target.map, &target.mask, self.config.lighting)?;
+        let tmap = tmap.as_ref().unwrap_or(&target.map);
+        let pre = match init {
+            Some(_) => None,
+            None => prealign_maps(
+                self.config.prealign,
+                self.config.lighting,
+                self.flow_map.as_ref().unwrap_or(&self.map),
+                &self.mask,
+                tmap,
+                &target.mask,
+            ),
+        };
+        let init = init.or(pre.as_ref().and_then(|p| p.0.as_ref()));
+        let flow = self
+            .flow
+            .flow_to_masked(tmap, Some(&target.mask), init, &mut |_, _| {})?;
+        Ok((flow, pre.map(|p| p.1)))
     }
 
     /// Resamples the scan through `flow` into the reference topology.

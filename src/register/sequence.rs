@@ -94,6 +94,8 @@ pub struct ScanResult {
     /// Mean and largest vertex displacement by the temporal smoothing.
     pub smoothing_change_mean: f64,
     pub smoothing_change_max: f64,
+    /// The global pre-alignment that initialised the flow, if one ran.
+    pub prealign: Option<super::Prealignment>,
     #[serde(skip)]
     pub positions: Option<Vec<[f32; 3]>>,
     /// Per-vertex confidence in [0, 1] (reference vertex order).
@@ -128,6 +130,7 @@ impl ScanResult {
             smoothed_output: None,
             smoothing_change_mean: 0.0,
             smoothing_change_max: 0.0,
+            prealign: None,
             positions: None,
             vertex_confidence: None,
         }
@@ -269,16 +272,18 @@ pub fn register_sequence(
                 _ => (None, Vec::new(), super::landmarks::Pairs::default()),
             };
             let tf = Instant::now();
-            let flow = if up_to_date {
-                Flow::read_flo(&flo)?
+            let (flow, prealign) = if up_to_date {
+                (Flow::read_flo(&flo)?, None)
             } else {
                 match (opts.mode, &prev_flow, &prev_scan) {
-                    (Mode::Tracked, Some(pf), _) => reference.flow_to(&target, Some(pf))?,
-                    (Mode::Chain, Some(pf), Some(ps)) => {
-                        let step = chain_step(reference, ps, &target)?;
-                        compose(pf, &step)
+                    (Mode::Tracked, Some(pf), _) => {
+                        reference.flow_to_prealigned(&target, Some(pf))?
                     }
-                    _ => reference.flow_to(&target, None)?,
+                    (Mode::Chain, Some(pf), Some(ps)) => {
+                        let (step, pre) = chain_step(reference, ps, &target)?;
+                        (compose(pf, &step), pre)
+                    }
+                    _ => reference.flow_to_prealigned(&target, None)?,
                 }
             };
             let flow_seconds = tf.elapsed().as_secs_f64();
@@ -371,6 +376,7 @@ pub fn register_sequence(
                 smoothed_output: None,
                 smoothing_change_mean: 0.0,
                 smoothing_change_max: 0.0,
+                prealign,
                 positions: Some(reg.positions),
                 vertex_confidence: conf.map(|c| c.confidence),
             };
@@ -471,18 +477,37 @@ fn smooth_outputs(
 }
 
 /// The flow from the previous scan's UV map to this scan's (chain mode), with the previous
-/// scan's own layout as the Laplacian mesh.
+/// scan's own layout as the Laplacian mesh, pre-aligned as configured.
 fn chain_step(
     reference: &PreparedReference,
     prev: &PreparedScan,
     target: &PreparedScan,
-) -> Result<Flow> {
+) -> Result<(Flow, Option<super::Prealignment>)> {
     let (w, h) = (reference.width, reference.height);
     let mut cfg = reference.config.flow.clone();
     let good = super::usable(prev.scan.uv_tris(), &prev.good);
     cfg.mesh = crate::flow::MeshSpec::Mesh(crate::uv::texel_mesh(prev.scan.uvs(), &good, w, h)?);
-    let r = crate::flow::prepare_reference(&prev.map, Some(&prev.mask), &cfg)?;
-    r.flow_to_masked(&target.map, Some(&target.mask), None, &mut |_, _| {})
+    let lighting = reference.config.lighting;
+    let (pm, tm) = (
+        super::lit(&prev.map, &prev.mask, lighting)?,
+        super::lit(&target.map, &target.mask, lighting)?,
+    );
+    let (pm, tm) = (
+        pm.as_ref().unwrap_or(&prev.map),
+        tm.as_ref().unwrap_or(&target.map),
+    );
+    let r = crate::flow::prepare_reference(pm, Some(&prev.mask), &cfg)?;
+    let pre = super::prealign_maps(
+        reference.config.prealign,
+        lighting,
+        pm,
+        &prev.mask,
+        tm,
+        &target.mask,
+    );
+    let init = pre.as_ref().and_then(|p| p.0.as_ref());
+    let flow = r.flow_to_masked(tm, Some(&target.mask), init, &mut |_, _| {})?;
+    Ok((flow, pre.map(|p| p.1)))
 }
 
 fn scaled(img: &Image, max_side: usize) -> Image {
