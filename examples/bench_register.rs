@@ -21,11 +21,22 @@ fn main() -> anyhow::Result<()> {
     let out = std::env::temp_dir().join("uvtrack_bench_register");
     std::fs::create_dir_all(&out)?;
     let mut rows = Vec::new();
+    let mut n_matches = 0;
     for _ in 0..3 {
         let t0 = Instant::now();
         let scan = load_textured(&scan_path, u64::MAX)?;
         let t1 = Instant::now();
         let target = PreparedScan::new(scan, reference.width, reference.height)?;
+        let tm = Instant::now();
+        let m = uvtrack::flow::match_features(
+            &reference.map,
+            Some(&reference.mask),
+            &target.map,
+            Some(&target.mask),
+            &reference.config.features,
+        )?;
+        let t_match = tm.elapsed();
+        n_matches = m.len();
         let t2 = Instant::now();
         let flow = reference.flow_to(&target, None)?;
         let t3 = Instant::now();
@@ -36,9 +47,20 @@ fn main() -> anyhow::Result<()> {
         uvtrack::mesh::write_obj(&s, &out.join("bench.obj"))?;
         flow.write_flo(&out.join("bench.flo"))?;
         let t5 = Instant::now();
-        rows.push([t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t5 - t0].map(|d| d.as_secs_f64()));
+        rows.push(
+            [
+                t1 - t0,
+                tm - t1,
+                t3 - t2,
+                t_match,
+                t4 - t3,
+                t5 - t4,
+                t5 - t0 - t_match,
+            ]
+            .map(|d| d.as_secs_f64()),
+        );
     }
-    rows.sort_by(|a, b| a[5].total_cmp(&b[5]));
+    rows.sort_by(|a, b| a[6].total_cmp(&b[6]));
     let r = rows[1];
     println!(
         "{} threads, {}×{} UV maps; reference preparation (once per sequence) {:.2} s",
@@ -51,7 +73,8 @@ fn main() -> anyhow::Result<()> {
     for (name, v) in [
         "load scan + texture",
         "UV map, chart mask, locator",
-        "flow",
+        "flow (with the sparse matches when on)",
+        "  of which: sparse feature matches",
         "resampling + alignment metrics",
         "writing OBJ/MTL/PNG/.flo",
         "total per scan",
@@ -61,6 +84,14 @@ fn main() -> anyhow::Result<()> {
     {
         println!("| {name} | {v:.3} |");
     }
+    println!(
+        "sparse matches: {} ({n_matches} matches)",
+        if reference.config.matches {
+            "on"
+        } else {
+            "off"
+        }
+    );
     let _ = std::fs::remove_dir_all(&out);
     Ok(())
 }

@@ -120,6 +120,18 @@ fn main() -> anyhow::Result<()> {
         if let Ok(v) = std::env::var("UVT_GAMMA") {
             cfg.flow.variational.gamma = v.parse()?;
         }
+        if let Ok(v) = std::env::var("UVT_MATCHES") {
+            cfg.matches = v != "0";
+        }
+        if let Ok(v) = std::env::var("UVT_BETA") {
+            cfg.flow.variational.match_weight = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_MRAD") {
+            cfg.flow.variational.match_radius = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_MEPS") {
+            cfg.flow.variational.match_epsilon = v.parse()?;
+        }
         let r = PreparedReference::new(&dir.join("neutral.obj"), &cfg)?;
         let opts = SequenceOptions {
             mode,
@@ -142,7 +154,7 @@ fn main() -> anyhow::Result<()> {
             let (vis, all) = truth.evaluate(&x.name, pos)?;
             let (f1, f2) = face_err(&x.name, pos)?;
             eprintln!(
-                "{} {:?} {}: face {:.3}/{:.3}, visible mean {:.3} p95 {:.3} (all {:.3}) folds {}",
+                "{} {:?} {}: face {:.3}/{:.3}, visible mean {:.3} p95 {:.3} (all {:.3}) folds {} matches {}",
                 method.name(),
                 mode,
                 x.name,
@@ -151,7 +163,8 @@ fn main() -> anyhow::Result<()> {
                 vis.mean,
                 vis.p95,
                 all.mean,
-                x.folds
+                x.folds,
+                x.matches
             );
             m += vis.mean;
             p += vis.p95;

@@ -39,6 +39,9 @@ pub struct RegisterArgs {
     /// Process every N-th scan starting at I (0-based), e.g. --shard 3/16.
     #[arg(long)]
     pub shard: Option<String>,
+    /// Do not steer the flow with automatic sparse feature matches between the UV maps.
+    #[arg(long)]
+    pub no_matches: bool,
 }
 
 fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
@@ -60,6 +63,7 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
     cfg.resolution = a.resolution;
     cfg.max_texture_pixels = max_pixels;
     cfg.max_vertices = limits.max_vertices;
+    cfg.matches = !a.no_matches;
     if let Some(m) = &a.mask {
         cfg.mask = Some(uvtrack::image::load_with_limit(m, max_pixels)?);
     }

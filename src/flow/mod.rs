@@ -13,14 +13,18 @@
 //! ```
 
 pub mod classic;
+pub mod features;
 pub mod field;
 pub mod laplacian;
 pub mod median;
 pub mod metrics;
+pub mod sparse;
 pub mod variational;
 
 pub use classic::{lucas_kanade, LkParams};
+pub use features::{consistent, match_features, FeatureParams};
 pub use field::{flow_error, Flow, FlowError};
+pub use sparse::Match;
 pub use variational::{Penalty, Reference, VariationalParams};
 
 use crate::error::Result;

@@ -8,6 +8,7 @@
 use super::field::Flow;
 use super::laplacian::MeshOperator;
 use super::median::{filter_flow, MedianParams, MedianScratch};
+use super::sparse::{validate_matches, LevelMatches, Match};
 use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
 use crate::image::{
@@ -23,6 +24,13 @@ pub enum Penalty {
     /// ψ(s²) = s² (Horn-Schunck).
     Quadratic,
 }
+
+/// Default β of the match term (see [`VariationalParams::match_weight`]).
+pub const DEFAULT_MATCH_WEIGHT: f32 = 100.0;
+/// Default Charbonnier ε of the match term (pixels).
+pub const DEFAULT_MATCH_EPSILON: f32 = 0.5;
+/// Default footprint half-width of a match (pixels of each level).
+pub const DEFAULT_MATCH_RADIUS: f32 = 1.0;
 
 /// Parameters of the variational solver. Intensities are in [0, 1], flow in pixels.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -64,6 +72,14 @@ pub struct VariationalParams {
     /// Re-evaluate the cotangent weights on the mesh deformed by the current flow at each
     /// warp (otherwise rest-pose weights).
     pub deformed_weights: bool,
+    /// Weight β of the sparse-match term ([`super::sparse`]); it only acts when matches
+    /// are given ([`Reference::flow_with`]).
+    pub match_weight: f32,
+    /// Charbonnier ε of the match term, in pixels of each level.
+    pub match_epsilon: f32,
+    /// Half-width (pixels of each level, at least 1 = the bilinear stencil) of the tent
+    /// footprint that spreads a match onto the pixels around it.
+    pub match_radius: f32,
 }
 
 impl VariationalParams {
@@ -86,6 +102,9 @@ impl VariationalParams {
             median: MedianParams::default(),
             mesh_levels: 2,
             deformed_weights: false,
+            match_weight: DEFAULT_MATCH_WEIGHT,
+            match_epsilon: DEFAULT_MATCH_EPSILON,
+            match_radius: DEFAULT_MATCH_RADIUS,
         }
     }
 
@@ -125,11 +144,22 @@ impl VariationalParams {
             && self.damping >= 0.0
             && self.presmooth >= 0.0
             && self.omega > 0.0
-            && self.omega < 2.0;
+            && self.omega < 2.0
+            && self.match_weight >= 0.0
+            && self.match_epsilon > 0.0
+            && self.match_radius >= 1.0;
         if ok
-            && [self.alpha, self.gamma, self.zeta, self.epsilon]
-                .iter()
-                .all(|v| v.is_finite())
+            && [
+                self.alpha,
+                self.gamma,
+                self.zeta,
+                self.epsilon,
+                self.match_weight,
+                self.match_epsilon,
+                self.match_radius,
+            ]
+            .iter()
+            .all(|v| v.is_finite())
         {
             Ok(())
         } else {
@@ -268,6 +298,25 @@ impl Reference {
         init: Option<&Flow>,
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Flow> {
+        self.flow_with(target, target_mask, init, &[], progress)
+    }
+
+    /// [`Reference::flow_to_masked`] with sparse matches (texel coordinates of the finest
+    /// level, from the reference to the target): the match term
+    /// `β Σ_j ρ_j ψ(|w(p_j) − (q_j − p_j)|²)` ([`super::sparse`]) joins the energy on every
+    /// pyramid level. Matches of weight 0 are ignored; a match with a non-finite or
+    /// out-of-image coordinate, or a negative or non-finite weight, is an error naming it.
+    /// Without matches (or with β = 0) the result is exactly that of `flow_to_masked`.
+    pub fn flow_with(
+        &self,
+        target: &Image,
+        target_mask: Option<&[f32]>,
+        init: Option<&Flow>,
+        matches: &[Match],
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<Flow> {
+        validate_matches(matches, self.size().0, self.size().1)?;
+        let use_matches = self.params.match_weight > 0.0 && matches.iter().any(|m| m.weight > 0.0);
         let (w0, h0) = self.size();
         let c0 = self.levels[0].img.channels;
         if target.width != w0 || target.height != h0 {
@@ -339,7 +388,12 @@ impl Reference {
                     resize(m, w, h).data
                 }
             });
-            let mut solver = LevelSolver::new(rl, &tp.levels[l], tmask, p);
+            let lm = if use_matches {
+                LevelMatches::new(matches, w0, h0, w, h, p.match_radius)
+            } else {
+                LevelMatches::default()
+            };
+            let mut solver = LevelSolver::new(rl, &tp.levels[l], tmask, &lm, p);
             solver.run(&mut u, &mut v);
             (pw, ph) = (w, h);
             progress(nl - l, nl);
@@ -364,6 +418,8 @@ unsafe impl Sync for SharedMut {}
 struct LevelSolver<'a> {
     rl: &'a RefLevel,
     i2: &'a Image,
+    /// Sparse matches spread onto this level's pixels (empty: no match term).
+    matches: &'a LevelMatches,
     p: &'a VariationalParams,
     w: usize,
     h: usize,
@@ -421,6 +477,7 @@ impl<'a> LevelSolver<'a> {
         rl: &'a RefLevel,
         i2: &'a Image,
         tmask: Option<Vec<f32>>,
+        matches: &'a LevelMatches,
         p: &'a VariationalParams,
     ) -> Self {
         let (w, h, nc) = (rl.img.width, rl.img.height, rl.img.channels);
@@ -429,6 +486,7 @@ impl<'a> LevelSolver<'a> {
         LevelSolver {
             rl,
             i2,
+            matches,
             p,
             w,
             h,
@@ -736,6 +794,22 @@ impl<'a> LevelSolver<'a> {
                     b2r[x] += sv;
                 }
             });
+        // match term: β ρ b ψ'(|u + du − d|²) on the diagonal, and its pull towards d
+        if !self.matches.is_empty() {
+            let lm = self.matches;
+            let (beta, me2) = (p.match_weight, p.match_epsilon * p.match_epsilon);
+            for k in 0..lm.idx.len() {
+                let i = lm.idx[k] as usize;
+                let (ru, rv) = (lm.du[k] - u[i], lm.dv[k] - v[i]);
+                let (eu, ev) = (du[i] - ru, dv[i] - rv);
+                let phi =
+                    beta * lm.weight[k] * psi_deriv(eu * eu + ev * ev, me2, Penalty::Charbonnier);
+                self.a11[i] += phi;
+                self.a22[i] += phi;
+                self.b1[i] += phi * ru;
+                self.b2[i] += phi * rv;
+            }
+        }
         // mesh term: robust weights per vertex row and the diagonal of Mᵀ C M
         if let Some(op) = op {
             let rows = op.rows();

@@ -19,7 +19,7 @@ pub mod truth;
 use crate::error::{Error, Result};
 use crate::flow::field::Flow;
 use crate::flow::metrics::{mutual_information, ncc};
-use crate::flow::{FlowConfig, Method, Reference};
+use crate::flow::{match_features, FeatureParams, FlowConfig, Match, Method, Reference};
 use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image};
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
@@ -66,6 +66,12 @@ pub struct RegisterConfig {
     pub max_vertices: u64,
     /// Remove folds from the flow-mapped reference layout before resampling ([`untangle`]).
     pub untangle: bool,
+    /// Steer the flow with automatic sparse feature matches between the UV maps
+    /// ([`match_features`], the match term of [`Reference::flow_with`]); variational
+    /// methods only.
+    pub matches: bool,
+    /// Parameters of the automatic matches.
+    pub features: FeatureParams,
 }
 
 impl RegisterConfig {
@@ -102,6 +108,8 @@ impl RegisterConfig {
             max_texture_pixels: crate::image::DEFAULT_MAX_PIXELS,
             max_vertices: crate::mesh::DEFAULT_MAX_VERTICES,
             untangle: true,
+            matches: true,
+            features: FeatureParams::default(),
         }
     }
 }
@@ -386,8 +394,25 @@ impl PreparedReference {
         })
     }
 
-    /// Flow from the reference UV map to a prepared scan's UV map.
+    /// Flow from the reference UV map to a prepared scan's UV map ([`Self::flow_to_with`]
+    /// without extra matches).
     pub fn flow_to(&self, target: &PreparedScan, init: Option<&Flow>) -> Result<Flow> {
+        Ok(self.flow_to_with(target, init, &[])?.0)
+    }
+
+    /// Flow from the reference UV map to a prepared scan's UV map, steered by sparse
+    /// matches: the automatic feature matches between the two maps (when
+    /// [`RegisterConfig::matches`] is set) followed by `extra` (e.g. landmark
+    /// correspondences; texel coordinates of the UV maps, from the reference to the scan).
+    /// Returns the flow and the number of matches used (weight > 0). A bad extra match
+    /// (non-finite, outside the map, negative weight) is an error naming it. The `lk`
+    /// method takes no matches: it returns 0 and ignores them.
+    pub fn flow_to_with(
+        &self,
+        target: &PreparedScan,
+        init: Option<&Flow>,
+        extra: &[Match],
+    ) -> Result<(Flow, usize)> {
         if self.config.flow.method == Method::Lk {
             let r = crate::flow::lucas_kanade(
                 &self.map,
@@ -395,10 +420,28 @@ impl PreparedReference {
                 &self.config.flow.lk,
                 &mut |_, _| {},
             )?;
-            return Ok(r.flow);
+            return Ok((r.flow, 0));
         }
-        self.flow
-            .flow_to_masked(&target.map, Some(&target.mask), init, &mut |_, _| {})
+        let mut matches = if self.config.matches {
+            match_features(
+                &self.map,
+                Some(&self.mask),
+                &target.map,
+                Some(&target.mask),
+                &self.config.features,
+            )?
+        } else {
+            Vec::new()
+        };
+        matches.extend_from_slice(extra);
+        let flow = self.flow.flow_with(
+            &target.map,
+            Some(&target.mask),
+            init,
+            &matches,
+            &mut |_, _| {},
+        )?;
+        Ok((flow, matches.iter().filter(|m| m.weight > 0.0).count()))
     }
 
     /// Resamples the scan through `flow` into the reference topology.

@@ -54,6 +54,9 @@ pub struct ScanResult {
     pub output: Option<PathBuf>,
     /// Flow magnitude (max, pixels of the UV map).
     pub max_flow: f32,
+    /// Sparse matches that steered the flow (0 when matches are off, in chain mode, or when
+    /// the flow was read back from an up-to-date output).
+    pub matches: usize,
     #[serde(skip)]
     pub positions: Option<Vec<[f32; 3]>>,
 }
@@ -79,6 +82,7 @@ impl ScanResult {
             usable_scan_triangles: 0.0,
             output: None,
             max_flow: 0.0,
+            matches: 0,
             positions: None,
         }
     }
@@ -183,16 +187,18 @@ pub fn register_sequence(
             let target = PreparedScan::new(scan, reference.width, reference.height)
                 .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
             let tf = Instant::now();
-            let flow = if up_to_date {
-                Flow::read_flo(&flo)?
+            let (flow, matches) = if up_to_date {
+                (Flow::read_flo(&flo)?, 0)
             } else {
                 match (opts.mode, &prev_flow, &prev_scan) {
-                    (Mode::Tracked, Some(pf), _) => reference.flow_to(&target, Some(pf))?,
+                    (Mode::Tracked, Some(pf), _) => {
+                        reference.flow_to_with(&target, Some(pf), &[])?
+                    }
                     (Mode::Chain, Some(pf), Some(ps)) => {
                         let step = chain_step(reference, ps, &target)?;
-                        compose(pf, &step)
+                        (compose(pf, &step), 0)
                     }
-                    _ => reference.flow_to(&target, None)?,
+                    _ => reference.flow_to_with(&target, None, &[])?,
                 }
             };
             let flow_seconds = tf.elapsed().as_secs_f64();
@@ -242,6 +248,7 @@ pub fn register_sequence(
                 usable_scan_triangles: target.usable_fraction(),
                 output: Some(obj),
                 max_flow: flow.max_magnitude(),
+                matches,
                 positions: Some(reg.positions),
             };
             prev_flow = Some(flow);
