@@ -28,13 +28,15 @@ fn main() -> anyhow::Result<()> {
         let t1 = Instant::now();
         let target = PreparedScan::new(scan, reference.width, reference.height)?;
         let tm = Instant::now();
-        let m = uvtrack::flow::match_features(
-            &reference.map,
-            Some(&reference.mask),
-            &target.map,
-            Some(&target.mask),
-            &reference.config.features,
-        )?;
+        // what flow_to does first: the scan's features, matched with the reference's
+        let fp = &reference.config.features;
+        let m = match reference.features() {
+            Some(fr) => {
+                let ft = uvtrack::flow::detect_features(&target.map, Some(&target.mask), fp)?;
+                uvtrack::flow::match_detected(fr, &ft, fp)?
+            }
+            None => Vec::new(),
+        };
         let t_match = tm.elapsed();
         n_matches = m.len();
         let t2 = Instant::now();

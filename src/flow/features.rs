@@ -112,20 +112,39 @@ impl FeatureParams {
 
 const DESC: usize = 128;
 
-/// Corners of one image with their descriptors.
-struct Features {
+/// The corners of one image with their descriptors ([`detect_features`]), to be matched
+/// with [`match_detected`]; a reference's features can be detected once for many targets.
+#[derive(Clone, Debug)]
+pub struct Features {
     /// Per corner: octave, position in that octave's pixels.
     octave: Vec<u8>,
     pos: Vec<[f32; 2]>,
     desc: Vec<[f32; DESC]>,
     /// Octave sizes.
     sizes: Vec<(usize, usize)>,
+    /// The finest octave's smoothed grey image (for the refinement) and the channels of
+    /// the image.
+    fine: Image,
+    channels: usize,
+}
+
+impl Features {
+    /// Number of corners.
+    pub fn len(&self) -> usize {
+        self.pos.len()
+    }
+
+    /// No corners.
+    pub fn is_empty(&self) -> bool {
+        self.pos.is_empty()
+    }
 }
 
 /// One octave: smoothed grey image and its gradients.
 struct Octave {
     w: usize,
     h: usize,
+    smooth: Image,
     gx: Vec<f32>,
     gy: Vec<f32>,
     /// 1 where the descriptor window lies inside the mask and the image.
@@ -168,6 +187,7 @@ fn octave(grey: &Image, mask: Option<&[f32]>, p: &FeatureParams) -> Octave {
     Octave {
         w,
         h,
+        smooth: s,
         gx,
         gy,
         valid,
@@ -343,6 +363,35 @@ fn normalise(d: &mut [f32; DESC]) {
     }
 }
 
+/// Detects and describes the corners of `img` inside `mask` (weight per pixel, same size;
+/// texels ≤ 0.5 are outside): see the module documentation.
+pub fn detect_features(
+    img: &Image,
+    mask: Option<&[f32]>,
+    params: &FeatureParams,
+) -> Result<Features> {
+    params.validate()?;
+    if img.channels == 0 || img.width < 2 || img.height < 2 {
+        return Err(Error::invalid(format!(
+            "feature detection needs an image of at least 2×2 pixels, got {}×{}×{}",
+            img.width, img.height, img.channels
+        )));
+    }
+    if !img.is_finite() {
+        return Err(Error::invalid(
+            "feature detection: image has non-finite values",
+        ));
+    }
+    if let Some(m) = mask {
+        if m.len() != img.width * img.height {
+            return Err(Error::invalid(
+                "feature detection: the mask's size differs from the image size",
+            ));
+        }
+    }
+    Ok(detect(img, mask, params))
+}
+
 fn detect(img: &Image, mask: Option<&[f32]>, p: &FeatureParams) -> Features {
     let mut grey = img.to_grey();
     let m = mask.map(|m| m.to_vec());
@@ -351,6 +400,8 @@ fn detect(img: &Image, mask: Option<&[f32]>, p: &FeatureParams) -> Features {
         pos: Vec::new(),
         desc: Vec::new(),
         sizes: Vec::new(),
+        fine: Image::new(0, 0, 1),
+        channels: img.channels,
     };
     for k in 0..p.octaves {
         if k > 0 {
@@ -387,6 +438,9 @@ fn detect(img: &Image, mask: Option<&[f32]>, p: &FeatureParams) -> Features {
         out.pos.extend(pts);
         out.desc.extend(desc);
         out.sizes.push((w, h));
+        if k == 0 {
+            out.fine = o.smooth;
+        }
     }
     out
 }
@@ -444,26 +498,28 @@ pub fn match_features(
             a.width, a.height, a.channels, b.width, b.height, b.channels
         )));
     }
-    if a.channels == 0 || a.is_empty() {
-        return Err(Error::invalid("feature matching needs non-empty images"));
+    let (fa, fb) = rayon::join(
+        || detect_features(a, a_mask, params),
+        || detect_features(b, b_mask, params),
+    );
+    match_detected(&fa?, &fb?, params)
+}
+
+/// The matches between two images' features ([`detect_features`] with the same
+/// parameters; images of one size): the matching and checking steps of
+/// [`match_features`].
+pub fn match_detected(fa: &Features, fb: &Features, params: &FeatureParams) -> Result<Vec<Match>> {
+    params.validate()?;
+    let (a, b) = (&fa.fine, &fb.fine);
+    if a.width != b.width || a.height != b.height || fa.channels != fb.channels {
+        return Err(Error::invalid(format!(
+            "feature matching needs images of one shape: {}×{}×{} and {}×{}×{}",
+            a.width, a.height, fa.channels, b.width, b.height, fb.channels
+        )));
     }
-    if !a.is_finite() || !b.is_finite() {
-        return Err(Error::invalid(
-            "feature matching: image has non-finite values",
-        ));
-    }
-    for (name, m) in [("first", a_mask), ("second", b_mask)] {
-        if let Some(m) = m {
-            if m.len() != a.width * a.height {
-                return Err(Error::invalid(format!(
-                    "feature matching: the {name} mask's size differs from the image size"
-                )));
-            }
-        }
-    }
-    let (fa, fb) = rayon::join(|| detect(a, a_mask, params), || detect(b, b_mask, params));
+    let t0 = std::time::Instant::now();
     let radius0 = params.max_displacement * a.width.max(a.height) as f32;
-    let (ab, ba) = rayon::join(|| nearest(&fa, &fb, radius0), || nearest(&fb, &fa, radius0));
+    let (ab, ba) = rayon::join(|| nearest(fa, fb, radius0), || nearest(fb, fa, radius0));
     let r2 = params.ratio * params.ratio;
     let mut matches: Vec<Match> = Vec::new();
     for (i, &(j, d1, d2)) in ab.iter().enumerate() {
@@ -482,21 +538,20 @@ pub fn match_features(
     }
     let n_mutual = matches.len();
     if params.refine_radius > 0 {
-        let ga = gaussian_blur(&a.to_grey(), params.sigma);
-        let gb = gaussian_blur(&b.to_grey(), params.sigma);
         matches = matches
             .par_iter()
-            .filter_map(|m| refine(&ga, &gb, *m, params))
+            .filter_map(|m| refine(a, b, *m, params))
             .collect();
     }
     let keep = consistent(&matches, a.width, a.height, params);
     if std::env::var("UVT_DEBUG").is_ok() {
         eprintln!(
-            "features: {} / {} corners, {n_mutual} mutual and distinct, {} refined, {} consistent",
+            "features: {} / {} corners, {n_mutual} mutual and distinct, {} refined, {} consistent; matching {:.3} s",
             fa.pos.len(),
             fb.pos.len(),
             matches.len(),
             keep.iter().filter(|k| **k).count(),
+            t0.elapsed().as_secs_f64()
         );
     }
     Ok(matches

@@ -22,7 +22,9 @@ pub mod sparse;
 pub mod variational;
 
 pub use classic::{lucas_kanade, LkParams};
-pub use features::{consistent, match_features, FeatureParams};
+pub use features::{
+    consistent, detect_features, match_detected, match_features, FeatureParams, Features,
+};
 pub use field::{flow_error, Flow, FlowError};
 pub use sparse::Match;
 pub use variational::{Penalty, Reference, VariationalParams};

@@ -19,7 +19,9 @@ pub mod truth;
 use crate::error::{Error, Result};
 use crate::flow::field::Flow;
 use crate::flow::metrics::{mutual_information, ncc};
-use crate::flow::{match_features, FeatureParams, FlowConfig, Match, Method, Reference};
+use crate::flow::{
+    detect_features, match_detected, FeatureParams, Features, FlowConfig, Match, Method, Reference,
+};
 use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image};
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
@@ -308,6 +310,8 @@ pub struct PreparedReference {
     pub hidden: Vec<bool>,
     /// The usable UV triangles (those of `good`).
     pub good_uv_tris: Vec<[u32; 3]>,
+    /// The reference map's features for the automatic matches (detected once).
+    features: Option<Features>,
 }
 
 impl PreparedReference {
@@ -364,6 +368,11 @@ impl PreparedReference {
         let mut cfg = config.flow.clone();
         cfg.mesh = crate::flow::MeshSpec::Mesh(mesh);
         let flow = crate::flow::prepare_reference(&map, Some(&mask), &cfg)?;
+        let features = if config.matches && config.flow.method != Method::Lk {
+            Some(detect_features(&map, Some(&mask), &config.features)?)
+        } else {
+            None
+        };
         let nv = scan.positions().len();
         let mut vertex_uvs: Vec<Vec<u32>> = vec![Vec::new(); nv];
         let mut hidden = vec![true; nv];
@@ -391,7 +400,14 @@ impl PreparedReference {
             good,
             hidden,
             good_uv_tris: good_tris,
+            features,
         })
+    }
+
+    /// The reference map's features for the automatic matches (`None` when matches are
+    /// off or the method is `lk`).
+    pub fn features(&self) -> Option<&Features> {
+        self.features.as_ref()
     }
 
     /// Flow from the reference UV map to a prepared scan's UV map ([`Self::flow_to_with`]
@@ -423,13 +439,14 @@ impl PreparedReference {
             return Ok((r.flow, 0));
         }
         let mut matches = if self.config.matches {
-            match_features(
-                &self.map,
-                Some(&self.mask),
-                &target.map,
-                Some(&target.mask),
-                &self.config.features,
-            )?
+            let fp = &self.config.features;
+            let ft = detect_features(&target.map, Some(&target.mask), fp)?;
+            match &self.features {
+                Some(fr) => match_detected(fr, &ft, fp)?,
+                None => {
+                    match_detected(&detect_features(&self.map, Some(&self.mask), fp)?, &ft, fp)?
+                }
+            }
         } else {
             Vec::new()
         };
