@@ -25,6 +25,15 @@ fn main() -> anyhow::Result<()> {
     if let Ok(v) = std::env::var("UVT_NCC") {
         cfg.features.min_ncc = v.parse()?;
     }
+    if let Ok(v) = std::env::var("UVT_LOCAL") {
+        cfg.features.local_threshold = v.parse()?;
+    }
+    if let Ok(v) = std::env::var("UVT_LOCALREL") {
+        cfg.features.local_relative = v.parse()?;
+    }
+    if let Ok(v) = std::env::var("UVT_RANSAC") {
+        cfg.features.ransac_threshold = v.parse()?;
+    }
     if let Ok(v) = std::env::var("UVT_RATIO") {
         cfg.features.ratio = v.parse()?;
     }

@@ -62,6 +62,8 @@ fn register_sample_scan_writes_outputs_beats_baseline_and_survives_a_bad_scan() 
     let scans = report["scans"].as_array().unwrap();
     assert_eq!(scans[0]["status"], "ok");
     assert_eq!(scans[1]["status"], "failed");
+    // automatic sparse matches are on by default (about a thousand at 1024²)
+    assert!(scans[0]["matches"].as_u64().unwrap() > 100, "{}", scans[0]);
     assert!(scans[1]["error"].as_str().unwrap().contains("missing.jpg"));
     assert!(
         scans[0]["after"]["ncc"].as_f64().unwrap() > scans[0]["before"]["ncc"].as_f64().unwrap()
@@ -235,4 +237,29 @@ fn the_whole_sample_meets_the_accuracy_bounds_far_below_the_no_flow_baseline() {
     assert!(mean <= 0.3, "mean vertex error {mean}");
     assert!(p95 <= 1.0, "p95 vertex error {p95}");
     assert!(folds <= 10, "folds {folds}");
+}
+
+#[test]
+fn no_matches_flag_turns_the_sparse_matches_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut counts = Vec::new();
+    for flag in [None, Some("--no-matches")] {
+        let out = dir.path().join(flag.unwrap_or("default"));
+        let mut c = bin();
+        c.args(["register", "--quiet", "--resolution", "256", "--reference"])
+            .arg(sample("neutral.obj"))
+            .arg(sample("scan_03.obj"))
+            .arg("--out")
+            .arg(&out);
+        if let Some(f) = flag {
+            c.arg(f);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let report: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+        counts.push(report["scans"][0]["matches"].as_u64().unwrap());
+    }
+    assert!(counts[0] > 10, "default run used {} matches", counts[0]);
+    assert_eq!(counts[1], 0);
 }

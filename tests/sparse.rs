@@ -90,17 +90,6 @@ fn grid_matches(w: usize, h: usize, d: (f32, f32), n: usize) -> Vec<Match> {
 
 const D: (f32, f32) = (27.0, -19.0);
 
-fn cfg(method: Method) -> FlowConfig {
-    let mut c = FlowConfig::new(method);
-    if let Ok(b) = std::env::var("UVT_BETA") {
-        c.variational.match_weight = b.parse().unwrap();
-    }
-    if let Ok(b) = std::env::var("UVT_MRAD") {
-        c.variational.match_radius = b.parse().unwrap();
-    }
-    c
-}
-
 /// Fine texture only (σ = 1): the coarse levels see almost nothing, so a 33-pixel move is
 /// beyond what the pyramid finds. The matches must act (scaled) on the coarse levels: the
 /// finest level alone, with its few sweeps, cannot pull the whole image 33 pixels.
@@ -111,7 +100,7 @@ fn large_move_pair() -> (Image, Image) {
 #[test]
 fn a_large_translation_fails_without_matches_and_is_recovered_with_a_few() {
     let (i1, i2) = large_move_pair();
-    let cfg = cfg(Method::Laplacian);
+    let cfg = FlowConfig::new(Method::Laplacian);
     let r = prepare_reference(&i1, None, &cfg).unwrap();
     let plain = r.flow_to(&i2, None, &mut |_, _| {}).unwrap();
     let e0 = epe_const(&plain, D, 4.0);
@@ -134,7 +123,7 @@ fn a_large_translation_fails_without_matches_and_is_recovered_with_a_few() {
 #[test]
 fn outlying_matches_are_outvoted_by_the_robust_penalty() {
     let (i1, i2) = large_move_pair();
-    let cfg = cfg(Method::Laplacian);
+    let cfg = FlowConfig::new(Method::Laplacian);
     let r = prepare_reference(&i1, None, &cfg).unwrap();
     let mut matches = grid_matches(128, 112, D, 4);
     // a quarter of wrong matches, 10 to 30 px off
