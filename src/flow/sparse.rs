@@ -120,14 +120,16 @@ mod tests {
             to: [14.3, 18.6],
             weight: 2.0,
         };
-        for radius in [1.0, 2.5] {
+        for radius in [1.0, 2.0, 3.0] {
             let lm = LevelMatches::new(&[m], 100, 80, 50, 40, radius);
             let s: f32 = lm.weight.iter().sum();
             assert!((s - 2.0).abs() < 1e-5, "sum {s}");
             // displacement (4, −2) at half size
             assert!(lm.du.iter().all(|&d| (d - 2.0).abs() < 1e-6));
             assert!(lm.dv.iter().all(|&d| (d + 1.0).abs() < 1e-6));
-            // the weighted centre of the footprint is the scaled position
+            // the weighted centre of the footprint is the scaled position (exact for integer
+            // half-widths: the tent is then a sum of unit tents, which reproduce linear
+            // functions)
             let (mut cx, mut cy) = (0.0, 0.0);
             for (&i, &b) in lm.idx.iter().zip(&lm.weight) {
                 cx += b * (i % 50) as f32 / s;
