@@ -129,6 +129,15 @@ fn main() -> anyhow::Result<()> {
         if let Ok(v) = std::env::var("UVT_MRAD") {
             cfg.flow.variational.match_radius = v.parse()?;
         }
+        if let Ok(v) = std::env::var("UVT_FCELL") {
+            cfg.features.cell = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_FRATIO") {
+            cfg.features.ratio = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_FOCTAVES") {
+            cfg.features.octaves = v.parse()?;
+        }
         if let Ok(v) = std::env::var("UVT_MEPS") {
             cfg.flow.variational.match_epsilon = v.parse()?;
         }

@@ -263,3 +263,39 @@ fn no_matches_flag_turns_the_sparse_matches_off() {
     assert!(counts[0] > 10, "default run used {} matches", counts[0]);
     assert_eq!(counts[1], 0);
 }
+
+#[test]
+fn flow_to_with_counts_extra_matches_and_names_a_bad_one() {
+    use uvtrack::flow::{Match, Method};
+    use uvtrack::register::{load_textured, PreparedReference, PreparedScan, RegisterConfig};
+    let mut cfg = RegisterConfig::new(Method::Laplacian);
+    cfg.resolution = Some(128);
+    cfg.matches = false;
+    let r = PreparedReference::new(&sample("neutral.obj"), &cfg).unwrap();
+    let t = PreparedScan::new(
+        load_textured(&sample("scan_03.obj"), u64::MAX).unwrap(),
+        r.width,
+        r.height,
+    )
+    .unwrap();
+    let good = Match {
+        from: [60.0, 70.0],
+        to: [61.0, 70.5],
+        weight: 1.0,
+    };
+    let zero = Match {
+        weight: 0.0,
+        ..good
+    };
+    let (_, n) = r.flow_to_with(&t, None, &[good, zero, good]).unwrap();
+    assert_eq!(n, 2, "weight-0 matches are not counted");
+    let bad = Match {
+        to: [f32::NAN, 3.0],
+        ..good
+    };
+    let e = r
+        .flow_to_with(&t, None, &[good, bad])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("extra match 1"), "{e}");
+}

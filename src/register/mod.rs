@@ -438,6 +438,8 @@ impl PreparedReference {
             )?;
             return Ok((r.flow, 0));
         }
+        crate::flow::sparse::validate_matches(extra, self.width, self.height)
+            .map_err(|e| Error::invalid(format!("extra {e}")))?;
         let mut matches = if self.config.matches {
             let fp = &self.config.features;
             let ft = detect_features(&target.map, Some(&target.mask), fp)?;
