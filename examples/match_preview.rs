@@ -34,6 +34,9 @@ fn main() -> anyhow::Result<()> {
     if let Ok(v) = std::env::var("UVT_RANSAC") {
         cfg.features.ransac_threshold = v.parse()?;
     }
+    if let Ok(v) = std::env::var("UVT_FCELL") {
+        cfg.features.cell = v.parse()?;
+    }
     if let Ok(v) = std::env::var("UVT_RATIO") {
         cfg.features.ratio = v.parse()?;
     }

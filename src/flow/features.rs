@@ -66,7 +66,7 @@ impl Default for FeatureParams {
             octaves: 2,
             sigma: 1.0,
             integration: 2.0,
-            cell: 32,
+            cell: 16,
             per_cell: 2,
             min_response: 0.05,
             descriptor_cell: 4.0,
@@ -452,19 +452,31 @@ fn dist2(a: &[f32; DESC], b: &[f32; DESC]) -> f32 {
 /// For each feature of `a` (octave k), the nearest and second nearest of `b` in the same
 /// octave within `radius` (pixels of the octave scaled from the finest): (index, d1², d2²).
 fn nearest(a: &Features, b: &Features, radius0: f32) -> Vec<(usize, f32, f32)> {
+    // one bucket grid of b's corners per octave, cells of the search radius
+    let grids: Vec<Grid> = (0..b.sizes.len())
+        .map(|k| {
+            let r = radius0 / (1u32 << k) as f32;
+            let pts: Vec<(usize, [f32; 2])> = (0..b.pos.len())
+                .filter(|&j| b.octave[j] as usize == k)
+                .map(|j| (j, b.pos[j]))
+                .collect();
+            Grid::new(&pts, r.max(1.0))
+        })
+        .collect();
     (0..a.pos.len())
         .into_par_iter()
         .map(|i| {
-            let k = a.octave[i];
-            let r = radius0 / (1u32 << k) as f32;
+            let k = a.octave[i] as usize;
             let (mut best, mut d1, mut d2) = (usize::MAX, f32::INFINITY, f32::INFINITY);
-            for j in 0..b.pos.len() {
-                if b.octave[j] != k {
-                    continue;
-                }
-                let (dx, dy) = (b.pos[j][0] - a.pos[i][0], b.pos[j][1] - a.pos[i][1]);
-                if dx * dx + dy * dy > r * r {
-                    continue;
+            let Some(g) = grids.get(k) else {
+                return (best, d1, d2);
+            };
+            let r2 = g.cell * g.cell;
+            let p = a.pos[i];
+            g.visit(p, 1, |j| {
+                let (dx, dy) = (b.pos[j][0] - p[0], b.pos[j][1] - p[1]);
+                if dx * dx + dy * dy > r2 {
+                    return;
                 }
                 let d = dist2(&a.desc[i], &b.desc[j]);
                 if d < d1 {
@@ -474,10 +486,77 @@ fn nearest(a: &Features, b: &Features, radius0: f32) -> Vec<(usize, f32, f32)> {
                 } else if d < d2 {
                     d2 = d;
                 }
-            }
+            });
             (best, d1, d2)
         })
         .collect()
+}
+
+/// Points bucketed in square cells (compressed rows: `start[c]..start[c + 1]` of `items`).
+struct Grid {
+    cell: f32,
+    cols: i64,
+    rows: i64,
+    x0: f32,
+    y0: f32,
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl Grid {
+    fn new(pts: &[(usize, [f32; 2])], cell: f32) -> Grid {
+        let (mut x0, mut y0, mut x1, mut y1) = (0.0f32, 0.0f32, 1.0f32, 1.0f32);
+        for (_, p) in pts {
+            x0 = x0.min(p[0]);
+            y0 = y0.min(p[1]);
+            x1 = x1.max(p[0]);
+            y1 = y1.max(p[1]);
+        }
+        let cols = (((x1 - x0) / cell) as i64 + 1).max(1);
+        let rows = (((y1 - y0) / cell) as i64 + 1).max(1);
+        let at = |p: [f32; 2]| {
+            let cx = (((p[0] - x0) / cell) as i64).clamp(0, cols - 1);
+            let cy = (((p[1] - y0) / cell) as i64).clamp(0, rows - 1);
+            (cy * cols + cx) as usize
+        };
+        let mut start = vec![0u32; (cols * rows) as usize + 1];
+        for (_, p) in pts {
+            start[at(*p) + 1] += 1;
+        }
+        for c in 1..start.len() {
+            start[c] += start[c - 1];
+        }
+        let mut fill = start.clone();
+        let mut items = vec![0u32; pts.len()];
+        for (j, p) in pts {
+            let c = at(*p);
+            items[fill[c] as usize] = *j as u32;
+            fill[c] += 1;
+        }
+        Grid {
+            cell,
+            cols,
+            rows,
+            x0,
+            y0,
+            start,
+            items,
+        }
+    }
+
+    /// Calls `f` with every item in the cells within `ring` cells of `p`'s cell.
+    fn visit(&self, p: [f32; 2], ring: i64, mut f: impl FnMut(usize)) {
+        let cx = ((p[0] - self.x0) / self.cell).floor() as i64;
+        let cy = ((p[1] - self.y0) / self.cell).floor() as i64;
+        for y in (cy - ring).max(0)..=(cy + ring).min(self.rows - 1) {
+            for x in (cx - ring).max(0)..=(cx + ring).min(self.cols - 1) {
+                let c = (y * self.cols + x) as usize;
+                for &j in &self.items[self.start[c] as usize..self.start[c + 1] as usize] {
+                    f(j as usize);
+                }
+            }
+        }
+    }
 }
 
 /// Sparse matches from `a` to `b` (texel coordinates of the finest level; `from` in `a`,
@@ -767,6 +846,17 @@ fn local_consistency(m: &[Match], p: &FeatureParams) -> Vec<bool> {
     if k == 0 {
         return vec![true; n];
     }
+    let pts: Vec<(usize, [f32; 2])> = m.iter().map(|x| x.from).enumerate().collect();
+    let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+    for p in &pts {
+        x0 = x0.min(p.1[0]);
+        y0 = y0.min(p.1[1]);
+        x1 = x1.max(p.1[0]);
+        y1 = y1.max(p.1[1]);
+    }
+    // cells holding about k points each
+    let cell = (((x1 - x0 + 1.0) * (y1 - y0 + 1.0) * k as f32 / n as f32).sqrt()).max(1.0);
+    let grid = Grid::new(&pts, cell);
     (0..n)
         .into_par_iter()
         .map_init(
@@ -778,12 +868,25 @@ fn local_consistency(m: &[Match], p: &FeatureParams) -> Vec<bool> {
                 )
             },
             |(near, du, dv): &mut (Vec<(f32, usize)>, Vec<f32>, Vec<f32>), i| {
-                near.clear();
-                for j in 0..n {
-                    if j != i {
-                        let (dx, dy) = (m[j].from[0] - m[i].from[0], m[j].from[1] - m[i].from[1]);
-                        near.push((dx * dx + dy * dy, j));
+                // rings of grid cells until the k-th nearest is known to lie inside
+                let mut ring = 1;
+                loop {
+                    near.clear();
+                    grid.visit(m[i].from, ring, |j| {
+                        if j != i {
+                            let (dx, dy) =
+                                (m[j].from[0] - m[i].from[0], m[j].from[1] - m[i].from[1]);
+                            near.push((dx * dx + dy * dy, j));
+                        }
+                    });
+                    if near.len() >= k {
+                        near.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+                        let reach = ring as f32 * grid.cell;
+                        if near[k - 1].0 <= reach * reach || near.len() == n - 1 {
+                            break;
+                        }
                     }
+                    ring += 1;
                 }
                 near.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
                 du.clear();
