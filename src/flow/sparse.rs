@@ -14,8 +14,11 @@ use crate::error::{Error, Result};
 /// One sparse correspondence in texel coordinates of the finest level (x right, y down, pixel centres at integers): the flow at `from` should be `to - from`.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Match {
+    /// Position in the reference (first) image.
     pub from: [f32; 2],
+    /// The corresponding position in the target (second) image.
     pub to: [f32; 2],
+    /// Confidence ρ (≥ 0; 0 = ignored), multiplying the match term's weight β.
     pub weight: f32,
 }
 

@@ -69,7 +69,7 @@ pub struct RegisterConfig {
     /// Remove folds from the flow-mapped reference layout before resampling ([`untangle`]).
     pub untangle: bool,
     /// Steer the flow with automatic sparse feature matches between the UV maps
-    /// ([`match_features`], the match term of [`Reference::flow_with`]); variational
+    /// ([`crate::flow::match_features`], the match term of [`Reference::flow_with`]); variational
     /// methods only.
     pub matches: bool,
     /// Parameters of the automatic matches.
