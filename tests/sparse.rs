@@ -91,8 +91,9 @@ fn grid_matches(w: usize, h: usize, d: (f32, f32), n: usize) -> Vec<Match> {
 const D: (f32, f32) = (27.0, -19.0);
 
 /// Fine texture only (σ = 1): the coarse levels see almost nothing, so a 33-pixel move is
-/// beyond what the pyramid finds. The matches must act (scaled) on the coarse levels: the
-/// finest level alone, with its few sweeps, cannot pull the whole image 33 pixels.
+/// beyond what the pyramid finds. The matches act on every level with positions and
+/// displacements scaled to it; wrongly scaled ones would start each finer level from a
+/// wrong flow.
 fn large_move_pair() -> (Image, Image) {
     translated(128, 112, D, 1.0)
 }
