@@ -36,26 +36,66 @@ fn main() -> anyhow::Result<()> {
     let out = std::env::temp_dir().join("uvtrack_bench_register");
     std::fs::create_dir_all(&out)?;
     let mut rows = Vec::new();
+    let mut n_matches = 0;
     for _ in 0..3 {
         let t0 = Instant::now();
         let scan = load_textured(&scan_path, u64::MAX)?;
         let t1 = Instant::now();
         let target = PreparedScan::new(scan, reference.width, reference.height)?;
+        let tm = Instant::now();
+        // what flow_to does first: the scan's features, matched with the reference's
+        let fp = &reference.config.features;
+        let m = match reference.features() {
+            Some(fr) => {
+                let ft = uvtrack::flow::detect_features(&target.map, Some(&target.mask), fp)?;
+                uvtrack::flow::match_detected(fr, &ft, fp)?
+            }
+            None => Vec::new(),
+        };
+        let t_match = tm.elapsed();
+        n_matches = m.len();
         let t2 = Instant::now();
-        let (flow, pre) = reference.flow_to_prealigned(&target, None)?;
+        let (flow, run) = reference.flow_to_with(&target, None, &[])?;
         let t3 = Instant::now();
-        let pre_s = pre.map_or(0.0, |p| p.seconds);
+        let pre_s = run.prealign.map_or(0.0, |p| p.seconds);
         let reg = reference.resample(&target, &flow)?;
         let after = reference.alignment(&target, &flow);
         let t4 = Instant::now();
+        if let Some(cp) = &reference.config.confidence {
+            let back = uvtrack::register::confidence::backward_flow(
+                &reference,
+                &target,
+                cp.backward_scale,
+            )?;
+            let c = uvtrack::register::confidence::vertex_confidence(
+                &reference,
+                &reg,
+                &after.warped,
+                Some(&back),
+                cp,
+            );
+            std::hint::black_box(c);
+        }
+        let t5 = Instant::now();
         let s = reference.registered_scan(reg.positions, after.warped, &scan_path)?;
         uvtrack::mesh::write_obj(&s, &out.join("bench.obj"))?;
         flow.write_flo(&out.join("bench.flo"))?;
-        let t5 = Instant::now();
-        let d = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t5 - t0].map(|d| d.as_secs_f64());
-        rows.push([d[0], d[1], pre_s, d[2] - pre_s, d[3], d[4], d[5]]);
+        let t6 = Instant::now();
+        let m = t_match.as_secs_f64();
+        let d = [
+            t1 - t0,
+            t2 - t1,
+            t3 - t2,
+            t4 - t3,
+            t5 - t4,
+            t6 - t5,
+            t6 - t0,
+        ]
+        .map(|d| d.as_secs_f64());
+        // the separate matching above only measures what flow_to_with does again
+        rows.push([d[0], d[1] - m, d[2], m, pre_s, d[3], d[4], d[5], d[6] - m]);
     }
-    rows.sort_by(|a, b| a[6].total_cmp(&b[6]));
+    rows.sort_by(|a, b| a[8].total_cmp(&b[8]));
     let r = rows[1];
     println!(
         "{} threads, {}×{} UV maps; reference preparation (once per sequence) {:.2} s",
@@ -68,9 +108,11 @@ fn main() -> anyhow::Result<()> {
     for (name, v) in [
         "load scan + texture",
         "UV map, chart mask, locator",
-        "pre-alignment (UVT_PREALIGN)",
-        "flow (lighting normalisation of the scan map included)",
+        "flow (matches, pre-alignment, lighting normalisation included)",
+        "  of which: sparse feature matches",
+        "  of which: pre-alignment (UVT_PREALIGN)",
         "resampling + alignment metrics",
+        "confidence (backward flow at half size, cues)",
         "writing OBJ/MTL/PNG/.flo",
         "total per scan",
     ]
@@ -79,6 +121,14 @@ fn main() -> anyhow::Result<()> {
     {
         println!("| {name} | {v:.3} |");
     }
+    println!(
+        "sparse matches: {} ({n_matches} matches)",
+        if reference.config.matches {
+            "on"
+        } else {
+            "off"
+        }
+    );
     let _ = std::fs::remove_dir_all(&out);
     Ok(())
 }

@@ -100,7 +100,12 @@ fn main() -> anyhow::Result<()> {
         );
     }
     for (method, mode) in runs {
-        let out = std::env::temp_dir().join(format!("uvtrack_eval_{}_{:?}", method.name(), mode));
+        let out = std::env::temp_dir().join(format!(
+            "uvtrack_eval_{}_{:?}_{}",
+            method.name(),
+            mode,
+            std::process::id()
+        ));
         let mut cfg = RegisterConfig::new(method);
         // tuning overrides (documented in README: UVT_ALPHA, UVT_ZETA, UVT_GAMMA)
         if let Ok(v) = std::env::var("UVT_ALPHA") {
@@ -141,6 +146,27 @@ fn main() -> anyhow::Result<()> {
             cfg.lighting = uvtrack::image::Lighting::from_str(&v, true)
                 .map_err(|e| anyhow::anyhow!("UVT_LIGHTING: {e}"))?;
         }
+        if let Ok(v) = std::env::var("UVT_MATCHES") {
+            cfg.matches = v != "0";
+        }
+        if let Ok(v) = std::env::var("UVT_BETA") {
+            cfg.flow.variational.match_weight = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_MRAD") {
+            cfg.flow.variational.match_radius = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_FCELL") {
+            cfg.features.cell = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_FRATIO") {
+            cfg.features.ratio = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_FOCTAVES") {
+            cfg.features.octaves = v.parse()?;
+        }
+        if let Ok(v) = std::env::var("UVT_MEPS") {
+            cfg.flow.variational.match_epsilon = v.parse()?;
+        }
         let r = PreparedReference::new(&dir.join("neutral.obj"), &cfg)?;
         let opts = SequenceOptions {
             mode,
@@ -176,7 +202,7 @@ fn main() -> anyhow::Result<()> {
                 );
             }
             eprintln!(
-                "{} {:?} {}: face {:.3}/{:.3}, visible mean {:.3} p95 {:.3} (all {:.3}) folds {}",
+                "{} {:?} {}: face {:.3}/{:.3}, visible mean {:.3} p95 {:.3} (all {:.3}) folds {} matches {}",
                 method.name(),
                 mode,
                 x.name,
@@ -185,7 +211,8 @@ fn main() -> anyhow::Result<()> {
                 vis.mean,
                 vis.p95,
                 all.mean,
-                x.folds
+                x.folds,
+                x.matches
             );
             m += vis.mean;
             p += vis.p95;

@@ -62,6 +62,8 @@ fn register_sample_scan_writes_outputs_beats_baseline_and_survives_a_bad_scan() 
     let scans = report["scans"].as_array().unwrap();
     assert_eq!(scans[0]["status"], "ok");
     assert_eq!(scans[1]["status"], "failed");
+    // automatic sparse matches are on by default (about a thousand at 1024²)
+    assert!(scans[0]["matches"].as_u64().unwrap() > 100, "{}", scans[0]);
     assert!(scans[1]["error"].as_str().unwrap().contains("missing.jpg"));
     assert!(
         scans[0]["after"]["ncc"].as_f64().unwrap() > scans[0]["before"]["ncc"].as_f64().unwrap()
@@ -342,4 +344,65 @@ fn temporal_smoothing_writes_smoothed_meshes_that_share_the_textures() {
         assert!(!o.status.success());
         assert!(String::from_utf8_lossy(&o.stderr).contains("--temporal-smooth"));
     }
+}
+
+#[test]
+fn no_matches_flag_turns_the_sparse_matches_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut counts = Vec::new();
+    for flag in [None, Some("--no-matches")] {
+        let out = dir.path().join(flag.unwrap_or("default"));
+        let mut c = bin();
+        c.args(["register", "--quiet", "--resolution", "256", "--reference"])
+            .arg(sample("neutral.obj"))
+            .arg(sample("scan_03.obj"))
+            .arg("--out")
+            .arg(&out);
+        if let Some(f) = flag {
+            c.arg(f);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let report: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+        counts.push(report["scans"][0]["matches"].as_u64().unwrap());
+    }
+    assert!(counts[0] > 10, "default run used {} matches", counts[0]);
+    assert_eq!(counts[1], 0);
+}
+
+#[test]
+fn flow_to_with_counts_extra_matches_and_names_a_bad_one() {
+    use uvtrack::flow::{Match, Method};
+    use uvtrack::register::{load_textured, PreparedReference, PreparedScan, RegisterConfig};
+    let mut cfg = RegisterConfig::new(Method::Laplacian);
+    cfg.resolution = Some(128);
+    cfg.matches = false;
+    let r = PreparedReference::new(&sample("neutral.obj"), &cfg).unwrap();
+    let t = PreparedScan::new(
+        load_textured(&sample("scan_03.obj"), u64::MAX).unwrap(),
+        r.width,
+        r.height,
+    )
+    .unwrap();
+    let good = Match {
+        from: [60.0, 70.0],
+        to: [61.0, 70.5],
+        weight: 1.0,
+    };
+    let zero = Match {
+        weight: 0.0,
+        ..good
+    };
+    let (_, n) = r.flow_to_with(&t, None, &[good, zero, good]).unwrap();
+    assert_eq!(n.matches, 2, "weight-0 matches are not counted");
+    let bad = Match {
+        to: [f32::NAN, 3.0],
+        ..good
+    };
+    let e = r
+        .flow_to_with(&t, None, &[good, bad])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("extra match 1"), "{e}");
 }

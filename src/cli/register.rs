@@ -65,6 +65,9 @@ pub struct RegisterArgs {
     /// Lighting normalisation of both UV maps for the flow only (outputs keep the colours).
     #[arg(long, value_enum, default_value_t = Lighting::None)]
     pub lighting: Lighting,
+    /// Do not steer the flow with automatic sparse feature matches between the UV maps.
+    #[arg(long)]
+    pub no_matches: bool,
 }
 
 /// `--prealign`: a motion model or none.
@@ -130,6 +133,7 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
     };
     cfg.prealign = a.prealign.motion();
     cfg.lighting = a.lighting;
+    cfg.matches = !a.no_matches;
     if let Some(m) = &a.mask {
         cfg.mask = Some(uvtrack::image::load_with_limit(m, max_pixels)?);
     }

@@ -13,15 +13,21 @@
 //! ```
 
 pub mod classic;
+pub mod features;
 pub mod field;
 pub mod laplacian;
 pub mod median;
 pub mod metrics;
 pub mod parametric;
+pub mod sparse;
 pub mod variational;
 
 pub use classic::{lucas_kanade, LkParams};
+pub use features::{
+    consistent, detect_features, match_detected, match_features, FeatureParams, Features,
+};
 pub use field::{flow_error, Flow, FlowError};
+pub use sparse::Match;
 pub use variational::{Penalty, Reference, VariationalParams};
 
 use crate::error::Result;

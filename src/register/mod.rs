@@ -23,7 +23,9 @@ use crate::error::{Error, Result};
 use crate::flow::field::Flow;
 use crate::flow::metrics::{mutual_information, ncc};
 use crate::flow::parametric::{Motion, Parametric, ParametricParams};
-use crate::flow::{FlowConfig, Method, Reference};
+use crate::flow::{
+    detect_features, match_detected, FeatureParams, Features, FlowConfig, Match, Method, Reference,
+};
 use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image, Lighting};
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
@@ -98,6 +100,23 @@ pub struct RegisterConfig {
     /// Lighting normalisation of both UV maps for the flow (and the pre-alignment) only;
     /// output textures are resampled from the original maps.
     pub lighting: Lighting,
+    /// Steer the flow with automatic sparse feature matches between the UV maps
+    /// ([`crate::flow::match_features`], the match term of [`Reference::flow_with`]); variational
+    /// methods only.
+    pub matches: bool,
+    /// Parameters of the automatic matches.
+    pub features: FeatureParams,
+}
+
+/// What steered one scan's flow besides the images.
+#[derive(Clone, Debug, Default)]
+pub struct FlowRun {
+    /// Sparse matches used (automatic and extra, weight > 0).
+    pub matches: usize,
+    /// Of which automatic feature matches.
+    pub automatic_matches: usize,
+    /// The global pre-alignment, if one ran.
+    pub prealign: Option<Prealignment>,
 }
 
 /// A pre-alignment as run for one scan: the fit (or why there is none) and its time.
@@ -189,6 +208,8 @@ impl RegisterConfig {
             confidence: Some(confidence::ConfidenceParams::default()),
             prealign: REGISTER_PREALIGN,
             lighting: Lighting::None,
+            matches: true,
+            features: FeatureParams::default(),
         }
     }
 }
@@ -402,6 +423,8 @@ pub struct PreparedReference {
     pub good_uv_tris: Vec<[u32; 3]>,
     /// `map` normalised for the flow ([`RegisterConfig::lighting`]); `None` = `map`.
     pub flow_map: Option<Image>,
+    /// The reference map's features for the automatic matches (detected once).
+    features: Option<Features>,
 }
 
 impl PreparedReference {
@@ -460,6 +483,11 @@ impl PreparedReference {
         let flow_map = lit(&map, &mask, config.lighting)?;
         let flow =
             crate::flow::prepare_reference(flow_map.as_ref().unwrap_or(&map), Some(&mask), &cfg)?;
+        let features = if config.matches && config.flow.method != Method::Lk {
+            Some(detect_features(&map, Some(&mask), &config.features)?)
+        } else {
+            None
+        };
         let nv = scan.positions().len();
         let mut vertex_uvs: Vec<Vec<u32>> = vec![Vec::new(); nv];
         let mut hidden = vec![true; nv];
@@ -488,21 +516,36 @@ impl PreparedReference {
             hidden,
             good_uv_tris: good_tris,
             flow_map,
+            features,
         })
     }
 
-    /// Flow from the reference UV map to a prepared scan's UV map.
-    pub fn flow_to(&self, target: &PreparedScan, init: Option<&Flow>) -> Result<Flow> {
-        Ok(self.flow_to_prealigned(target, init)?.0)
+    /// The reference map's features for the automatic matches (`None` when matches are
+    /// off or the method is `lk`).
+    pub fn features(&self) -> Option<&Features> {
+        self.features.as_ref()
     }
 
-    /// [`PreparedReference::flow_to`], pre-aligned ([`RegisterConfig::prealign`]) when there
-    /// is no `init`, with the pre-alignment's record.
-    pub fn flow_to_prealigned(
+    /// Flow from the reference UV map to a prepared scan's UV map ([`Self::flow_to_with`]
+    /// without extra matches).
+    pub fn flow_to(&self, target: &PreparedScan, init: Option<&Flow>) -> Result<Flow> {
+        Ok(self.flow_to_with(target, init, &[])?.0)
+    }
+
+    /// Flow from the reference UV map to a prepared scan's UV map, steered by sparse
+    /// matches: the automatic feature matches between the two maps (when
+    /// [`RegisterConfig::matches`] is set) followed by `extra` (e.g. landmark
+    /// correspondences; texel coordinates of the UV maps, from the reference to the scan),
+    /// and started, when there is no `init`, from the global pre-alignment
+    /// ([`RegisterConfig::prealign`]). Returns the flow and what steered it. A bad extra
+    /// match (non-finite, outside the map, negative weight) is an error naming it. The `lk`
+    /// method takes neither matches nor pre-alignment.
+    pub fn flow_to_with(
         &self,
         target: &PreparedScan,
         init: Option<&Flow>,
-    ) -> Result<(Flow, Option<Prealignment>)> {
+        extra: &[Match],
+    ) -> Result<(Flow, FlowRun)> {
         if self.config.flow.method == Method::Lk {
             let r = crate::flow::lucas_kanade(
                 &self.map,
@@ -510,8 +553,24 @@ impl PreparedReference {
                 &self.config.flow.lk,
                 &mut |_, _| {},
             )?;
-            return Ok((r.flow, None));
+            return Ok((r.flow, FlowRun::default()));
         }
+        crate::flow::sparse::validate_matches(extra, self.width, self.height)
+            .map_err(|e| Error::invalid(format!("extra {e}")))?;
+        let mut matches = if self.config.matches {
+            let fp = &self.config.features;
+            let ft = detect_features(&target.map, Some(&target.mask), fp)?;
+            match &self.features {
+                Some(fr) => match_detected(fr, &ft, fp)?,
+                None => {
+                    match_detected(&detect_features(&self.map, Some(&self.mask), fp)?, &ft, fp)?
+                }
+            }
+        } else {
+            Vec::new()
+        };
+        let automatic = matches.len();
+        matches.extend_from_slice(extra);
         let tmap = lit(&target.map, &target.mask, self.config.lighting)?;
         let tmap = tmap.as_ref().unwrap_or(&target.map);
         let pre = match init {
@@ -528,8 +587,15 @@ impl PreparedReference {
         let init = init.or(pre.as_ref().and_then(|p| p.0.as_ref()));
         let flow = self
             .flow
-            .flow_to_masked(tmap, Some(&target.mask), init, &mut |_, _| {})?;
-        Ok((flow, pre.map(|p| p.1)))
+            .flow_with(tmap, Some(&target.mask), init, &matches, &mut |_, _| {})?;
+        Ok((
+            flow,
+            FlowRun {
+                matches: matches.iter().filter(|m| m.weight > 0.0).count(),
+                automatic_matches: automatic,
+                prealign: pre.map(|p| p.1),
+            },
+        ))
     }
 
     /// Resamples the scan through `flow` into the reference topology.

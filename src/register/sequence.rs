@@ -96,6 +96,9 @@ pub struct ScanResult {
     pub smoothing_change_max: f64,
     /// The global pre-alignment that initialised the flow, if one ran.
     pub prealign: Option<super::Prealignment>,
+    /// Sparse matches that steered the flow (0 when matches are off, in chain mode, or when
+    /// the flow was read back from an up-to-date output).
+    pub matches: usize,
     #[serde(skip)]
     pub positions: Option<Vec<[f32; 3]>>,
     /// Per-vertex confidence in [0, 1] (reference vertex order).
@@ -131,6 +134,7 @@ impl ScanResult {
             smoothing_change_mean: 0.0,
             smoothing_change_max: 0.0,
             prealign: None,
+            matches: 0,
             positions: None,
             vertex_confidence: None,
         }
@@ -250,7 +254,7 @@ pub fn register_sequence(
                 .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
             // this scan's landmarks, paired with the reference's (a missing or bad file
             // fails the scan)
-            let (mut lm_fig, scan_landmarks, _lm_pairs) = match (&opts.landmarks, &ref_landmarks) {
+            let (mut lm_fig, scan_landmarks, lm_pairs) = match (&opts.landmarks, &ref_landmarks) {
                 (Some(li), Some(rl)) => {
                     let lp = super::landmarks::scan_landmark_path(path, li.scan_dir.as_deref());
                     if !lp.exists() {
@@ -272,18 +276,31 @@ pub fn register_sequence(
                 _ => (None, Vec::new(), super::landmarks::Pairs::default()),
             };
             let tf = Instant::now();
-            let (flow, prealign) = if up_to_date {
-                (Flow::read_flo(&flo)?, None)
+            // landmark pairs as flow constraints (chain steps, between consecutive scans,
+            // take none)
+            let extra: Vec<crate::flow::Match> = lm_pairs
+                .texel_pairs(reference.width, reference.height)
+                .into_iter()
+                .map(|(from, to, weight)| crate::flow::Match { from, to, weight })
+                .collect();
+            let (flow, run) = if up_to_date {
+                (Flow::read_flo(&flo)?, super::FlowRun::default())
             } else {
                 match (opts.mode, &prev_flow, &prev_scan) {
                     (Mode::Tracked, Some(pf), _) => {
-                        reference.flow_to_prealigned(&target, Some(pf))?
+                        reference.flow_to_with(&target, Some(pf), &extra)?
                     }
                     (Mode::Chain, Some(pf), Some(ps)) => {
                         let (step, pre) = chain_step(reference, ps, &target)?;
-                        (compose(pf, &step), pre)
+                        (
+                            compose(pf, &step),
+                            super::FlowRun {
+                                prealign: pre,
+                                ..Default::default()
+                            },
+                        )
                     }
-                    _ => reference.flow_to_prealigned(&target, None)?,
+                    _ => reference.flow_to_with(&target, None, &extra)?,
                 }
             };
             let flow_seconds = tf.elapsed().as_secs_f64();
@@ -376,7 +393,8 @@ pub fn register_sequence(
                 smoothed_output: None,
                 smoothing_change_mean: 0.0,
                 smoothing_change_max: 0.0,
-                prealign,
+                prealign: run.prealign,
+                matches: run.matches,
                 positions: Some(reg.positions),
                 vertex_confidence: conf.map(|c| c.confidence),
             };
