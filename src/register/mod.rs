@@ -73,6 +73,14 @@ pub const REGISTER_PREALIGN: Option<Motion> = Some(Motion::Affine);
 /// `local-norm`), so there only the comparison with the identity applies.
 pub const PREALIGN_MIN_NCC: f64 = 0.5;
 
+/// Weight of a landmark correspondence relative to an automatic feature match
+/// ([`RegisterConfig::landmark_weight`]). A few dozen landmarks among a few thousand
+/// automatic matches need the weight to matter: measured with the sample landmark files
+/// (0.5 mm of noise), 1 → 10 → 50 took the hard sample's face-region error from
+/// 0.401 / 1.770 to 0.392 / 1.778 to 0.383 / 1.558 mm (mean / p95) and the shipped sample's
+/// folds from 3 to 3 to 1 at equal error (0.182 / 0.532 mm).
+pub const REGISTER_LANDMARK_WEIGHT: f32 = 50.0;
+
 /// Registration settings.
 #[derive(Clone, Debug)]
 pub struct RegisterConfig {
@@ -106,6 +114,9 @@ pub struct RegisterConfig {
     pub matches: bool,
     /// Parameters of the automatic matches.
     pub features: FeatureParams,
+    /// Weight of a landmark correspondence relative to an automatic match (times the
+    /// landmark's own `weight`).
+    pub landmark_weight: f32,
 }
 
 /// What steered one scan's flow besides the images.
@@ -210,6 +221,7 @@ impl RegisterConfig {
             lighting: Lighting::None,
             matches: true,
             features: FeatureParams::default(),
+            landmark_weight: REGISTER_LANDMARK_WEIGHT,
         }
     }
 }

@@ -281,7 +281,11 @@ pub fn register_sequence(
             let extra: Vec<crate::flow::Match> = lm_pairs
                 .texel_pairs(reference.width, reference.height)
                 .into_iter()
-                .map(|(from, to, weight)| crate::flow::Match { from, to, weight })
+                .map(|(from, to, weight)| crate::flow::Match {
+                    from,
+                    to,
+                    weight: weight * reference.config.landmark_weight,
+                })
                 .collect();
             let (flow, run) = if up_to_date {
                 (Flow::read_flo(&flo)?, super::FlowRun::default())
