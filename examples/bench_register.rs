@@ -112,7 +112,7 @@ fn main() -> anyhow::Result<()> {
         "  of which: sparse feature matches",
         "  of which: pre-alignment (UVT_PREALIGN)",
         "resampling + alignment metrics",
-        "confidence (backward flow at half size, cues)",
+        "confidence (backward flow at 0.35 size, cues)",
         "writing OBJ/MTL/PNG/.flo",
         "total per scan",
     ]

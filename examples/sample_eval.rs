@@ -146,6 +146,9 @@ fn main() -> anyhow::Result<()> {
             cfg.lighting = uvtrack::image::Lighting::from_str(&v, true)
                 .map_err(|e| anyhow::anyhow!("UVT_LIGHTING: {e}"))?;
         }
+        if let (Ok(v), Some(c)) = (std::env::var("UVT_BSCALE"), cfg.confidence.as_mut()) {
+            c.backward_scale = v.parse()?;
+        }
         if let Ok(v) = std::env::var("UVT_LMW") {
             cfg.landmark_weight = v.parse()?;
         }

@@ -42,7 +42,7 @@ pub struct ConfidenceParams {
 impl Default for ConfidenceParams {
     fn default() -> Self {
         ConfidenceParams {
-            backward_scale: 0.5,
+            backward_scale: 0.35,
             fb_tolerance: 3.0,
             window_radius: 4,
             texture_sigma: 0.02,
@@ -113,7 +113,8 @@ impl VertexConfidence {
 
 /// The flow from the scan's UV map back to the reference's, at `scale` of the registration
 /// map size, with the scan's own layout as the Laplacian mesh. Independent of the forward
-/// flow (no initialisation from it), so that agreement means something.
+/// flow (no initialisation from it), so that agreement means something; half the forward
+/// flow's warps per level.
 pub fn backward_flow(
     reference: &PreparedReference,
     target: &PreparedScan,
@@ -135,6 +136,9 @@ pub fn backward_flow(
     let from_mask = small(&target.mask);
     let to_mask = small(&reference.mask);
     let mut cfg = reference.config.flow.clone();
+    // half the warps of the forward flow: the check is for gross disagreement (texels),
+    // not for sub-texel accuracy
+    cfg.variational.warps = cfg.variational.warps.div_ceil(2);
     if cfg.method == crate::flow::Method::Lk {
         return Ok(crate::flow::lucas_kanade(&from, &to, &cfg.lk, &mut |_, _| {})?.flow);
     }
