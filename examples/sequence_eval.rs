@@ -5,7 +5,10 @@
 //! ```text
 //! cargo run --release --example make_sample -- --preset sequence --out target/samples/sequence
 //! cargo run --release --example sequence_eval -- target/samples/sequence --plot docs/sequence.png
+//! cargo run --release --example sequence_eval -- --plot docs/sequence.png --replot docs/sequence.json
 //! ```
+//!
+//! (`--replot` redraws the plot from the JSON of an earlier run.)
 //!
 //! Prints a Markdown table (mean visible-vertex error over the frames, over the first and
 //! the last third, and the least-squares slope in mm per frame), writes the plot and a JSON
@@ -20,7 +23,7 @@ use uvtrack::register::temporal::{smooth_sequence, TemporalParams};
 use uvtrack::register::truth::Truth;
 use uvtrack::register::{Mode, PreparedReference, RegisterConfig};
 
-#[derive(serde::Serialize)]
+#[derive(serde::Serialize, serde::Deserialize)]
 struct Run {
     method: String,
     mode: String,
@@ -66,6 +69,18 @@ fn main() -> Result<()> {
             "--plot" => {
                 plot = PathBuf::from(args.get(i + 1).context("--plot needs a path")?);
                 i += 1;
+            }
+            "--replot" => {
+                // redraw a plot from the JSON an earlier run wrote, without registering
+                let json = PathBuf::from(args.get(i + 1).context("--replot needs a JSON file")?);
+                let runs: Vec<Run> = serde_json::from_slice(
+                    &std::fs::read(&json).with_context(|| format!("reading {}", json.display()))?,
+                )
+                .with_context(|| format!("parsing {}", json.display()))?;
+                let drawn = drawn_runs(&runs);
+                draw(&plot, &drawn)?;
+                println!("wrote {}", plot.display());
+                return Ok(());
             }
             "--resolution" => {
                 resolution = Some(args.get(i + 1).context("--resolution needs N")?.parse()?);
@@ -223,22 +238,24 @@ fn main() -> Result<()> {
             r.seconds_per_frame
         );
     }
-    // the plot shows the smoothing at its default σ only
-    let default_mode = format!(
-        "tracked + temporal smoothing σ {}",
-        TemporalParams::default().sigma
-    );
-    let drawn: Vec<&Run> = runs
-        .iter()
-        .filter(|r| !r.mode.contains("smoothing") || r.mode == default_mode)
-        .collect();
-    draw(&plot, &drawn)?;
+    draw(&plot, &drawn_runs(&runs))?;
     let json = plot.with_extension("json");
     uvtrack::fsutil::write_atomic(&json, |w| {
         serde_json::to_writer_pretty(w, &runs).map_err(|e| uvtrack::Error::invalid(e.to_string()))
     })?;
     println!("wrote {} and {}", plot.display(), json.display());
     Ok(())
+}
+
+/// The runs the plot shows: the smoothing at its default σ only.
+fn drawn_runs(runs: &[Run]) -> Vec<&Run> {
+    let default_mode = format!(
+        "tracked + temporal smoothing σ {}",
+        TemporalParams::default().sigma
+    );
+    runs.iter()
+        .filter(|r| !r.mode.contains("smoothing") || r.mode == default_mode)
+        .collect()
 }
 
 fn colour(method: &str) -> RGBColor {
@@ -292,12 +309,12 @@ fn draw(path: &Path, runs: &[&Run]) -> Result<()> {
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(60)
-            .build_cartesian_2d(x.clone(), (emin..emax.max(emin * 2.0)).log_scale())?;
+            .build_cartesian_2d(x.clone(), 0.0..emax.max(emin * 2.0))?;
         err_chart
             .configure_mesh()
             .x_desc("frame")
-            .y_desc("mean error, visible vertices (mm, log)")
-            .y_labels(15)
+            .y_desc("mean error, visible vertices (mm)")
+            .y_labels(12)
             .y_label_formatter(&|v| format!("{v:.2}"))
             .label_style(("sans-serif", 14))
             .axis_desc_style(("sans-serif", 15))
@@ -360,7 +377,7 @@ fn draw(path: &Path, runs: &[&Run]) -> Result<()> {
         }
         err_chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
+            .position(SeriesLabelPosition::UpperRight)
             .label_font(("sans-serif", 13))
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)

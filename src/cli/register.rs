@@ -48,7 +48,7 @@ pub struct RegisterArgs {
     pub no_confidence: bool,
     /// Temporal smoothing post-pass over the sequence, weighted by confidence: writes
     /// OUT/smoothed/<scan>.obj. The value is the σ of the time weight in frames.
-    #[arg(long, num_args = 0..=1, default_missing_value = "2.0", value_name = "SIGMA")]
+    #[arg(long, num_args = 0..=1, default_missing_value = "1.0", value_name = "SIGMA")]
     pub temporal_smooth: Option<f32>,
     /// The reference's landmark file (docs/landmarks.md); each scan's is
     /// <scan stem>.landmarks.json beside the scan (or in --scan-landmarks). Landmarks

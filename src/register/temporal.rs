@@ -18,7 +18,10 @@ use rayon::prelude::*;
 /// Parameters of [`smooth_sequence`].
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct TemporalParams {
-    /// σ of the Gaussian time weight, in frames.
+    /// σ of the Gaussian time weight, in frames. The default, 1, is the one that keeps the
+    /// motion of the 30-frame synthetic sequence (expressions rising and falling over 5–10
+    /// frames) while cutting its jitter by 62 % (README, "A 30-frame sequence"); captures at
+    /// a higher frame rate than their motion can take more.
     pub sigma: f32,
     /// Frames on each side used in a fit (0 = `ceil(2.5 σ)`).
     pub radius: usize,
@@ -32,7 +35,7 @@ pub struct TemporalParams {
 impl Default for TemporalParams {
     fn default() -> Self {
         TemporalParams {
-            sigma: 2.0,
+            sigma: 1.0,
             radius: 0,
             degree: 2,
             confidence_floor: 0.01,
@@ -205,15 +208,19 @@ mod tests {
 
     #[test]
     fn a_low_confidence_outlier_frame_is_replaced_by_its_neighbours() {
+        let wide = TemporalParams {
+            sigma: 2.0,
+            ..Default::default()
+        };
         let mut frames = traj(9, |t| t);
         frames[4][0][0] = 30.0; // a registration failure in frame 4
         let mut conf = vec![vec![1.0f32]; 9];
         conf[4][0] = 0.0;
-        let s = smooth_sequence(&frames, Some(&conf), &TemporalParams::default()).unwrap();
+        let s = smooth_sequence(&frames, Some(&conf), &wide).unwrap();
         let with = (s[4][0][0] - 4.0).abs();
         assert!(with < 0.2, "{}", s[4][0][0]);
         // without the confidence the outlier stays partly in place
-        let u = smooth_sequence(&frames, None, &TemporalParams::default()).unwrap();
+        let u = smooth_sequence(&frames, None, &wide).unwrap();
         let without = (u[4][0][0] - 4.0).abs();
         assert!(without > 5.0 * with && without > 0.3, "{without} vs {with}");
     }
