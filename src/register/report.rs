@@ -106,7 +106,14 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
                 "reference layout, folds in red",
             ),
         ];
-        for (f, cap) in pics {
+        let conf_pic = format!("{}_confidence.png", r.name);
+        let conf = r.confidence.as_ref().map(|_| {
+            (
+                conf_pic.as_str(),
+                "confidence over the reference layout (red 0, yellow 0.5, green 1)",
+            )
+        });
+        for (f, cap) in pics.into_iter().chain(conf) {
             h.push_str(&format!(
                 "<figure><img src=\"report/{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
                 esc(f),
@@ -115,7 +122,7 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
             ));
         }
         h.push_str(&format!(
-            "</div><p>Time {:.2} s (flow {:.2} s); largest flow {:.1} texels; folds {}; vertices outside the scan's charts {}; seam disagreement mean {:.4}, max {:.4}; usable scan UV triangles {:.1} %.</p></div>",
+            "</div><p>Time {:.2} s (flow {:.2} s); largest flow {:.1} texels; folds {}; vertices outside the scan's charts {}; seam disagreement mean {:.4}, max {:.4}; usable scan UV triangles {:.1} %.</p>",
             r.seconds,
             r.flow_seconds,
             r.max_flow,
@@ -125,6 +132,51 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
             r.seam_disagreement_max,
             100.0 * r.usable_scan_triangles
         ));
+        let mut extra = vec![format!("sparse matches {}", r.matches)];
+        if let Some(c) = &r.confidence {
+            extra.push(format!(
+                "confidence mean {:.3}, {:.1} % of the vertices below 0.5, forward-backward error mean {:.2} / p95 {:.2} texels",
+                c.mean,
+                100.0 * c.low_fraction,
+                c.fb_error_mean,
+                c.fb_error_p95
+            ));
+        }
+        if let Some(l) = &r.landmarks {
+            extra.push(format!(
+                "landmarks: {} pairs{}{}",
+                l.pairs,
+                if l.unpaired.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({} names in one file only)", l.unpaired.len())
+                },
+                match (l.error_mean, l.error_max) {
+                    (Some(m), Some(x)) =>
+                        format!(", distance after registration mean {m:.3}, max {x:.3}"),
+                    _ => String::new(),
+                }
+            ));
+        }
+        if let Some(p) = &r.prealign {
+            extra.push(match (&p.fit, &p.error) {
+                (_, Some(e)) => format!("pre-alignment: {}", esc(e)),
+                (Some(f), None) => format!(
+                    "pre-alignment: NCC {:.3} (identity {:.3}), {:.2} s",
+                    f.ncc, f.ncc_identity, p.seconds
+                ),
+                (None, None) => "pre-alignment: none".into(),
+            });
+        }
+        if let Some(o) = &r.smoothed_output {
+            extra.push(format!(
+                "temporally smoothed: <code>{}</code>, change mean {:.3}, max {:.3}",
+                esc(&o.display().to_string()),
+                r.smoothing_change_mean,
+                r.smoothing_change_max
+            ));
+        }
+        h.push_str(&format!("<p>{}.</p></div>", extra.join("; ")));
     }
     h.push_str("</body></html>\n");
     write_bytes_atomic(&dir.join("report.html"), h.as_bytes())
