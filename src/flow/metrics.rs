@@ -119,3 +119,76 @@ mod tests {
         assert!((ncc(&a, &c, None) + 1.0).abs() < 1e-9);
     }
 }
+
+/// Running sums of paired samples (a, b) for their correlation: count, sums, sums of
+/// squares and of products, in f64.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PairMoments {
+    pub n: f64,
+    sa: f64,
+    sb: f64,
+    saa: f64,
+    sbb: f64,
+    sab: f64,
+}
+
+impl PairMoments {
+    /// Adds one pair.
+    #[inline]
+    pub fn add(&mut self, a: f64, b: f64) {
+        self.n += 1.0;
+        self.sa += a;
+        self.sb += b;
+        self.saa += a * a;
+        self.sbb += b * b;
+        self.sab += a * b;
+    }
+
+    /// Population variances of a and of b (0 without samples).
+    pub fn variances(&self) -> (f64, f64) {
+        if self.n <= 0.0 {
+            return (0.0, 0.0);
+        }
+        let n = self.n;
+        (
+            (self.saa / n - (self.sa / n).powi(2)).max(0.0),
+            (self.sbb / n - (self.sb / n).powi(2)).max(0.0),
+        )
+    }
+
+    /// Zero-mean normalised cross-correlation in [-1, 1]; `None` when either side's
+    /// variance is at most `min_var` (flat) or there are no samples.
+    pub fn ncc(&self, min_var: f64) -> Option<f64> {
+        let (va, vb) = self.variances();
+        if self.n <= 0.0 || va <= min_var || vb <= min_var {
+            return None;
+        }
+        let n = self.n;
+        let cov = self.sab / n - self.sa * self.sb / (n * n);
+        Some((cov / (va * vb).sqrt()).clamp(-1.0, 1.0))
+    }
+}
+
+#[cfg(test)]
+mod moment_tests {
+    use super::PairMoments;
+
+    #[test]
+    fn pair_moments_give_the_correlation_of_affinely_related_samples() {
+        let mut m = PairMoments::default();
+        let mut r = PairMoments::default();
+        for i in 0..50 {
+            let a = (i as f64 * 0.37).sin();
+            m.add(a, 3.0 * a - 1.0);
+            r.add(a, -0.5 * a + 2.0);
+        }
+        assert!((m.ncc(1e-12).unwrap() - 1.0).abs() < 1e-9);
+        assert!((r.ncc(1e-12).unwrap() + 1.0).abs() < 1e-9);
+        let (va, vb) = m.variances();
+        assert!((vb - 9.0 * va).abs() < 1e-9);
+        let mut flat = PairMoments::default();
+        flat.add(1.0, 2.0);
+        flat.add(1.0, 3.0);
+        assert_eq!(flat.ncc(1e-12), None);
+    }
+}

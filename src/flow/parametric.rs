@@ -25,6 +25,7 @@
 //! ```
 
 use super::field::Flow;
+use super::metrics::PairMoments;
 use crate::error::{Error, Result};
 use crate::image::{deriv_x, deriv_y, resize, sample_bilinear, Image, Pyramid};
 use rayon::prelude::*;
@@ -616,29 +617,18 @@ pub fn align(
 fn ncc_at(lv: &Level, hn: &M3, nscale: f64) -> f64 {
     let mut e = vec![0.0f32; lv.w * lv.h];
     residuals(lv, hn, nscale, &mut e);
-    let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let mut m = PairMoments::default();
     for (i, r) in e.iter().enumerate() {
         if r.is_nan() {
             continue;
         }
         let a = lv.t[i] as f64;
-        let b = a + *r as f64;
-        n += 1.0;
-        sa += a;
-        sb += b;
-        saa += a * a;
-        sbb += b * b;
-        sab += a * b;
+        m.add(a, a + *r as f64);
     }
-    if n < 16.0 {
+    if m.n < 16.0 {
         return 0.0;
     }
-    let va = saa - sa * sa / n;
-    let vb = sbb - sb * sb / n;
-    if va <= 1e-12 || vb <= 1e-12 {
-        return 0.0;
-    }
-    (sab - sa * sb / n) / (va * vb).sqrt()
+    m.ncc(1e-12 / m.n).unwrap_or(0.0)
 }
 
 /// Integer shift (dx, dy) within ±r maximising the zero-mean normalised cross-correlation
@@ -652,7 +642,7 @@ fn shift_search(lv: &Level, r: usize) -> Option<(i64, i64)> {
         .flat_map(|dy| (-r..=r).map(move |dx| (dx, dy)))
         .collect();
     let score = |&(dx, dy): &(i64, i64)| -> Option<f64> {
-        let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab) = (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let mut m = PairMoments::default();
         for y in 0..h {
             let yy = y + dy;
             if yy < 0 || yy >= h {
@@ -668,25 +658,13 @@ fn shift_search(lv: &Level, r: usize) -> Option<(i64, i64)> {
                 if lv.wref[i] <= 0.0 || lv.mi.as_ref().is_some_and(|m| m[j] <= 0.0) {
                     continue;
                 }
-                let (a, b) = (lv.t[i] as f64, lv.i[j] as f64);
-                n += 1.0;
-                sa += a;
-                sb += b;
-                saa += a * a;
-                sbb += b * b;
-                sab += a * b;
+                m.add(lv.t[i] as f64, lv.i[j] as f64);
             }
         }
-        if n < 0.25 * n_ref || n < 16.0 {
+        if m.n < 0.25 * n_ref || m.n < 16.0 {
             return None;
         }
-        let va = saa - sa * sa / n;
-        let vb = sbb - sb * sb / n;
-        let cov = sab - sa * sb / n;
-        if va <= 1e-12 || vb <= 1e-12 {
-            return None;
-        }
-        Some(cov / (va * vb).sqrt())
+        m.ncc(1e-12 / m.n)
     };
     shifts
         .par_iter()

@@ -17,6 +17,7 @@
 
 use super::{PreparedReference, PreparedScan, Registered, VertexStatus};
 use crate::error::Result;
+use crate::flow::metrics::PairMoments;
 use crate::flow::Flow;
 use crate::image::{resize, sample_bilinear, Image};
 use crate::uv::texel_from_uv;
@@ -187,21 +188,15 @@ pub fn vertex_confidence(
                 _ => f32::NAN,
             };
             let (cx, cy) = (px.round() as isize, py.round() as isize);
-            let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab, mut res) =
-                (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+            let mut m = PairMoments::default();
+            let mut res = 0.0f64;
             for y in (cy - rad).max(0)..=(cy + rad).min(h as isize - 1) {
                 for x in (cx - rad).max(0)..=(cx + rad).min(w as isize - 1) {
                     let i = y as usize * w + x as usize;
                     if reference.mask[i] <= 0.5 {
                         continue;
                     }
-                    let (va, vb) = (a.data[i] as f64, b.data[i] as f64);
-                    n += 1.0;
-                    sa += va;
-                    sb += vb;
-                    saa += va * va;
-                    sbb += vb * vb;
-                    sab += va * vb;
+                    m.add(a.data[i] as f64, b.data[i] as f64);
                     let mut r = 0.0f64;
                     for c in 0..nc {
                         let pa = reference.map.data[c * w * h + i] as f64;
@@ -211,17 +206,12 @@ pub fn vertex_confidence(
                     res += r / nc as f64;
                 }
             }
-            if n < 2.0 {
+            if m.n < 2.0 {
                 return [fb, 0.0, 0.0, f32::NAN];
             }
-            let va = (saa / n - (sa / n).powi(2)).max(0.0);
-            let vb = (sbb / n - (sb / n).powi(2)).max(0.0);
-            let cov = sab / n - sa * sb / (n * n);
-            let ncc = if va > 1e-12 && vb > 1e-12 {
-                (cov / (va * vb).sqrt()).clamp(-1.0, 1.0)
-            } else {
-                0.0
-            };
+            let (va, _) = m.variances();
+            let ncc = m.ncc(1e-12).unwrap_or(0.0);
+            let n = m.n;
             let ts2 = (params.texture_sigma as f64).powi(2);
             let tw = va / (va + ts2);
             [fb, ncc as f32, tw as f32, (res / n) as f32]
