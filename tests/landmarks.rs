@@ -96,6 +96,37 @@ fn landmarks_are_paired_used_and_reported() {
     assert!(e < 1.5, "landmark error {e} mm");
 }
 
+/// `register` at 64² of the sample reference with `scans`, the reference landmark file
+/// `landmarks`, optionally `--scan-landmarks DIR`, into `out`: (exit code, stderr).
+fn register_small(
+    scans: &[&str],
+    landmarks: &Path,
+    scan_dir: Option<&Path>,
+    out: &Path,
+) -> (Option<i32>, String) {
+    let mut c = bin();
+    c.args([
+        "register",
+        "--resolution",
+        "64",
+        "--no-confidence",
+        "--reference",
+    ])
+    .arg(sample("neutral.obj"));
+    for s in scans {
+        c.arg(sample(s));
+    }
+    c.arg("--landmarks").arg(landmarks);
+    if let Some(d) = scan_dir {
+        c.arg("--scan-landmarks").arg(d);
+    }
+    let o = c.arg("--out").arg(out).output().unwrap();
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
 #[test]
 fn bad_landmark_files_name_the_file_and_the_landmark() {
     let dir = tempfile::tempdir().unwrap();
@@ -133,18 +164,8 @@ fn bad_landmark_files_name_the_file_and_the_landmark() {
         let bad = dir.path().join("bad.json");
         std::fs::write(&bad, text).unwrap();
         let out = dir.path().join("out_ref");
-        let o = bin()
-            .args(["register", "--quiet", "--resolution", "64", "--reference"])
-            .arg(sample("neutral.obj"))
-            .arg(sample("scan_04.glb"))
-            .arg("--landmarks")
-            .arg(&bad)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success(), "{text}");
+        let (code, err) = register_small(&["scan_04.glb"], &bad, None, &out);
+        assert!(code.is_some_and(|c| c != 0), "{text}");
         assert!(
             err.contains("bad.json") && err.contains(want),
             "{text}: {err}"
@@ -163,27 +184,13 @@ fn bad_landmark_files_name_the_file_and_the_landmark() {
     // a frame without landmarks has an empty list (a missing file is an error)
     std::fs::write(lm_dir.join("scan_05.landmarks.json"), r#"{"landmarks":[]}"#).unwrap();
     let out = dir.path().join("out_scan");
-    let o = bin()
-        .args([
-            "register",
-            "--resolution",
-            "64",
-            "--no-confidence",
-            "--reference",
-        ])
-        .arg(sample("neutral.obj"))
-        .arg(sample("scan_04.glb"))
-        .arg(sample("scan_05.glb"))
-        .arg("--landmarks")
-        .arg(&good_ref)
-        .arg("--scan-landmarks")
-        .arg(&lm_dir)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    let (code, err) = register_small(
+        &["scan_04.glb", "scan_05.glb"],
+        &good_ref,
+        Some(&lm_dir),
+        &out,
+    );
+    assert_eq!(code, Some(1), "{err}");
     assert!(
         err.contains("scan_04.landmarks.json") && err.contains("\"a\""),
         "{err}"
@@ -193,26 +200,13 @@ fn bad_landmark_files_name_the_file_and_the_landmark() {
     // a scan without a landmark file fails with a message naming the file it looked for
     let empty = dir.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    let o = bin()
-        .args([
-            "register",
-            "--resolution",
-            "64",
-            "--no-confidence",
-            "--reference",
-        ])
-        .arg(sample("neutral.obj"))
-        .arg(sample("scan_04.glb"))
-        .arg("--landmarks")
-        .arg(&good_ref)
-        .arg("--scan-landmarks")
-        .arg(&empty)
-        .arg("--out")
-        .arg(dir.path().join("out_missing"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    let (code, err) = register_small(
+        &["scan_04.glb"],
+        &good_ref,
+        Some(&empty),
+        &dir.path().join("out_missing"),
+    );
+    assert_eq!(code, Some(1), "{err}");
     assert!(
         err.contains("empty/scan_04.landmarks.json") && err.contains("no such landmark file"),
         "{err}"
