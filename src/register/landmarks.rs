@@ -238,7 +238,8 @@ impl LandmarkSet {
     /// Places every landmark on `scan` (the mesh the file describes). Errors name the file
     /// and the landmark.
     pub fn place(&self, scan: &Scan) -> Result<Vec<Placed>> {
-        let locator = UvLocator::new(scan.uvs(), scan.uv_tris())?;
+        // built on first use: most files give one form only
+        let mut locator: Option<UvLocator> = None;
         let mut surface: Option<Surface> = None;
         let mut out = Vec::with_capacity(self.landmarks.len());
         let ntri = scan.tris().len();
@@ -278,7 +279,12 @@ impl LandmarkSet {
                     (tri, bary, d)
                 }
                 Location::Uv(uv) => {
+                    if locator.is_none() {
+                        locator = Some(UvLocator::new(scan.uvs(), scan.uv_tris())?);
+                    }
                     let loc = locator
+                        .as_ref()
+                        .expect("built above")
                         .locate_inside([uv[0] as f32, uv[1] as f32])
                         .ok_or_else(|| lerr(format!("uv {uv:?} lies outside every UV triangle")))?;
                     (
