@@ -13,19 +13,7 @@ fn main() -> anyhow::Result<()> {
     let dir_s = std::env::var("UVT_SAMPLE_DIR").unwrap_or_else(|_| "meshes/sample".into());
     let dir = Path::new(&dir_s);
     let truth = Truth::read(&dir.join("truth.json"))?;
-    let scans: Vec<PathBuf> = truth
-        .scans
-        .keys()
-        .map(|k| {
-            // each scan ships as OBJ or GLB
-            let obj = dir.join(format!("{k}.obj"));
-            if obj.exists() {
-                obj
-            } else {
-                dir.join(format!("{k}.glb"))
-            }
-        })
-        .collect();
+    let scans: Vec<PathBuf> = truth.scan_files(dir);
     // arguments: `x` = laplacian direct only; `landmarks` = use the sample's landmark files
     // (neutral.landmarks.json and <scan>.landmarks.json beside the scans)
     let mut args: Vec<String> = std::env::args().skip(1).collect();

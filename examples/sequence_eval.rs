@@ -94,17 +94,7 @@ fn main() -> Result<()> {
     let dir = dir.context("usage: sequence_eval DIR [--plot PNG] [--resolution N]")?;
     let truth = Truth::read(&dir.join("truth.json"))?;
     let frames: Vec<String> = truth.scans.keys().cloned().collect();
-    let scans: Vec<PathBuf> = frames
-        .iter()
-        .map(|k| {
-            let obj = dir.join(format!("{k}.obj"));
-            if obj.exists() {
-                obj
-            } else {
-                dir.join(format!("{k}.glb"))
-            }
-        })
-        .collect();
+    let scans: Vec<PathBuf> = truth.scan_files(&dir);
     println!("{} frames in {}", frames.len(), dir.display());
     let evaluate = |name: &str, pos: &[[f32; 3]]| -> Result<(f64, f64)> {
         let (vis, _) = truth.evaluate(name, pos)?;

@@ -1,13 +1,11 @@
 //! The flow commands through the real binary: happy paths and bad input.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use uvtrack::flow::Flow;
 use uvtrack::image::{save_png, Image};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_uvtrack"))
-}
+mod common;
+use common::bin;
 
 fn run(args: &[&str]) -> Output {
     bin().args(args).arg("--quiet").output().unwrap()

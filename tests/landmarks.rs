@@ -3,18 +3,9 @@
 //! naming the file and the landmark; a bad scan file fails that scan only).
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use uvtrack::register::truth::Truth;
-
-fn sample(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("meshes/sample")
-        .join(name)
-}
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_uvtrack"))
-}
+mod common;
+use common::{bin, sample};
 
 /// Reference landmarks at some visible reference vertices (as `face` + `bary` on a triangle
 /// that uses the vertex), and the scan's at their true positions on the scan (`position`).

@@ -13,10 +13,8 @@ use uvtrack::model::npz::{read_npy, read_npz, NpyArray, NpyData};
 use uvtrack::model::pca::{Pca, Selection};
 use uvtrack::model::procrustes::{fit_similarity, generalised_procrustes, Align, GpaOptions};
 use uvtrack::model::{fit_shape, Rng};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_uvtrack"))
-}
+mod common;
+use common::bin;
 
 fn run(args: &[&str]) -> Output {
     bin().args(args).arg("--quiet").output().unwrap()

@@ -2,19 +2,9 @@
 //! and (release mode) accuracy on the shipped sample against its ground truth, with a scan
 //! in binary glTF.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
 use uvtrack::register::truth::Truth;
-
-fn sample(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("meshes/sample")
-        .join(name)
-}
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_uvtrack"))
-}
+mod common;
+use common::{bin, sample};
 
 #[test]
 #[cfg_attr(
@@ -176,17 +166,8 @@ fn the_whole_sample_meets_the_accuracy_bounds_far_below_the_no_flow_baseline() {
     use uvtrack::register::{PreparedReference, PreparedScan, RegisterConfig};
     let truth = Truth::read(&sample("truth.json")).unwrap();
     let names = ["scan_01", "scan_02", "scan_03", "scan_04", "scan_05"];
-    let files: Vec<PathBuf> = names
-        .iter()
-        .map(|n| {
-            let obj = sample(&format!("{n}.obj"));
-            if obj.exists() {
-                obj
-            } else {
-                sample(&format!("{n}.glb"))
-            }
-        })
-        .collect();
+    let files = truth.scan_files(&sample(""));
+    assert_eq!(files.len(), names.len());
     let dir = tempfile::tempdir().unwrap();
     let o = bin()
         .args(["register", "--quiet", "--reference"])
@@ -276,17 +257,8 @@ fn temporal_smoothing_writes_smoothed_meshes_that_share_the_textures() {
     let truth = Truth::read(&sample("truth.json")).unwrap();
     // five scans: a quadratic through three frames would fit them exactly
     let names = ["scan_01", "scan_02", "scan_03", "scan_04", "scan_05"];
-    let files: Vec<PathBuf> = names
-        .iter()
-        .map(|n| {
-            let obj = sample(&format!("{n}.obj"));
-            if obj.exists() {
-                obj
-            } else {
-                sample(&format!("{n}.glb"))
-            }
-        })
-        .collect();
+    let files = truth.scan_files(&sample(""));
+    assert_eq!(files.len(), names.len());
     let o = bin()
         .args(["register", "--quiet", "--resolution", "256"])
         .args(["--temporal-smooth", "1.0", "--reference"])

@@ -1,15 +1,11 @@
 //! `uvtrack register --prealign/--lighting` through the binary: the fit is recorded in
 //! report.json, the options run end to end, bad values are clean errors.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use uvtrack::register::truth::Truth;
-
-fn sample(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("meshes/sample")
-        .join(name)
-}
+mod common;
+use common::sample;
 
 fn register(out: &Path, extra: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_uvtrack"))

@@ -3,7 +3,7 @@
 use super::{vertex_error, VertexError};
 use crate::error::{Error, Result};
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Ground truth: per scan, the true position of every reference vertex, and which
 /// reference vertices are visible (on the outer surface) in the reference and the scan.
@@ -51,6 +51,23 @@ impl Truth {
             }
         }
         Ok(t)
+    }
+
+    /// The scan files of a sample folder `dir`, in the truth's (sorted) scan order: each
+    /// `NAME.obj`, or `NAME.glb` where there is no OBJ (the generator writes some scans as
+    /// binary glTF).
+    pub fn scan_files(&self, dir: &Path) -> Vec<PathBuf> {
+        self.scans
+            .keys()
+            .map(|k| {
+                let obj = dir.join(format!("{k}.obj"));
+                if obj.exists() {
+                    obj
+                } else {
+                    dir.join(format!("{k}.glb"))
+                }
+            })
+            .collect()
     }
 
     /// Vertex errors of `positions` (one per reference vertex) for scan `name`, over the
