@@ -232,10 +232,11 @@ fn the_whole_sample_meets_the_accuracy_bounds_far_below_the_no_flow_baseline() {
     eprintln!(
         "sample: mean {mean:.3} mm, p95 {p95:.3} mm, no flow {base_mean:.3} mm, folds {folds}"
     );
-    // measured 0.279 / 0.801 mm (no flow 8.1 mm) with 3 folds, all in the jaw-open scan
+    // measured 0.277 / 0.794 mm (no flow 8.1 mm) with no folds (3 under the jaw-open scan's
+    // lower lip before the max-min untangling)
     assert!(mean <= 0.3, "mean vertex error {mean}");
     assert!(p95 <= 1.0, "p95 vertex error {p95}");
-    assert!(folds <= 10, "folds {folds}");
+    assert_eq!(folds, 0, "folds");
     // confidence flags the wrong vertices: measured 1.17 mm true error below 0.5 (2,721
     // visible vertices) against 0.18 mm at or above it (24,407)
     let (lm, hm) = (low.0 / low.1.max(1) as f64, high.0 / high.1.max(1) as f64);

@@ -18,6 +18,7 @@ pub mod report;
 pub mod sequence;
 pub mod temporal;
 pub mod truth;
+pub mod untangle;
 
 use crate::error::{Error, Result};
 use crate::flow::field::Flow;
@@ -30,6 +31,7 @@ use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, I
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
 use std::path::{Path, PathBuf};
+pub use untangle::untangle;
 
 /// How a sequence is registered.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
@@ -801,208 +803,6 @@ pub enum VertexStatus {
     NoUv,
 }
 
-/// Largest number of smoothing sweeps [`untangle`] spends.
-pub const UNTANGLE_SWEEPS: usize = 60;
-/// Passes of [`untangle`]'s kernel projection over the corners of folded triangles.
-pub const KERNEL_PASSES: usize = 40;
-/// Cyclic projections per corner and pass.
-pub const KERNEL_CYCLES: usize = 200;
-/// Farthest a corner may move in the kernel projection, in mean edge lengths of its ring.
-pub const KERNEL_MAX_MOVE: f64 = 0.5;
-/// Orientation margin of the kernel projection, as a fraction of the reference triangle's
-/// (doubled) area.
-pub const KERNEL_MARGIN: f64 = 0.01;
-
-/// Signed area (×2) of triangle `t` with corners at `q`.
-fn tri_area2(q: &[[f64; 2]], t: &[u32; 3]) -> f64 {
-    area2_f64(q[t[0] as usize], q[t[1] as usize], q[t[2] as usize])
-}
-
-/// Removes folds from a flow-mapped UV layout where a local repair can: first the
-/// displacement (`mapped − uvs`) of each corner of a triangle whose orientation flipped is
-/// replaced by the mean displacement of its neighbours in `tris` (Jacobi sweeps, at most
-/// [`UNTANGLE_SWEEPS`]; corners of triangles that fold on the way join in); then each corner
-/// of a triangle still folded moves to the nearest point where all its triangles have the
-/// reference orientation with a margin ([`KERNEL_MARGIN`]), found by cyclic projection onto
-/// the half-planes, if that point is within [`KERNEL_MAX_MOVE`] of its ring's mean edge
-/// length. Only those corners move: the flow elsewhere is kept. Returns the folds left.
-///
-/// Widening the moved set by rings of neighbours, or averaging positions instead of
-/// displacements, was measured to make more folds than it removes on layouts with slivers;
-/// letting the kernel step move a corner farther (one or two ring sizes) left more folds and
-/// more error on the sample.
-pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) -> usize {
-    let uvs: Vec<[f64; 2]> = uvs.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
-    let uvs = &uvs[..];
-    let n = uvs.len().min(mapped.len());
-    let tris: Vec<[u32; 3]> = tris
-        .iter()
-        .copied()
-        .filter(|t| t.iter().all(|&k| (k as usize) < n))
-        .collect();
-    let folded = |q: &[[f64; 2]], t: &[u32; 3]| tri_area2(uvs, t) * tri_area2(q, t) <= 0.0;
-    let bad: Vec<usize> = (0..tris.len())
-        .filter(|&f| folded(mapped, &tris[f]))
-        .collect();
-    if bad.is_empty() {
-        return 0;
-    }
-    // neighbours through the triangles (CSR; an interior neighbour appears twice)
-    let mut start = vec![0usize; n + 1];
-    for t in &tris {
-        for &k in t {
-            start[k as usize + 1] += 2;
-        }
-    }
-    for i in 0..n {
-        start[i + 1] += start[i];
-    }
-    let mut fill = start.clone();
-    let mut nb = vec![0u32; start[n]];
-    // triangles of each vertex, to recheck the ones around moved corners
-    let mut tstart = vec![0usize; n + 1];
-    for t in &tris {
-        for &k in t {
-            tstart[k as usize + 1] += 1;
-        }
-    }
-    for i in 0..n {
-        tstart[i + 1] += tstart[i];
-    }
-    let mut tfill = tstart.clone();
-    let mut vt = vec![0u32; tstart[n]];
-    for (f, t) in tris.iter().enumerate() {
-        for k in 0..3 {
-            let a = t[k] as usize;
-            for j in [t[(k + 1) % 3], t[(k + 2) % 3]] {
-                nb[fill[a]] = j;
-                fill[a] += 1;
-            }
-            vt[tfill[a]] = f as u32;
-            tfill[a] += 1;
-        }
-    }
-    let mut active: Vec<usize> = Vec::new();
-    let mut is_active = vec![false; n];
-    let mut activate = |t: &[u32; 3], active: &mut Vec<usize>| {
-        for &k in t {
-            if !is_active[k as usize] {
-                is_active[k as usize] = true;
-                active.push(k as usize);
-            }
-        }
-    };
-    for &f in &bad {
-        activate(&tris[f], &mut active);
-    }
-    let disp = |q: &[[f64; 2]], k: usize| [q[k][0] - uvs[k][0], q[k][1] - uvs[k][1]];
-    let mut next: Vec<[f64; 2]> = Vec::new();
-    for _ in 0..UNTANGLE_SWEEPS {
-        next.clear();
-        for &k in &active {
-            let ns = &nb[start[k]..start[k + 1]];
-            let mut m = [0.0f64; 2];
-            for &j in ns {
-                let d = disp(mapped, j as usize);
-                m[0] += d[0];
-                m[1] += d[1];
-            }
-            let c = ns.len().max(1) as f64;
-            next.push([m[0] / c, m[1] / c]);
-        }
-        for (&k, d) in active.iter().zip(&next) {
-            mapped[k] = [uvs[k][0] + d[0], uvs[k][1] + d[1]];
-        }
-        // the triangles around the moved corners: any folded one joins in
-        let mut any = false;
-        let moved = active.len();
-        for i in 0..moved {
-            let k = active[i];
-            for &f in &vt[tstart[k]..tstart[k + 1]] {
-                let t = tris[f as usize];
-                if folded(mapped, &t) {
-                    any = true;
-                    activate(&t, &mut active);
-                }
-            }
-        }
-        if !any {
-            return 0;
-        }
-    }
-    // What averaging left: each corner of a folded triangle is moved to the nearest point
-    // (cyclic projections onto half-planes) where all its triangles have the reference's
-    // orientation with a margin: the kernel of its ring, when the ring has one.
-    let sign: Vec<f64> = tris.iter().map(|t| tri_area2(uvs, t).signum()).collect();
-    let margin: Vec<f64> = tris
-        .iter()
-        .map(|t| KERNEL_MARGIN * tri_area2(uvs, t).abs())
-        .collect();
-    // mean edge length of each vertex's ring in the reference layout
-    let ring_size: Vec<f64> = (0..n)
-        .map(|k| {
-            let ns = &nb[start[k]..start[k + 1]];
-            if ns.is_empty() {
-                return 0.0;
-            }
-            ns.iter()
-                .map(|&j| {
-                    let (a, b) = (uvs[k], uvs[j as usize]);
-                    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
-                })
-                .sum::<f64>()
-                / ns.len() as f64
-        })
-        .collect();
-    for _ in 0..KERNEL_PASSES {
-        let bad: Vec<usize> = (0..tris.len())
-            .filter(|&f| folded(mapped, &tris[f]))
-            .collect();
-        if bad.is_empty() {
-            return 0;
-        }
-        for f in bad {
-            for &k in &tris[f] {
-                let k = k as usize;
-                let mut x = mapped[k];
-                for _ in 0..KERNEL_CYCLES {
-                    let mut ok = true;
-                    for &g in &vt[tstart[k]..tstart[k + 1]] {
-                        let t = tris[g as usize];
-                        let i = t.iter().position(|&j| j as usize == k).unwrap_or(0);
-                        let a = mapped[t[(i + 1) % 3] as usize];
-                        let b = mapped[t[(i + 2) % 3] as usize];
-                        let s = sign[g as usize];
-                        // area2(x, a, b) = a×b + (b − a)×x, linear in x
-                        let ba = [b[0] - a[0], b[1] - a[1]];
-                        let nrm = [-s * ba[1], s * ba[0]];
-                        let c = s * (a[0] * b[1] - a[1] * b[0]);
-                        let want = margin[g as usize] - c;
-                        let have = nrm[0] * x[0] + nrm[1] * x[1];
-                        let nn = nrm[0] * nrm[0] + nrm[1] * nrm[1];
-                        if have < want && nn > 0.0 {
-                            let step = (want - have) / nn;
-                            x = [x[0] + step * nrm[0], x[1] + step * nrm[1]];
-                            ok = false;
-                        }
-                    }
-                    if ok {
-                        break;
-                    }
-                }
-                // a corner moves at most about its ring's size: farther, the ring is
-                // tangled beyond a local repair and the fold is left (and reported)
-                let x0 = mapped[k];
-                let d = ((x[0] - x0[0]).powi(2) + (x[1] - x0[1]).powi(2)).sqrt();
-                if d <= KERNEL_MAX_MOVE * ring_size[k] {
-                    mapped[k] = x;
-                }
-            }
-        }
-    }
-    tris.iter().filter(|t| folded(mapped, t)).count()
-}
-
 /// The resampled scan and what went wrong where.
 #[derive(Clone, Debug)]
 pub struct Registered {
@@ -1095,61 +895,6 @@ pub fn vertex_error(est: &[[f32; 3]], truth: &[[f32; 3]], valid: Option<&[bool]>
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// A 6×6 vertex grid over the unit square with its two triangles per cell.
-    fn grid() -> (Vec<[f32; 2]>, Vec<[u32; 3]>) {
-        let n = 6;
-        let uvs: Vec<[f32; 2]> = (0..n * n)
-            .map(|i| [(i % n) as f32 / 5.0, (i / n) as f32 / 5.0])
-            .collect();
-        let mut tris = Vec::new();
-        for y in 0..n - 1 {
-            for x in 0..n - 1 {
-                let a = (y * n + x) as u32;
-                let (b, c, d) = (a + 1, a + n as u32, a + n as u32 + 1);
-                tris.push([a, b, d]);
-                tris.push([a, d, c]);
-            }
-        }
-        (uvs, tris)
-    }
-
-    #[test]
-    fn untangle_removes_a_fold_and_moves_only_its_corners() {
-        let (uvs, tris) = grid();
-        // a smooth shift everywhere, and one interior vertex thrown past its neighbour
-        let uv64: Vec<[f64; 2]> = uvs.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
-        let mut mapped: Vec<[f64; 2]> = uv64.iter().map(|p| [p[0] + 0.01, p[1] - 0.02]).collect();
-        let k = 2 * 6 + 2;
-        mapped[k][0] += 0.35;
-        let folds = |q: &[[f64; 2]]| {
-            tris.iter()
-                .filter(|t| tri_area2(&uv64, t) * tri_area2(q, t) <= 0.0)
-                .count()
-        };
-        assert!(folds(&mapped) > 0);
-        let before = mapped.clone();
-        assert_eq!(untangle(&uvs, &tris, &mut mapped), 0);
-        assert_eq!(folds(&mapped), 0);
-        // the thrown vertex is back on the smooth shift; far vertices did not move
-        assert!(
-            (mapped[k][0] - (uv64[k][0] + 0.01)).abs() < 0.02,
-            "{:?}",
-            mapped[k]
-        );
-        for (i, (a, b)) in mapped.iter().zip(&before).enumerate() {
-            let (x, y) = (i % 6, i / 6);
-            if x.abs_diff(2) > 2 || y.abs_diff(2) > 2 {
-                assert_eq!(a, b, "vertex {i} moved");
-            }
-        }
-        // nothing to do on a fold-free layout
-        let mut same = before.clone();
-        same[k] = [uv64[k][0] + 0.01, uv64[k][1] - 0.02];
-        let copy = same.clone();
-        assert_eq!(untangle(&uvs, &tris, &mut same), 0);
-        assert_eq!(same, copy);
-    }
 
     #[test]
     fn composing_with_zero_is_identity_and_translations_add() {
