@@ -407,6 +407,9 @@ impl Reference {
     }
 }
 
+/// Fewest pixels one rayon task of a red-black SOR phase takes.
+const SOR_TASK_PIXELS: usize = 8192;
+
 /// A raw pointer that may be shared between the rayon workers of one red-black phase, each
 /// writing disjoint pixels.
 #[derive(Clone, Copy)]
@@ -888,88 +891,93 @@ impl<'a> LevelSolver<'a> {
         let (dm, gu, gv) = (&self.dm, &self.gu, &self.gv);
         let mesh = self.rl.mesh.is_some();
         let damp = self.p.damping * self.p.alpha;
-        (0..h).into_par_iter().for_each(move |y| {
-            let (du_p, dv_p) = (du_p, dv_p);
-            let du = du_p.0;
-            let dv = dv_p.0;
-            let start = (y + colour) % 2;
-            // Interior rows: every neighbour index is in range, and the edge weights across
-            // the left and right image borders are zero (wx is 0 in the last column, which
-            // is also the left neighbour of the next row's first pixel), so no branches.
-            let interior = y > 0 && y + 1 < h;
-            for x in (start..w).step_by(2) {
-                let i = y * w + x;
-                // SAFETY: in this phase only pixels of one colour are written; each is
-                // written by the one worker that owns its row, and only neighbours of the
-                // other colour (not written in this phase) are read. All indices are in
-                // range: interior rows have i − w ≥ 0 and i + w < w·h; border rows check.
-                unsafe {
-                    let (mut s, mut r1, mut r2) =
-                        (0.0f32, *b1.get_unchecked(i), *b2.get_unchecked(i));
-                    if interior {
-                        let (er, el, ed, eu) = (
-                            *wx.get_unchecked(i),
-                            *wx.get_unchecked(i - 1),
-                            *wy.get_unchecked(i),
-                            *wy.get_unchecked(i - w),
-                        );
-                        s = er + el + ed + eu;
-                        r1 += er * *du.add(i + 1)
-                            + el * *du.add(i - 1)
-                            + ed * *du.add(i + w)
-                            + eu * *du.add(i - w);
-                        r2 += er * *dv.add(i + 1)
-                            + el * *dv.add(i - 1)
-                            + ed * *dv.add(i + w)
-                            + eu * *dv.add(i - w);
-                    } else {
-                        if x + 1 < w {
-                            let e = wx[i];
-                            s += e;
-                            r1 += e * *du.add(i + 1);
-                            r2 += e * *dv.add(i + 1);
+        // rows per task: enough pixels that scheduling does not dominate on small levels
+        let min_rows = (SOR_TASK_PIXELS / w.max(1)).max(1);
+        (0..h)
+            .into_par_iter()
+            .with_min_len(min_rows)
+            .for_each(move |y| {
+                let (du_p, dv_p) = (du_p, dv_p);
+                let du = du_p.0;
+                let dv = dv_p.0;
+                let start = (y + colour) % 2;
+                // Interior rows: every neighbour index is in range, and the edge weights across
+                // the left and right image borders are zero (wx is 0 in the last column, which
+                // is also the left neighbour of the next row's first pixel), so no branches.
+                let interior = y > 0 && y + 1 < h;
+                for x in (start..w).step_by(2) {
+                    let i = y * w + x;
+                    // SAFETY: in this phase only pixels of one colour are written; each is
+                    // written by the one worker that owns its row, and only neighbours of the
+                    // other colour (not written in this phase) are read. All indices are in
+                    // range: interior rows have i − w ≥ 0 and i + w < w·h; border rows check.
+                    unsafe {
+                        let (mut s, mut r1, mut r2) =
+                            (0.0f32, *b1.get_unchecked(i), *b2.get_unchecked(i));
+                        if interior {
+                            let (er, el, ed, eu) = (
+                                *wx.get_unchecked(i),
+                                *wx.get_unchecked(i - 1),
+                                *wy.get_unchecked(i),
+                                *wy.get_unchecked(i - w),
+                            );
+                            s = er + el + ed + eu;
+                            r1 += er * *du.add(i + 1)
+                                + el * *du.add(i - 1)
+                                + ed * *du.add(i + w)
+                                + eu * *du.add(i - w);
+                            r2 += er * *dv.add(i + 1)
+                                + el * *dv.add(i - 1)
+                                + ed * *dv.add(i + w)
+                                + eu * *dv.add(i - w);
+                        } else {
+                            if x + 1 < w {
+                                let e = wx[i];
+                                s += e;
+                                r1 += e * *du.add(i + 1);
+                                r2 += e * *dv.add(i + 1);
+                            }
+                            if x > 0 {
+                                let e = wx[i - 1];
+                                s += e;
+                                r1 += e * *du.add(i - 1);
+                                r2 += e * *dv.add(i - 1);
+                            }
+                            if y + 1 < h {
+                                let e = wy[i];
+                                s += e;
+                                r1 += e * *du.add(i + w);
+                                r2 += e * *dv.add(i + w);
+                            }
+                            if y > 0 {
+                                let e = wy[i - w];
+                                s += e;
+                                r1 += e * *du.add(i - w);
+                                r2 += e * *dv.add(i - w);
+                            }
                         }
-                        if x > 0 {
-                            let e = wx[i - 1];
-                            s += e;
-                            r1 += e * *du.add(i - 1);
-                            r2 += e * *dv.add(i - 1);
+                        let mut d11 = *a11.get_unchecked(i) + s + damp;
+                        let mut d22 = *a22.get_unchecked(i) + s + damp;
+                        if mesh {
+                            d11 += *dm.get_unchecked(i);
+                            d22 += *dm.get_unchecked(i);
+                            r1 -= *gu.get_unchecked(i);
+                            r2 -= *gv.get_unchecked(i);
                         }
-                        if y + 1 < h {
-                            let e = wy[i];
-                            s += e;
-                            r1 += e * *du.add(i + w);
-                            r2 += e * *dv.add(i + w);
+                        let c = *a12.get_unchecked(i);
+                        let det = d11 * d22 - c * c;
+                        if det <= 1e-20 {
+                            continue;
                         }
-                        if y > 0 {
-                            let e = wy[i - w];
-                            s += e;
-                            r1 += e * *du.add(i - w);
-                            r2 += e * *dv.add(i - w);
-                        }
+                        let inv = 1.0 / det;
+                        let nu = (d22 * r1 - c * r2) * inv;
+                        let nv = (d11 * r2 - c * r1) * inv;
+                        let pu = du.add(i);
+                        let pv = dv.add(i);
+                        *pu += omega * (nu - *pu);
+                        *pv += omega * (nv - *pv);
                     }
-                    let mut d11 = *a11.get_unchecked(i) + s + damp;
-                    let mut d22 = *a22.get_unchecked(i) + s + damp;
-                    if mesh {
-                        d11 += *dm.get_unchecked(i);
-                        d22 += *dm.get_unchecked(i);
-                        r1 -= *gu.get_unchecked(i);
-                        r2 -= *gv.get_unchecked(i);
-                    }
-                    let c = *a12.get_unchecked(i);
-                    let det = d11 * d22 - c * c;
-                    if det <= 1e-20 {
-                        continue;
-                    }
-                    let inv = 1.0 / det;
-                    let nu = (d22 * r1 - c * r2) * inv;
-                    let nv = (d11 * r2 - c * r1) * inv;
-                    let pu = du.add(i);
-                    let pv = dv.add(i);
-                    *pu += omega * (nu - *pu);
-                    *pv += omega * (nv - *pv);
                 }
-            }
-        });
+            });
     }
 }

@@ -103,24 +103,62 @@ pub fn warp(img: &Image, u: &[f32], v: &[f32]) -> Image {
 
 /// Backward warp into a caller-allocated image. Where `outside` is given, it is set to 1
 /// for pixels whose target lies outside the image (their value is clamped) and 0 elsewhere.
+///
+/// The interpolation weights are computed once per pixel for all channels, and pixels whose
+/// 4×4 stencil lies inside the image skip the border clamps (same sums, same order, so the
+/// result is that of [`sample_bicubic`] on each plane).
 pub fn warp_into(img: &Image, u: &[f32], v: &[f32], out: &mut Image, outside: Option<&mut [u8]>) {
-    let (w, h) = (img.width, img.height);
+    let (w, h, nc) = (img.width, img.height, img.channels);
     let n = w * h;
     assert_eq!(u.len(), n);
     assert_eq!(v.len(), n);
     assert_eq!(out.data.len(), img.data.len());
-    out.data
-        .par_chunks_mut(w)
-        .enumerate()
-        .for_each(|(row, dst)| {
-            let c = row / h;
-            let y = row % h;
-            let plane = &img.data[c * n..(c + 1) * n];
-            for (x, d) in dst.iter_mut().enumerate() {
-                let i = y * w + x;
-                *d = sample_bicubic(plane, w, h, x as f32 + u[i], y as f32 + v[i]);
+    if n == 0 {
+        return;
+    }
+    let dst = RowWriter(out.data.as_mut_ptr());
+    let src = &img.data[..];
+    (0..h).into_par_iter().for_each(move |y| {
+        let dst = dst;
+        for x in 0..w {
+            let i = y * w + x;
+            let px = (x as f32 + u[i]).clamp(0.0, (w - 1) as f32);
+            let py = (y as f32 + v[i]).clamp(0.0, (h - 1) as f32);
+            // px, py ≥ 0: truncation is the floor
+            let xi = px as usize;
+            let yi = py as usize;
+            let wx = cubic_weights(px - xi as f32);
+            let wy = cubic_weights(py - yi as f32);
+            let inside = xi >= 1 && xi + 2 < w && yi >= 1 && yi + 2 < h;
+            for c in 0..nc {
+                let plane = &src[c * n..(c + 1) * n];
+                let mut s = 0.0f32;
+                if inside {
+                    let base = (yi - 1) * w + xi - 1;
+                    for (j, wyj) in wy.iter().enumerate() {
+                        let row = &plane[base + j * w..base + j * w + 4];
+                        let r = wx[0] * row[0] + wx[1] * row[1] + wx[2] * row[2] + wx[3] * row[3];
+                        s += wyj * r;
+                    }
+                } else {
+                    for (j, wyj) in wy.iter().enumerate() {
+                        let yy = (yi as isize + j as isize - 1).clamp(0, h as isize - 1) as usize;
+                        let row = &plane[yy * w..(yy + 1) * w];
+                        let mut r = 0.0;
+                        for (k, wxk) in wx.iter().enumerate() {
+                            let xx =
+                                (xi as isize + k as isize - 1).clamp(0, w as isize - 1) as usize;
+                            r += wxk * row[xx];
+                        }
+                        s += wyj * r;
+                    }
+                }
+                // SAFETY: each row y is written by one worker only, at its own pixels of
+                // each plane; c·n + i < nc·n = out.data.len().
+                unsafe { *dst.0.add(c * n + i) = s };
             }
-        });
+        }
+    });
     if let Some(mask) = outside {
         mask.par_chunks_mut(w).enumerate().for_each(|(y, m)| {
             for (x, mv) in m.iter_mut().enumerate() {
@@ -132,6 +170,12 @@ pub fn warp_into(img: &Image, u: &[f32], v: &[f32], out: &mut Image, outside: Op
         });
     }
 }
+
+/// The output of [`warp_into`], shared by the workers that each write their own rows.
+#[derive(Clone, Copy)]
+struct RowWriter(*mut f32);
+unsafe impl Send for RowWriter {}
+unsafe impl Sync for RowWriter {}
 
 #[cfg(test)]
 mod tests {
@@ -148,6 +192,41 @@ mod tests {
             }
         }
         img
+    }
+
+    #[test]
+    fn warp_matches_bicubic_sampling_of_each_plane_inside_and_at_the_borders() {
+        let (w, h) = (23, 17);
+        let img = textured(w, h);
+        let n = w * h;
+        // flows that keep some stencils inside, push others over every border and far out
+        let u: Vec<f32> = (0..n)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.13)
+            .collect();
+        let v: Vec<f32> = (0..n)
+            .map(|i| ((i * 53 % 89) as f32 - 44.0) * 0.11)
+            .collect();
+        let mut out = Image::new(w, h, 2);
+        let mut outside = vec![0u8; n];
+        warp_into(&img, &u, &v, &mut out, Some(&mut outside));
+        let mut interior = 0;
+        for c in 0..2 {
+            let plane = &img.data[c * n..(c + 1) * n];
+            for y in 0..h {
+                for x in 0..w {
+                    let i = y * w + x;
+                    let (px, py) = (x as f32 + u[i], y as f32 + v[i]);
+                    let want = sample_bicubic(plane, w, h, px, py);
+                    assert_eq!(out.data[c * n + i], want, "channel {c} pixel ({x}, {y})");
+                    let out_of = px < 0.0 || py < 0.0 || px > (w - 1) as f32 || py > (h - 1) as f32;
+                    assert_eq!(outside[i] != 0, out_of);
+                    interior +=
+                        (px >= 1.0 && px < (w - 3) as f32 && py >= 1.0 && py < (h - 3) as f32)
+                            as usize;
+                }
+            }
+        }
+        assert!(interior > n / 4 && interior < 2 * n - n / 4, "{interior}");
     }
 
     #[test]
