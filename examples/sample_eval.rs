@@ -143,6 +143,9 @@ fn main() -> anyhow::Result<()> {
         if let Ok(v) = std::env::var("UVT_MATCHES") {
             cfg.matches = v != "0";
         }
+        if let Ok(v) = std::env::var("UVT_SEAM") {
+            cfg.seam_continuation = v != "0";
+        }
         if let Ok(v) = std::env::var("UVT_BETA") {
             cfg.flow.variational.match_weight = v.parse()?;
         }

@@ -27,6 +27,7 @@ use crate::flow::parametric::{Motion, Parametric, ParametricParams};
 use crate::flow::{
     detect_features, match_detected, FeatureParams, Features, FlowConfig, Match, Method, Reference,
 };
+use crate::geom::Surface;
 use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image, Lighting};
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use crate::uv::{analyse_flips, rasterise, texel_from_uv, uv_from_texel, FlipParams, UvLocator};
@@ -100,6 +101,10 @@ pub struct RegisterConfig {
     pub max_vertices: u64,
     /// Remove folds from the flow-mapped reference layout before resampling ([`untangle`]).
     pub untangle: bool,
+    /// Follow a vertex whose flow left the scan's charts on across the chart edge, where the
+    /// surface goes on ([`PreparedScan::continue_across_edge`]); else it takes the nearest
+    /// chart point.
+    pub seam_continuation: bool,
     /// Per-vertex confidence ([`confidence`]); `None` skips it and its backward flow.
     pub confidence: Option<confidence::ConfidenceParams>,
     /// Global parametric pre-alignment of the UV maps ([`crate::flow::parametric`]), the
@@ -218,6 +223,7 @@ impl RegisterConfig {
             max_texture_pixels: crate::image::DEFAULT_MAX_PIXELS,
             max_vertices: crate::mesh::DEFAULT_MAX_VERTICES,
             untangle: true,
+            seam_continuation: true,
             confidence: Some(confidence::ConfidenceParams::default()),
             prealign: REGISTER_PREALIGN,
             lighting: Lighting::None,
@@ -356,6 +362,41 @@ pub struct PreparedScan {
     good: Vec<bool>,
     good_index: Vec<u32>,
     locator: UvLocator,
+    /// Median over the usable triangles of √(3D area / UV area): length per `uv` unit.
+    scale: f64,
+}
+
+/// Farthest the surface may lie from a chart triangle's plane continued past the chart
+/// edge, as a fraction of the step, for [`PreparedScan::continue_across_edge`] to follow
+/// it. On a cylinder of radius R a step s leaves the plane by about s²/2R: a quarter of the
+/// step allows steps up to half the radius.
+pub const SEAM_OFF_SURFACE: f64 = 0.25;
+/// Most a chart triangle may be stretched, relative to the scan's median length per UV
+/// unit, for [`PreparedScan::continue_across_edge`] to continue its plane.
+pub const SEAM_MAX_STRETCH: f64 = 3.0;
+
+/// Median over the `good` triangles of √(3D area / UV area), 0 if there is none.
+fn median_scale(scan: &Scan, good: &[bool]) -> f64 {
+    let (pos, uvs) = (scan.positions(), scan.uvs());
+    let mut s: Vec<f64> = scan
+        .tris()
+        .iter()
+        .zip(scan.uv_tris())
+        .zip(good)
+        .filter(|(_, g)| **g)
+        .filter_map(|((t, ut), _)| {
+            let [a, b, c] = t.map(|k| nalgebra::Vector3::from(pos[k as usize].map(f64::from)));
+            let a3 = (b - a).cross(&(c - a)).norm();
+            let [p, q, r] = ut.map(|k| uvs[k as usize].map(f64::from));
+            let a2 = area2_f64(p, q, r).abs();
+            (a2 > 0.0 && a3 > 0.0).then(|| (a3 / a2).sqrt())
+        })
+        .collect();
+    if s.is_empty() {
+        return 0.0;
+    }
+    let m = s.len() / 2;
+    *s.select_nth_unstable_by(m, |a, b| a.total_cmp(b)).1
 }
 
 impl PreparedScan {
@@ -378,6 +419,7 @@ impl PreparedScan {
             ));
         }
         let locator = UvLocator::new(scan.uvs(), &tris)?;
+        let scale = median_scale(&scan, &good);
         Ok(PreparedScan {
             scan,
             map,
@@ -385,6 +427,7 @@ impl PreparedScan {
             good,
             good_index,
             locator,
+            scale,
         })
     }
 
@@ -408,6 +451,65 @@ impl PreparedScan {
             .sum::<f32>()
             .max(1e-12);
         Some((p.map(|x| x / s), loc.is_inside()))
+    }
+
+    /// The scan's point for a UV point `uv` that fell outside its charts, found by going
+    /// on across the chart edge: the nearest usable triangle's affine map from UV to 3D is
+    /// extended to `uv` (its plane, continued past the edge by the flow's overshoot) and
+    /// the result is projected onto the scan's surface. This follows skin across a seam
+    /// (the back of a cylindrical unwrap, the cut between two atlas charts), where the
+    /// surface goes on in 3D though the layout stops. Refused (`None`) where the surface
+    /// does not go on near that plane: the projection is farther than
+    /// [`SEAM_OFF_SURFACE`] of the step (a mesh boundary, a sharp turn), or the triangle
+    /// is stretched more than [`SEAM_MAX_STRETCH`] times the scan's median length per UV
+    /// unit (a pole or a sliver, whose plane says little about what lies beyond). Returns
+    /// the point and its distance from the nearest point of the chart.
+    pub fn continue_across_edge(&self, uv: [f64; 2], surface: &Surface) -> Option<([f32; 3], f32)> {
+        let loc = self.locator.locate([uv[0] as f32, uv[1] as f32])?;
+        if loc.is_inside() {
+            return None;
+        }
+        let t = self.good_index[loc.tri as usize] as usize;
+        let tri = self.scan.tris()[t];
+        let uvs = self.scan.uvs();
+        let [a, b, c] = self.scan.uv_tris()[t].map(|k| uvs[k as usize].map(f64::from));
+        let d = area2_f64(a, b, c);
+        if d == 0.0 {
+            return None;
+        }
+        let l0 = area2_f64(uv, b, c) / d;
+        let l1 = area2_f64(a, uv, c) / d;
+        let l = [l0, l1, 1.0 - l0 - l1];
+        let pos = self.scan.positions();
+        let mut ext = [0.0f64; 3];
+        let mut near = [0.0f64; 3];
+        for k in 0..3 {
+            for ch in 0..3 {
+                let x = pos[tri[k] as usize][ch] as f64;
+                ext[ch] += l[k] * x;
+                near[ch] += loc.bary[k] as f64 * x;
+            }
+        }
+        let step = (0..3)
+            .map(|ch| (ext[ch] - near[ch]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        if step.is_nan() || step <= 0.0 || step > SEAM_MAX_STRETCH * loc.distance as f64 * self.scale {
+            return None;
+        }
+        let (ft, fb, off) = surface.closest(ext);
+        if off > SEAM_OFF_SURFACE * step {
+            return None;
+        }
+        let ftri = self.scan.tris()[ft];
+        let mut p = [0.0f32; 3];
+        for k in 0..3 {
+            for (ch, pc) in p.iter_mut().enumerate() {
+                *pc += (fb[k] * pos[ftri[k] as usize][ch] as f64) as f32;
+            }
+        }
+        let nf = near.map(|x| x as f32);
+        Some((p, dist(&p, &nf)))
     }
 
     /// Fraction of the scan's triangles that are usable in UV.
@@ -627,6 +729,9 @@ impl PreparedReference {
         let mut mapped_uv = vec![[0.0f64; 2]; uvs.len()];
         let mut status = vec![VertexStatus::Inside; nv];
         let mut pts: Vec<[f32; 3]> = Vec::with_capacity(4);
+        // closest-point queries on the scan, built when a vertex first needs them
+        let mut surface: Option<Option<Surface>> = None;
+        let mut continued = 0usize;
         for (k, uv) in uvs.iter().enumerate() {
             let t = texel_from_uv([uv[0] as f64, uv[1] as f64], [0.0, 0.0], w, h);
             let (tx, ty) = (t[0] as f32, t[1] as f32);
@@ -657,6 +762,26 @@ impl PreparedReference {
                         pts.push(p);
                     } else if fallback.is_none() {
                         fallback = Some(p);
+                    }
+                }
+            }
+            if pts.is_empty() && self.config.seam_continuation {
+                // every UV point fell outside the scan's charts: follow the flow on across
+                // the chart edge, where the surface goes on (a seam)
+                let surface = surface.get_or_insert_with(|| Surface::new(&target.scan).ok());
+                if let Some(sf) = surface.as_ref() {
+                    let mut best: Option<(f32, [f32; 3])> = None;
+                    for &k in ks {
+                        let q = mapped_uv[k as usize];
+                        if let Some((p, d)) = target.continue_across_edge([q[0], q[1]], sf) {
+                            if best.is_none_or(|b| d < b.0) {
+                                best = Some((d, p));
+                            }
+                        }
+                    }
+                    if let Some((_, p)) = best {
+                        fallback = Some(p);
+                        continued += 1;
                     }
                 }
             }
@@ -718,6 +843,7 @@ impl PreparedReference {
             positions,
             status,
             outside,
+            continued,
             no_uv,
             seam_disagreement_mean: if seam_n > 0 {
                 seam_sum / seam_n as f64
@@ -813,6 +939,9 @@ pub struct Registered {
     /// Vertices whose flow-mapped UV point fell outside every usable scan triangle (the
     /// nearest one was used).
     pub outside: usize,
+    /// Of those, the vertices found by going on across the chart edge (a seam) rather than
+    /// at the nearest chart point.
+    pub continued: usize,
     /// Reference vertices without texture coordinates (kept at the reference position).
     pub no_uv: usize,
     /// Seam vertices: mean and largest distance between the positions their UV points give.

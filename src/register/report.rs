@@ -54,10 +54,10 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
         esc(&info.mode),
         info.seconds
     ));
-    h.push_str("<table><tr><th>scan</th><th>status</th><th>time (s)</th><th>residual before → after</th><th>MI before → after</th><th>NCC before → after</th><th>folds</th><th>outside</th><th>seam mean / max</th></tr>");
+    h.push_str("<table><tr><th>scan</th><th>status</th><th>time (s)</th><th>residual before → after</th><th>MI before → after</th><th>NCC before → after</th><th>folds</th><th>outside (across a seam)</th><th>seam mean / max</th></tr>");
     for r in results {
         h.push_str(&format!(
-            "<tr><td><a href=\"#{n}\">{n}</a></td><td class=\"{st}\">{st}</td><td>{:.2}</td><td>{:.4} → {:.4}</td><td>{:.3} → {:.3}</td><td>{:.3} → {:.3}</td><td>{}</td><td>{}</td><td>{:.3} / {:.3}</td></tr>",
+            "<tr><td><a href=\"#{n}\">{n}</a></td><td class=\"{st}\">{st}</td><td>{:.2}</td><td>{:.4} → {:.4}</td><td>{:.3} → {:.3}</td><td>{:.3} → {:.3}</td><td>{}</td><td>{} ({})</td><td>{:.3} / {:.3}</td></tr>",
             r.seconds,
             r.before.data_residual,
             r.after.data_residual,
@@ -67,6 +67,7 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
             r.after.ncc,
             r.folds,
             r.outside,
+            r.outside_continued,
             r.seam_disagreement_mean,
             r.seam_disagreement_max,
             n = esc(&r.name),
@@ -122,12 +123,13 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
             ));
         }
         h.push_str(&format!(
-            "</div><p>Time {:.2} s (flow {:.2} s); largest flow {:.1} texels; folds {}; vertices outside the scan's charts {}; seam disagreement mean {:.4}, max {:.4}; usable scan UV triangles {:.1} %.</p>",
+            "</div><p>Time {:.2} s (flow {:.2} s); largest flow {:.1} texels; folds {}; vertices outside the scan's charts {} ({} followed across a seam); seam disagreement mean {:.4}, max {:.4}; usable scan UV triangles {:.1} %.</p>",
             r.seconds,
             r.flow_seconds,
             r.max_flow,
             r.folds,
             r.outside,
+            r.outside_continued,
             r.seam_disagreement_mean,
             r.seam_disagreement_max,
             100.0 * r.usable_scan_triangles

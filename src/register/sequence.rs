@@ -76,6 +76,8 @@ pub struct ScanResult {
     /// Folds whose three corners all landed inside the scan's charts.
     pub folds_in_charts: usize,
     pub outside: usize,
+    /// Of the `outside` vertices, those followed across a chart edge (a seam).
+    pub outside_continued: usize,
     pub no_uv: usize,
     pub seam_disagreement_mean: f64,
     pub seam_disagreement_max: f64,
@@ -121,6 +123,7 @@ impl ScanResult {
             fold_faces: Vec::new(),
             folds_in_charts: 0,
             outside: 0,
+            outside_continued: 0,
             no_uv: 0,
             seam_disagreement_mean: 0.0,
             seam_disagreement_max: 0.0,
@@ -385,6 +388,7 @@ pub fn register_sequence(
                 fold_faces: reg.folds.clone(),
                 folds_in_charts: reg.folds_in_charts,
                 outside: reg.outside,
+                outside_continued: reg.continued,
                 no_uv: reg.no_uv,
                 seam_disagreement_mean: reg.seam_disagreement_mean,
                 seam_disagreement_max: reg.seam_disagreement_max,
