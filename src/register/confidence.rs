@@ -115,7 +115,7 @@ impl VertexConfidence {
 /// The flow from the scan's UV map back to the reference's, at `scale` of the registration
 /// map size, with the scan's own layout as the Laplacian mesh. Independent of the forward
 /// flow (no initialisation from it), so that agreement means something; half the forward
-/// flow's warps per level.
+/// flow's warps per level, and its lighting normalisation (`RegisterConfig::lighting`).
 pub fn backward_flow(
     reference: &PreparedReference,
     target: &PreparedScan,
@@ -136,6 +136,10 @@ pub fn backward_flow(
     };
     let from_mask = small(&target.mask);
     let to_mask = small(&reference.mask);
+    // the same lighting normalisation as the forward flow (`--lighting`)
+    let lighting = reference.config.lighting;
+    let from = super::lit(&from, &from_mask, lighting)?.unwrap_or(from);
+    let to = super::lit(&to, &to_mask, lighting)?.unwrap_or(to);
     let mut cfg = reference.config.flow.clone();
     // half the warps of the forward flow: the check is for gross disagreement (texels),
     // not for sub-texel accuracy

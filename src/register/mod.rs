@@ -494,7 +494,10 @@ impl PreparedScan {
             .map(|ch| (ext[ch] - near[ch]).powi(2))
             .sum::<f64>()
             .sqrt();
-        if step.is_nan() || step <= 0.0 || step > SEAM_MAX_STRETCH * loc.distance as f64 * self.scale {
+        if step.is_nan()
+            || step <= 0.0
+            || step > SEAM_MAX_STRETCH * loc.distance as f64 * self.scale
+        {
             return None;
         }
         let (ft, fb, off) = surface.closest(ext);
@@ -887,6 +890,17 @@ impl PreparedReference {
         texture: Image,
         source: &Path,
     ) -> Result<Scan> {
+        self.registered_shape(positions, Some(texture), source)
+    }
+
+    /// [`registered_scan`](Self::registered_scan) with the texture optional (a shape whose
+    /// texture is written elsewhere, as the temporally smoothed meshes' is).
+    pub fn registered_shape(
+        &self,
+        positions: Vec<[f32; 3]>,
+        texture: Option<Image>,
+        source: &Path,
+    ) -> Result<Scan> {
         let r = &self.scan;
         Scan::new(ScanParts {
             positions,
@@ -897,7 +911,7 @@ impl PreparedReference {
             normal_tris: Vec::new(),
             face_material: Vec::new(),
             material_names: Vec::new(),
-            texture: Some(texture),
+            texture,
             texture_path: None,
             source: Some(source.to_path_buf()),
             source_vertex: None,

@@ -494,7 +494,7 @@ fn smooth_outputs(
         r.smoothing_change_mean = d.iter().sum::<f64>() / d.len().max(1) as f64;
         r.smoothing_change_max = d.iter().cloned().fold(0.0, f64::max);
         // the texture is not written: the smoothed mesh names the registered scan's
-        let scan = reference.registered_scan(sm, Image::new(1, 1, 3), &r.input)?;
+        let scan = reference.registered_shape(sm, None, &r.input)?;
         let path = dir.join(format!("{}.obj", r.name));
         crate::mesh::write_obj_with_texture_ref(&scan, &path, &format!("../{}.png", r.name))?;
         r.smoothed_output = Some(path);
