@@ -200,19 +200,7 @@ struct Rings {
 
 impl Rings {
     fn new(n: usize, tris: &[[u32; 3]]) -> Self {
-        // neighbours through the triangles (CSR; an interior neighbour appears twice)
-        let mut start = vec![0usize; n + 1];
-        for t in tris {
-            for &k in t {
-                start[k as usize + 1] += 2;
-            }
-        }
-        for i in 0..n {
-            start[i + 1] += start[i];
-        }
-        let mut fill = start.clone();
-        let mut nb = vec![0u32; start[n]];
-        // triangles of each vertex, to recheck the ones around moved corners
+        // triangles of each vertex (CSR), to recheck the ones around moved corners
         let mut tstart = vec![0usize; n + 1];
         for t in tris {
             for &k in t {
@@ -222,6 +210,11 @@ impl Rings {
         for i in 0..n {
             tstart[i + 1] += tstart[i];
         }
+        // neighbours through the triangles, two per triangle of the vertex (an interior
+        // neighbour appears twice)
+        let start: Vec<usize> = tstart.iter().map(|&s| 2 * s).collect();
+        let mut fill = start.clone();
+        let mut nb = vec![0u32; start[n]];
         let mut tfill = tstart.clone();
         let mut vt = vec![0u32; tstart[n]];
         for (f, t) in tris.iter().enumerate() {
@@ -453,12 +446,8 @@ fn kernel_point(cons: &[[f64; 4]], x0: [f64; 2], incr: &mut Vec<[f64; 2]>) -> Op
 mod tests {
     use super::*;
 
-    /// A 6×6 vertex grid over the unit square with its two triangles per cell.
-    fn grid() -> (Vec<[f32; 2]>, Vec<[u32; 3]>) {
-        let n = 6;
-        let uvs: Vec<[f32; 2]> = (0..n * n)
-            .map(|i| [(i % n) as f32 / 5.0, (i / n) as f32 / 5.0])
-            .collect();
+    /// The two triangles per cell of an n×n vertex grid (row-major vertices).
+    fn grid_tris(n: usize) -> Vec<[u32; 3]> {
         let mut tris = Vec::new();
         for y in 0..n - 1 {
             for x in 0..n - 1 {
@@ -468,7 +457,16 @@ mod tests {
                 tris.push([a, d, c]);
             }
         }
-        (uvs, tris)
+        tris
+    }
+
+    /// A 6×6 vertex grid over the unit square with its two triangles per cell.
+    fn grid() -> (Vec<[f32; 2]>, Vec<[u32; 3]>) {
+        let n = 6;
+        let uvs: Vec<[f32; 2]> = (0..n * n)
+            .map(|i| [(i % n) as f32 / 5.0, (i / n) as f32 / 5.0])
+            .collect();
+        (uvs, grid_tris(n))
     }
 
     #[test]
@@ -569,15 +567,7 @@ mod tests {
         let uvs: Vec<[f64; 2]> = (0..n * n)
             .map(|i| [(i % n) as f64, (i / n) as f64])
             .collect();
-        let mut tris = Vec::new();
-        for y in 0..n - 1 {
-            for x in 0..n - 1 {
-                let a = (y * n + x) as u32;
-                let (b, c, d) = (a + 1, a + n as u32, a + n as u32 + 1);
-                tris.push([a, b, d]);
-                tris.push([a, d, c]);
-            }
-        }
+        let tris = grid_tris(n);
         let mut mapped = uvs.clone();
         for x in 2..=6 {
             mapped[4 * n + x][1] += 1.6;
