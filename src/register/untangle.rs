@@ -18,6 +18,8 @@ use super::area2_f64;
 pub const UNTANGLE_SWEEPS: usize = 60;
 /// Passes of [`untangle`]'s kernel projection over the corners of folded triangles.
 pub const KERNEL_PASSES: usize = 40;
+/// Passes of the kernel projection in a row that leave no fewer folds before it gives up.
+pub const KERNEL_PATIENCE: usize = 5;
 /// Cyclic projections per corner and pass.
 pub const KERNEL_CYCLES: usize = 200;
 /// Farthest a corner may move in the kernel projection, in mean edge lengths of its ring.
@@ -29,6 +31,11 @@ pub const KERNEL_MARGIN: f64 = 0.01;
 pub const MAXMIN_PASSES: usize = 200;
 /// Most rings of neighbours the max-min repair adds to its moved set.
 pub const MAXMIN_RINGS: usize = 12;
+/// The max-min repair runs when at most this many folds (or 1 % of the triangles, if more)
+/// are left by the first two steps.
+pub const MAXMIN_MAX_FOLDS: usize = 100;
+/// Most constraints (triangles of a corner, plus 4 for its box) of one max-min programme.
+pub const MAXMIN_MAX_CONSTRAINTS: usize = 40;
 /// Passes without fewer folds before the max-min repair adds a ring.
 pub const MAXMIN_PATIENCE: usize = 5;
 /// Farthest a corner moves in one max-min step, in mean edge lengths of its ring (per axis).
@@ -141,12 +148,22 @@ pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) ->
                 / ns.len() as f64
         })
         .collect();
+    let (mut fewest, mut stale) = (usize::MAX, 0usize);
     for _ in 0..KERNEL_PASSES {
         let bad: Vec<usize> = (0..tris.len())
             .filter(|&f| folded(mapped, &tris[f]))
             .collect();
         if bad.is_empty() {
             return 0;
+        }
+        // passes that fix nothing in a row: the rest is for the third step
+        if bad.len() < fewest {
+            (fewest, stale) = (bad.len(), 0);
+        } else {
+            stale += 1;
+            if stale == KERNEL_PATIENCE {
+                break;
+            }
         }
         for f in bad {
             for &k in &tris[f] {
@@ -267,8 +284,10 @@ fn maxmin_untangle(
     let refa: Vec<f64> = tris.iter().map(|t| tri_area2(uvs, t).abs()).collect();
     let count = |q: &[[f64; 2]]| tris.iter().filter(|t| folded(q, t)).count();
     let mut left = count(mapped);
-    if left == 0 {
-        return 0;
+    // a local repair: more folds than this are a flow wrong wholesale (a mirrored layout, a
+    // wrong scan), which moving corners cannot mend in reasonable time; they are reported
+    if left == 0 || left > MAXMIN_MAX_FOLDS.max(tris.len() / 100) {
+        return left;
     }
     let mut is_active = vec![false; n];
     let mut active: Vec<usize> = Vec::new();
@@ -318,6 +337,14 @@ fn maxmin_untangle(
             cons.push([-1.0, 0.0, 0.0, -(x0[0] + r)]);
             cons.push([0.0, 1.0, 0.0, x0[1] - r]);
             cons.push([0.0, -1.0, 0.0, -(x0[1] + r)]);
+            // the programme is solved by visiting O(m³) vertices: a corner of very high
+            // valence (a fan) only gets the nearest-point step
+            if cons.len() > MAXMIN_MAX_CONSTRAINTS {
+                if let Some(p) = kernel_point(&cons, origin[k], &mut incr) {
+                    mapped[k] = p;
+                }
+                continue;
+            }
             let Some((x, t)) = maxmin_point(&cons) else {
                 continue;
             };
