@@ -156,7 +156,7 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
     let results = register_sequence(&reference, &a.scans, &opts, &mut |r| {
         let line = match r.status.as_str() {
             "ok" => format!(
-                "{}: {:.2} s, residual {:.4} → {:.4}, MI {:.3} → {:.3}, folds {}, outside {}",
+                "{}: {:.2} s, residual {:.4} → {:.4}, MI {:.3} → {:.3}, folds {}, outside {} ({} across a seam)",
                 r.name,
                 r.seconds,
                 r.before.data_residual,
@@ -164,7 +164,8 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
                 r.before.mi,
                 r.after.mi,
                 r.folds,
-                r.outside
+                r.outside,
+                r.outside_continued
             ),
             "skipped" => format!("{}: up to date, skipped (--force to recompute)", r.name),
             _ => format!("{}: FAILED: {}", r.name, r.error.as_deref().unwrap_or("")),

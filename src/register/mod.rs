@@ -500,6 +500,10 @@ impl PreparedScan {
         {
             return None;
         }
+        // the box bounds the distance from below (and keeps far points from the f32 query)
+        if surface.box_distance(ext) > SEAM_OFF_SURFACE * step {
+            return None;
+        }
         let (ft, fb, off) = surface.closest(ext);
         if off > SEAM_OFF_SURFACE * step {
             return None;
