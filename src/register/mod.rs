@@ -469,17 +469,9 @@ impl PreparedScan {
         if loc.is_inside() {
             return None;
         }
-        let t = self.good_index[loc.tri as usize] as usize;
-        let tri = self.scan.tris()[t];
-        let uvs = self.scan.uvs();
-        let [a, b, c] = self.scan.uv_tris()[t].map(|k| uvs[k as usize].map(f64::from));
-        let d = area2_f64(a, b, c);
-        if d == 0.0 {
-            return None;
-        }
-        let l0 = area2_f64(uv, b, c) / d;
-        let l1 = area2_f64(a, uv, c) / d;
-        let l = [l0, l1, 1.0 - l0 - l1];
+        let tri = self.scan.tris()[self.good_index[loc.tri as usize] as usize];
+        // a usable triangle is not degenerate: these are finite
+        let l = self.locator.barycentric(loc.tri, uv);
         let pos = self.scan.positions();
         let mut ext = [0.0f64; 3];
         let mut near = [0.0f64; 3];

@@ -154,7 +154,10 @@ impl UvLocator {
         &self.items[self.start[c] as usize..self.start[c + 1] as usize]
     }
 
-    fn bary(&self, i: u32, p: [f64; 2]) -> [f64; 3] {
+    /// Barycentric coordinates of `p` in triangle `i` of the layout (the locator's triangle
+    /// order), unclamped: outside the triangle some are negative, and they extend the
+    /// triangle's affine map to `p`.
+    pub fn barycentric(&self, i: u32, p: [f64; 2]) -> [f64; 3] {
         let t = self.tris[i as usize];
         let (a, b, c) = (
             self.uvs[t[0] as usize],
@@ -176,7 +179,7 @@ impl UvLocator {
         let (cx, cy) = self.cell_of(p);
         let mut best: Option<(f64, u32, [f64; 3])> = None;
         for &i in self.cell_items(cx, cy) {
-            let l = self.bary(i, p);
+            let l = self.barycentric(i, p);
             let m = l[0].min(l[1]).min(l[2]);
             if m >= -INSIDE_EPS && best.is_none_or(|b| m > b.0) {
                 best = Some((m, i, l));
@@ -255,7 +258,7 @@ impl UvLocator {
 
     /// Distance from p to triangle i and the barycentric coordinates of the closest point.
     fn closest(&self, i: u32, p: [f64; 2]) -> (f64, [f64; 3]) {
-        let l = self.bary(i, p);
+        let l = self.barycentric(i, p);
         if l.iter().all(|&x| x >= -INSIDE_EPS) {
             return (0.0, l);
         }
