@@ -117,13 +117,23 @@ pub fn warp_into(img: &Image, u: &[f32], v: &[f32], out: &mut Image, outside: Op
         return;
     }
     let dst = RowWriter(out.data.as_mut_ptr());
+    let flag = outside.map(|m| {
+        assert_eq!(m.len(), n);
+        RowWriter(m.as_mut_ptr())
+    });
     let src = &img.data[..];
     (0..h).into_par_iter().for_each(move |y| {
-        let dst = dst;
+        let (dst, flag) = (dst, flag);
         for x in 0..w {
             let i = y * w + x;
-            let px = (x as f32 + u[i]).clamp(0.0, (w - 1) as f32);
-            let py = (y as f32 + v[i]).clamp(0.0, (h - 1) as f32);
+            let (tx, ty) = (x as f32 + u[i], y as f32 + v[i]);
+            if let Some(f) = flag {
+                let out_of = tx < 0.0 || ty < 0.0 || tx > (w - 1) as f32 || ty > (h - 1) as f32;
+                // SAFETY: row y's flags are written by this worker only; i < n = m.len().
+                unsafe { *f.0.add(i) = out_of as u8 };
+            }
+            let px = tx.clamp(0.0, (w - 1) as f32);
+            let py = ty.clamp(0.0, (h - 1) as f32);
             // px, py ≥ 0: truncation is the floor
             let xi = px as usize;
             let yi = py as usize;
@@ -159,23 +169,19 @@ pub fn warp_into(img: &Image, u: &[f32], v: &[f32], out: &mut Image, outside: Op
             }
         }
     });
-    if let Some(mask) = outside {
-        mask.par_chunks_mut(w).enumerate().for_each(|(y, m)| {
-            for (x, mv) in m.iter_mut().enumerate() {
-                let i = y * w + x;
-                let tx = x as f32 + u[i];
-                let ty = y as f32 + v[i];
-                *mv = (tx < 0.0 || ty < 0.0 || tx > (w - 1) as f32 || ty > (h - 1) as f32) as u8;
-            }
-        });
-    }
 }
 
-/// The output of [`warp_into`], shared by the workers that each write their own rows.
-#[derive(Clone, Copy)]
-struct RowWriter(*mut f32);
-unsafe impl Send for RowWriter {}
-unsafe impl Sync for RowWriter {}
+/// An output of [`warp_into`] (the warped planes, the out-of-image flags), shared by the
+/// workers that each write their own rows.
+struct RowWriter<T>(*mut T);
+impl<T> Clone for RowWriter<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for RowWriter<T> {}
+unsafe impl<T> Send for RowWriter<T> {}
+unsafe impl<T> Sync for RowWriter<T> {}
 
 #[cfg(test)]
 mod tests {
