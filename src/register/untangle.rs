@@ -127,11 +127,8 @@ pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) ->
     // What averaging left: each corner of a folded triangle is moved to the nearest point
     // (cyclic projections onto half-planes) where all its triangles have the reference's
     // orientation with a margin: the kernel of its ring, when the ring has one.
-    let sign: Vec<f64> = tris.iter().map(|t| tri_area2(uvs, t).signum()).collect();
-    let margin: Vec<f64> = tris
-        .iter()
-        .map(|t| KERNEL_MARGIN * tri_area2(uvs, t).abs())
-        .collect();
+    let orient = Orientation::new(uvs, &tris);
+    let (sign, refa) = (&orient.sign, &orient.refa);
     // mean edge length of each vertex's ring in the reference layout
     let ring_size: Vec<f64> = (0..n)
         .map(|k| {
@@ -148,6 +145,7 @@ pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) ->
                 / ns.len() as f64
         })
         .collect();
+    let mut cons: Vec<[f64; 4]> = Vec::new();
     let (mut fewest, mut stale) = (usize::MAX, 0usize);
     for _ in 0..KERNEL_PASSES {
         let bad: Vec<usize> = (0..tris.len())
@@ -168,32 +166,8 @@ pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) ->
         for f in bad {
             for &k in &tris[f] {
                 let k = k as usize;
-                let mut x = mapped[k];
-                for _ in 0..KERNEL_CYCLES {
-                    let mut ok = true;
-                    for &g in rings.triangles(k) {
-                        let t = tris[g as usize];
-                        let i = t.iter().position(|&j| j as usize == k).unwrap_or(0);
-                        let a = mapped[t[(i + 1) % 3] as usize];
-                        let b = mapped[t[(i + 2) % 3] as usize];
-                        let s = sign[g as usize];
-                        // area2(x, a, b) = a×b + (b − a)×x, linear in x
-                        let ba = [b[0] - a[0], b[1] - a[1]];
-                        let nrm = [-s * ba[1], s * ba[0]];
-                        let c = s * (a[0] * b[1] - a[1] * b[0]);
-                        let want = margin[g as usize] - c;
-                        let have = nrm[0] * x[0] + nrm[1] * x[1];
-                        let nn = nrm[0] * nrm[0] + nrm[1] * nrm[1];
-                        if have < want && nn > 0.0 {
-                            let step = (want - have) / nn;
-                            x = [x[0] + step * nrm[0], x[1] + step * nrm[1]];
-                            ok = false;
-                        }
-                    }
-                    if ok {
-                        break;
-                    }
-                }
+                ring_rows(k, &tris, &rings, mapped, sign, refa, &mut cons);
+                let x = cyclic_point(&cons, mapped[k]);
                 // a corner moves at most about its ring's size: farther, the ring is
                 // tangled beyond a local repair and the fold is left (and reported)
                 let x0 = mapped[k];
@@ -204,7 +178,74 @@ pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) ->
             }
         }
     }
-    maxmin_untangle(uvs, &tris, &rings, &ring_size, mapped)
+    maxmin_untangle(uvs, &tris, &rings, &orient, &ring_size, mapped)
+}
+
+/// Per triangle: the sign of its reference (doubled) area, and that area's magnitude.
+struct Orientation {
+    sign: Vec<f64>,
+    refa: Vec<f64>,
+}
+
+impl Orientation {
+    fn new(uvs: &[[f64; 2]], tris: &[[u32; 3]]) -> Self {
+        Orientation {
+            sign: tris.iter().map(|t| tri_area2(uvs, t).signum()).collect(),
+            refa: tris.iter().map(|t| tri_area2(uvs, t).abs()).collect(),
+        }
+    }
+}
+
+/// The rows `[n₀, n₁, −a_g, −c]` of corner `k`'s triangles g into `cons`: with its neighbours where they are, triangle g's doubled area
+/// times its reference sign is c + n·x at corner position x, so the row reads
+/// n·x − a_g·t ≥ −c, "g keeps at least t of its reference area" ([`maxmin_point`],
+/// [`kernel_point`], [`cyclic_point`]).
+fn ring_rows(
+    k: usize,
+    tris: &[[u32; 3]],
+    rings: &Rings,
+    mapped: &[[f64; 2]],
+    sign: &[f64],
+    refa: &[f64],
+    cons: &mut Vec<[f64; 4]>,
+) {
+    cons.clear();
+    for &g in rings.triangles(k) {
+        let g = g as usize;
+        let t = tris[g];
+        let i = t.iter().position(|&j| j as usize == k).unwrap_or(0);
+        let a = mapped[t[(i + 1) % 3] as usize];
+        let b = mapped[t[(i + 2) % 3] as usize];
+        let s = sign[g];
+        // area2(x, a, b) = a×b + (b − a)×x, linear in x
+        let ba = [b[0] - a[0], b[1] - a[1]];
+        let nrm = [-s * ba[1], s * ba[0]];
+        let c = s * (a[0] * b[1] - a[1] * b[0]);
+        cons.push([nrm[0], nrm[1], -refa[g], -c]);
+    }
+}
+
+/// A point where every row holds with t = [`KERNEL_MARGIN`], by cyclic projection from
+/// `x` onto the half-planes (at most [`KERNEL_CYCLES`] rounds; the last point if they do
+/// not settle).
+fn cyclic_point(cons: &[[f64; 4]], mut x: [f64; 2]) -> [f64; 2] {
+    for _ in 0..KERNEL_CYCLES {
+        let mut ok = true;
+        for r in cons {
+            let want = r[3] - r[2] * KERNEL_MARGIN;
+            let have = r[0] * x[0] + r[1] * x[1];
+            let nn = r[0] * r[0] + r[1] * r[1];
+            if have < want && nn > 0.0 {
+                let step = (want - have) / nn;
+                x = [x[0] + step * r[0], x[1] + step * r[1]];
+                ok = false;
+            }
+        }
+        if ok {
+            break;
+        }
+    }
+    x
 }
 
 /// Vertex neighbours and vertex triangles, CSR.
@@ -275,13 +316,13 @@ fn maxmin_untangle(
     uvs: &[[f64; 2]],
     tris: &[[u32; 3]],
     rings: &Rings,
+    orient: &Orientation,
     ring_size: &[f64],
     mapped: &mut [[f64; 2]],
 ) -> usize {
     let folded = |q: &[[f64; 2]], t: &[u32; 3]| tri_area2(uvs, t) * tri_area2(q, t) <= 0.0;
     let n = mapped.len().min(uvs.len());
-    let sign: Vec<f64> = tris.iter().map(|t| tri_area2(uvs, t).signum()).collect();
-    let refa: Vec<f64> = tris.iter().map(|t| tri_area2(uvs, t).abs()).collect();
+    let (sign, refa) = (&orient.sign, &orient.refa);
     let count = |q: &[[f64; 2]]| tris.iter().filter(|t| folded(q, t)).count();
     let mut left = count(mapped);
     // a local repair: more folds than this are a flow wrong wholesale (a mirrored layout, a
@@ -316,21 +357,10 @@ fn maxmin_untangle(
             {
                 continue;
             }
-            // area_g(x)·sign_g = c + nrm·x; constraint nrm·x − a_g·t ≥ −c, maximise t
-            cons.clear();
-            for &g in ts {
-                let g = g as usize;
-                let t = tris[g];
-                let j = t.iter().position(|&m| m as usize == k).unwrap_or(0);
-                let a = mapped[t[(j + 1) % 3] as usize];
-                let b = mapped[t[(j + 2) % 3] as usize];
-                let s = sign[g];
-                let nrm = [-s * (b[1] - a[1]), s * (b[0] - a[0])];
-                let c = s * (a[0] * b[1] - a[1] * b[0]);
-                if refa[g] > 0.0 {
-                    cons.push([nrm[0], nrm[1], -refa[g], -c]);
-                }
-            }
+            // maximise t: every triangle keeps at least t of its reference area
+            ring_rows(k, tris, rings, mapped, sign, refa, &mut cons);
+            // triangles degenerate in the reference have no area to keep a share of
+            cons.retain(|r| r[2] < 0.0);
             let x0 = mapped[k];
             let r = MAXMIN_BOX * ring_size[k].max(1e-9);
             cons.push([1.0, 0.0, 0.0, x0[0] - r]);
@@ -608,7 +638,11 @@ mod tests {
         let before = mapped.clone();
         let rings = Rings::new(n * n, &tris);
         let size: Vec<f64> = (0..n * n).map(|_| 1.2).collect();
-        assert_eq!(maxmin_untangle(&uvs, &tris, &rings, &size, &mut mapped), 0);
+        let orient = Orientation::new(&uvs, &tris);
+        assert_eq!(
+            maxmin_untangle(&uvs, &tris, &rings, &orient, &size, &mut mapped),
+            0
+        );
         assert_eq!(folds(&mapped), 0);
         // only vertices near the thrown row moved, and the thrown ones are now below row 5
         for (i, (a, b)) in mapped.iter().zip(&before).enumerate() {
