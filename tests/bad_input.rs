@@ -101,6 +101,19 @@ fn os(parts: &[&dyn AsRef<std::ffi::OsStr>]) -> Vec<OsString> {
     parts.iter().map(|p| p.as_ref().to_os_string()).collect()
 }
 
+/// `register --reference REFERENCE REST… --out O/reg --resolution 16`: the register rows'
+/// common frame (a small map keeps the corpus fast).
+fn register(
+    reference: &dyn AsRef<std::ffi::OsStr>,
+    rest: &[&dyn AsRef<std::ffi::OsStr>],
+    o: &Path,
+) -> Vec<OsString> {
+    let mut args = os(&[&"register", &"--reference", reference]);
+    args.extend(os(rest));
+    args.extend(os(&[&"--out", &o.join("reg"), &"--resolution", &"16"]));
+    args
+}
+
 fn rows() -> Vec<Row> {
     vec![
         Row {
@@ -158,73 +171,25 @@ fn rows() -> Vec<Row> {
         Row {
             name: "register --reference",
             kind: Kind::Mesh,
-            args: |b, g, o| {
-                os(&[
-                    &"register",
-                    &"--reference",
-                    &b,
-                    &g.mesh,
-                    &"--out",
-                    &o.join("reg"),
-                    &"--resolution",
-                    &"16",
-                ])
-            },
+            args: |b, g, o| register(&b, &[&g.mesh], o),
             named: None,
         },
         Row {
             name: "register SCAN",
             kind: Kind::Mesh,
-            args: |b, g, o| {
-                os(&[
-                    &"register",
-                    &"--reference",
-                    &g.mesh,
-                    &b,
-                    &"--out",
-                    &o.join("reg"),
-                    &"--resolution",
-                    &"16",
-                ])
-            },
+            args: |b, g, o| register(&g.mesh, &[&b], o),
             named: None,
         },
         Row {
             name: "register --mask",
             kind: Kind::Image,
-            args: |b, g, o| {
-                os(&[
-                    &"register",
-                    &"--reference",
-                    &g.mesh,
-                    &g.mesh,
-                    &"--mask",
-                    &b,
-                    &"--out",
-                    &o.join("reg"),
-                    &"--resolution",
-                    &"16",
-                ])
-            },
+            args: |b, g, o| register(&g.mesh, &[&g.mesh, &"--mask", &b], o),
             named: None,
         },
         Row {
             name: "register --landmarks",
             kind: Kind::Landmarks,
-            args: |b, g, o| {
-                os(&[
-                    &"register",
-                    &"--reference",
-                    &g.mesh,
-                    &g.mesh,
-                    &"--landmarks",
-                    &b,
-                    &"--out",
-                    &o.join("reg"),
-                    &"--resolution",
-                    &"16",
-                ])
-            },
+            args: |b, g, o| register(&g.mesh, &[&g.mesh, &"--landmarks", &b], o),
             named: None,
         },
         Row {
@@ -234,20 +199,17 @@ fn rows() -> Vec<Row> {
                 let good_ref = o.join("ref.landmarks.json");
                 std::fs::write(&good_ref, r#"{"landmarks":[{"name":"a","uv":[0.5,0.5]}]}"#)
                     .unwrap();
-                os(&[
-                    &"register",
-                    &"--reference",
+                register(
                     &g.mesh,
-                    &g.mesh,
-                    &"--landmarks",
-                    &good_ref,
-                    &"--scan-landmarks",
-                    &scan_landmark_dir(b, o),
-                    &"--out",
-                    &o.join("reg"),
-                    &"--resolution",
-                    &"16",
-                ])
+                    &[
+                        &g.mesh,
+                        &"--landmarks",
+                        &good_ref,
+                        &"--scan-landmarks",
+                        &scan_landmark_dir(b, o),
+                    ],
+                    o,
+                )
             },
             named: Some(|_, o| o.join("scan_landmarks/good.landmarks.json")),
         },

@@ -156,6 +156,33 @@ fn tracked_and_chain_modes_register_a_two_scan_sequence() {
     }
 }
 
+/// The shipped sample's scans, in order.
+const SAMPLE_SCANS: [&str; 5] = ["scan_01", "scan_02", "scan_03", "scan_04", "scan_05"];
+
+/// `register --quiet ARGS --reference neutral.obj SCANS… --out OUT` on the whole shipped
+/// sample, which must succeed: the scans' files and the parsed report.json.
+fn register_whole_sample(
+    truth: &Truth,
+    args: &[&str],
+    out: &std::path::Path,
+) -> (Vec<std::path::PathBuf>, serde_json::Value) {
+    let files = truth.scan_files(&sample(""));
+    assert_eq!(files.len(), SAMPLE_SCANS.len());
+    let o = bin()
+        .args(["register", "--quiet"])
+        .args(args)
+        .arg("--reference")
+        .arg(sample("neutral.obj"))
+        .args(&files)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    (files, report)
+}
+
 #[test]
 #[cfg_attr(
     debug_assertions,
@@ -165,21 +192,9 @@ fn the_whole_sample_meets_the_accuracy_bounds_far_below_the_no_flow_baseline() {
     use uvtrack::flow::{Flow, Method};
     use uvtrack::register::{PreparedReference, PreparedScan, RegisterConfig};
     let truth = Truth::read(&sample("truth.json")).unwrap();
-    let names = ["scan_01", "scan_02", "scan_03", "scan_04", "scan_05"];
-    let files = truth.scan_files(&sample(""));
-    assert_eq!(files.len(), names.len());
+    let names = SAMPLE_SCANS;
     let dir = tempfile::tempdir().unwrap();
-    let o = bin()
-        .args(["register", "--quiet", "--reference"])
-        .arg(sample("neutral.obj"))
-        .args(&files)
-        .arg("--out")
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.path().join("report.json")).unwrap()).unwrap();
+    let (files, report) = register_whole_sample(&truth, &[], dir.path());
     // the no-flow baseline: each reference vertex's own UV point looked up in the scan
     let cfg = RegisterConfig::new(Method::Laplacian);
     let r = PreparedReference::new(&sample("neutral.obj"), &cfg).unwrap();
@@ -257,21 +272,9 @@ fn temporal_smoothing_writes_smoothed_meshes_that_share_the_textures() {
     let dir = tempfile::tempdir().unwrap();
     let truth = Truth::read(&sample("truth.json")).unwrap();
     // five scans: a quadratic through three frames would fit them exactly
-    let names = ["scan_01", "scan_02", "scan_03", "scan_04", "scan_05"];
-    let files = truth.scan_files(&sample(""));
-    assert_eq!(files.len(), names.len());
-    let o = bin()
-        .args(["register", "--quiet", "--resolution", "256"])
-        .args(["--temporal-smooth", "1.0", "--reference"])
-        .arg(sample("neutral.obj"))
-        .args(&files)
-        .arg("--out")
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.path().join("report.json")).unwrap()).unwrap();
+    let names = SAMPLE_SCANS;
+    let args = ["--resolution", "256", "--temporal-smooth", "1.0"];
+    let (_, report) = register_whole_sample(&truth, &args, dir.path());
     for (k, name) in names.iter().enumerate() {
         let raw = uvtrack::mesh::load_scan(
             &dir.path().join(format!("{name}.obj")),

@@ -219,12 +219,7 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
         if name == "neutral" {
             // Orientation where it matters: triangles whose corners are all visible from the
             // axis (on the outermost surface).
-            let vis: Vec<bool> = truth["visible_reference"]
-                .as_array()
-                .context("truth: no visible_reference")?
-                .iter()
-                .map(|v| v.as_u64() == Some(1))
-                .collect();
+            let vis = visible_reference(&truth)?;
             let vt: Vec<usize> = (0..m.tris.len())
                 .filter(|&f| m.tris[f].iter().all(|&i| vis[i as usize]))
                 .collect();
@@ -435,12 +430,7 @@ fn landmarks_neutral(
 ) -> Result<bool> {
     let path = dir.join("neutral.landmarks.json");
     let lms = read_landmarks(&path)?;
-    let vis: Vec<bool> = truth["visible_reference"]
-        .as_array()
-        .context("truth: no visible_reference")?
-        .iter()
-        .map(|v| v.as_u64() == Some(1))
-        .collect();
+    let vis = visible_reference(truth)?;
     let (mut worst, mut bad) = (0.0f64, 0usize);
     for (name, l) in &lms {
         let f = l["face"]
@@ -524,4 +514,14 @@ fn landmarks_scan(
         if bad == 0 { "ok" } else { "FAIL" }
     );
     Ok(bad == 0)
+}
+
+/// truth.json's `visible_reference`: per reference vertex, whether it is on both surfaces.
+fn visible_reference(truth: &serde_json::Value) -> Result<Vec<bool>> {
+    Ok(truth["visible_reference"]
+        .as_array()
+        .context("truth: no visible_reference")?
+        .iter()
+        .map(|v| v.as_u64() == Some(1))
+        .collect())
 }
