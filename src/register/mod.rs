@@ -12,13 +12,17 @@
 //! point location: a folded part of a layout is not visible in its texture (a cylindrical
 //! unwrap folds over pockets such as the mouth or the nostrils).
 
+pub mod bake;
 pub mod confidence;
 pub mod landmarks;
+pub mod proxy;
 pub mod report;
 pub mod sequence;
+pub mod space;
 pub mod temporal;
 pub mod truth;
 pub mod untangle;
+pub mod walk;
 
 use crate::error::{Error, Result};
 use crate::flow::field::Flow;
@@ -431,6 +435,41 @@ impl PreparedScan {
         })
     }
 
+    /// A scan whose UV map at the registration size is given with its data mask (a bake
+    /// into the registration space and its validity, [`bake`]): the map is used as it is,
+    /// the mask is the data mask, and the locator covers the usable UV triangles.
+    pub fn with_map(scan: Scan, map: Image, mask: Vec<f32>) -> Result<Self> {
+        if mask.len() != map.width * map.height {
+            return Err(Error::invalid(format!(
+                "a mask of {} texels for a {}×{} map",
+                mask.len(),
+                map.width,
+                map.height
+            )));
+        }
+        let good = good_triangles(scan.uvs(), scan.uv_tris(), map.width)?;
+        let tris = usable(scan.uv_tris(), &good);
+        if tris.is_empty() {
+            return Err(Error::invalid(
+                "scan has no usable (unfolded, non-degenerate) UV triangle",
+            ));
+        }
+        let good_index: Vec<u32> = (0..good.len() as u32)
+            .filter(|&t| good[t as usize])
+            .collect();
+        let locator = UvLocator::new(scan.uvs(), &tris)?;
+        let scale = median_scale(&scan, &good);
+        Ok(PreparedScan {
+            scan,
+            map,
+            mask,
+            good,
+            good_index,
+            locator,
+            scale,
+        })
+    }
+
     /// The 3D point of the scan at UV `uv` and whether it was inside a chart.
     pub fn point_at_uv(&self, uv: [f32; 2]) -> Option<([f32; 3], bool)> {
         let loc = self.locator.locate(uv)?;
@@ -551,6 +590,17 @@ impl PreparedReference {
 
     /// Prepares an already loaded reference scan.
     pub fn from_scan(scan: Scan, path: &Path, config: &RegisterConfig) -> Result<Self> {
+        Self::from_scan_masked(scan, path, config, None)
+    }
+
+    /// [`from_scan`](Self::from_scan) with a data mask at the map size (texels ≤ 0.5
+    /// carry no data term) besides the chart coverage and `config.mask`: a bake's validity.
+    pub fn from_scan_masked(
+        scan: Scan,
+        path: &Path,
+        config: &RegisterConfig,
+        data_mask: Option<&[f32]>,
+    ) -> Result<Self> {
         let tex = scan
             .texture()
             .ok_or_else(|| Error::format(path, "mesh has no texture"))?;
@@ -581,6 +631,19 @@ impl PreparedReference {
         if let Some(m) = &config.mask {
             let m = uv_map(&m.to_grey(), width, height);
             for (a, b) in mask.iter_mut().zip(&m.data) {
+                if *b <= 0.5 {
+                    *a = 0.0;
+                }
+            }
+        }
+        if let Some(m) = data_mask {
+            if m.len() != mask.len() {
+                return Err(Error::invalid(format!(
+                    "a data mask of {} texels for a {width}×{height} map",
+                    m.len()
+                )));
+            }
+            for (a, b) in mask.iter_mut().zip(m) {
                 if *b <= 0.5 {
                     *a = 0.0;
                 }

@@ -331,6 +331,43 @@ pub fn rasterise_tile(
     })
 }
 
+/// Rasterises the unit tile `[0,1]²` keeping, where triangles overlap, the one that is
+/// frontmost by `depth` (a value per triangle corner, interpolated with the barycentric
+/// coordinates; the largest wins, ties to the lowest-numbered triangle). Used for made
+/// layouts that project a surface (a cylindrical unwrap: depth = distance from the axis,
+/// so the outer surface wins over what it hides).
+pub fn rasterise_frontmost(
+    uvs: &[[f32; 2]],
+    tris: &[[u32; 3]],
+    depth: &[[f32; 3]],
+    width: usize,
+    height: usize,
+) -> Result<UvRaster> {
+    if depth.len() != tris.len() {
+        return Err(Error::invalid(format!(
+            "{} depth triples for {} triangles",
+            depth.len(),
+            tris.len()
+        )));
+    }
+    let (preps, skipped) = prepare_tile(uvs, tris, None, [0, 0], width, height)?;
+    let mut best: Vec<(UvHit, f32)> = vec![(UvHit::NONE, f32::NEG_INFINITY); width * height];
+    for_each_covered(&preps, width, height, &mut best, |p, x, y, h| {
+        let bary = p.bary(x, y);
+        let d = depth[p.id as usize];
+        let z = bary[0] * d[0] + bary[1] * d[1] + bary[2] * d[2];
+        if z > h.1 || (z == h.1 && p.id < h.0.tri) {
+            *h = (UvHit { tri: p.id, bary }, z);
+        }
+    });
+    Ok(UvRaster {
+        width,
+        height,
+        hits: best.into_iter().map(|b| b.0).collect(),
+        skipped,
+    })
+}
+
 /// How many triangles cover each texel centre of a tile (saturating at 255), with the same
 /// sampling and fill rule as [`rasterise_tile`]: a texel on an edge shared by two
 /// triangles counts once, so counts above one are true overlaps.

@@ -1,0 +1,324 @@
+//! Registration in the registration space ([`super::space`]): the reference fitted to a
+//! scan by geometry carries the scan's texture baked into the space (the *proxy*); the flow
+//! from the reference's bake to the proxy's corrects the fit along the surface, and each
+//! corrected point is put back on the scan's surface.
+//!
+//! With a perfect fit the two bakes agree and the flow is zero; what the flow finds is what
+//! the geometry could not see (skin sliding along the surface).
+
+use super::bake::{bake, texture_density, BakeParams, BakeSource, Baked};
+use super::space::{RegistrationSpace, SpaceKind};
+use super::walk::MeshWalker;
+use super::{area2, area2_f64, untangle, PreparedReference, PreparedScan, RegisterConfig};
+use super::{Registered, VertexStatus};
+use crate::error::{Error, Result};
+use crate::flow::Flow;
+use crate::image::sample_bilinear;
+use crate::mesh::Scan;
+use crate::uv::{texel_from_uv, uv_from_texel};
+use std::path::Path;
+
+/// Farthest a scan point may be from the fitted reference, for the bakes and for putting a
+/// registered vertex on the scan, as a fraction of the reference's bounding-box diagonal.
+/// Measured on the samples: a geometric fit leaves about 1 mm (0.3 % of a 350 mm head and
+/// neck) between the fitted reference and the scan where they match.
+pub const PROXY_MAX_DISTANCE: f64 = 0.015;
+
+/// Largest angle between the fitted reference's and the scan's normals for a bake texel
+/// and for putting a vertex on the scan.
+pub const PROXY_MAX_NORMAL_ANGLE_DEG: f64 = 60.0;
+
+/// The reference prepared in its registration space, once per sequence.
+pub struct PreparedSpace {
+    pub space: RegistrationSpace,
+    /// The reference in the space: its mesh is the space's, its map the reference's bake.
+    pub reference: PreparedReference,
+    /// Texels per mesh unit of the space.
+    pub density: f64,
+    /// The bake settings (also those of the scans).
+    pub bake: BakeParams,
+    /// The reference's bake validity.
+    pub valid_fraction: f64,
+    /// The space's mesh for following the flow over it.
+    pub walker: MeshWalker,
+}
+
+impl PreparedSpace {
+    /// The registration space of `reference` (already loaded from `path`) at the map width
+    /// of `config` (`resolution`, or the reference texture's), with the reference baked into
+    /// it. `force` picks the kind of space.
+    pub fn new(
+        reference: &Scan,
+        path: &Path,
+        config: &RegisterConfig,
+        force: Option<SpaceKind>,
+    ) -> Result<Self> {
+        let tex = reference
+            .texture()
+            .ok_or_else(|| Error::format(path, "mesh has no texture"))?;
+        let width = config.resolution.unwrap_or(tex.width).max(16);
+        let own_h =
+            ((width as f64 * tex.height as f64 / tex.width as f64).round() as usize).max(16);
+        let space = RegistrationSpace::new(reference, width, own_h, force)
+            .map_err(|e| Error::format(path, format!("registration space: {e}")))?;
+        let diag = diagonal(reference.positions());
+        let bake_params = BakeParams {
+            max_distance: PROXY_MAX_DISTANCE * diag,
+            max_normal_angle_deg: PROXY_MAX_NORMAL_ANGLE_DEG,
+        };
+        let mesh = space.mesh(space.gather(reference.positions()), None)?;
+        let density = texture_density(&mesh, space.width, space.height);
+        let source = BakeSource::new(reference, density)?;
+        let baked = bake(&mesh, &source, space.width, space.height, &bake_params)?;
+        let mut cfg = config.clone();
+        cfg.resolution = Some(space.width);
+        if space.kind != SpaceKind::Own {
+            // the user's mask is drawn in the reference's own layout: bake it into the space
+            if let Some(m) = &config.mask {
+                let mut masked = reference.clone();
+                masked.set_texture(Some(m.to_grey()), None);
+                let ms = BakeSource::new(&masked, density)?;
+                let mb = bake(&mesh, &ms, space.width, space.height, &bake_params)?;
+                cfg.mask = Some(mb.map);
+            }
+        }
+        let valid_fraction = baked.valid_fraction;
+        let scan = space.mesh(space.gather(reference.positions()), Some(baked.map))?;
+        let prepared = PreparedReference::from_scan_masked(scan, path, &cfg, Some(&baked.valid))?;
+        let walker = MeshWalker::new(
+            prepared.scan.uvs(),
+            prepared.scan.tris(),
+            prepared.scan.uv_tris(),
+            &prepared.good,
+        );
+        Ok(PreparedSpace {
+            walker,
+            space,
+            reference: prepared,
+            density,
+            bake: bake_params,
+            valid_fraction,
+        })
+    }
+
+    /// The proxy of a scan: the space's mesh at the fitted reference positions `fit` (one
+    /// per reference vertex) carrying the scan's texture baked into the space.
+    pub fn proxy(&self, scan: &BakeSource, fit: &[[f32; 3]]) -> Result<(PreparedScan, Baked)> {
+        let s = &self.space;
+        let mesh = s.mesh(s.gather(fit), None)?;
+        let baked = bake(&mesh, scan, s.width, s.height, &self.bake)?;
+        let proxy = s.mesh(s.gather(fit), Some(baked.map.clone()))?;
+        let p = PreparedScan::with_map(proxy, baked.map.clone(), baked.valid.clone())?;
+        Ok((p, baked))
+    }
+}
+
+impl PreparedSpace {
+    /// The flow followed over the proxy: each UV point p of the space's mesh goes to
+    /// p + w(p) (untangled), reached by walking over the mesh from p's own triangle
+    /// ([`MeshWalker`]); the registered position is that point of the surface `proxy`
+    /// (positions per vertex of the space's mesh, e.g. the fit). Positions are in the
+    /// space's vertex order.
+    pub fn follow(&self, proxy: &[[f32; 3]], flow: &Flow) -> Registered {
+        let r = &self.reference;
+        let (w, h) = (r.width, r.height);
+        let uvs = r.scan.uvs();
+        let tris = r.scan.tris();
+        let nv = proxy.len();
+        let mut mapped_uv: Vec<[f64; 2]> = uvs
+            .iter()
+            .map(|uv| {
+                let t = texel_from_uv([uv[0] as f64, uv[1] as f64], [0.0, 0.0], w, h);
+                let (tx, ty) = (t[0] as f32, t[1] as f32);
+                let du = sample_bilinear(&flow.u, w, h, tx, ty);
+                let dv = sample_bilinear(&flow.v, w, h, tx, ty);
+                uv_from_texel([(tx + du) as f64, (ty + dv) as f64], [0.0, 0.0], w, h)
+            })
+            .collect();
+        if r.config.untangle {
+            untangle(uvs, &r.good_uv_tris, &mut mapped_uv);
+        }
+        let mut positions = vec![[0.0f32; 3]; nv];
+        let mut status = vec![VertexStatus::Inside; nv];
+        let (mut outside, mut no_uv) = (0usize, 0usize);
+        let (mut seam_sum, mut seam_max, mut seam_n) = (0.0f64, 0.0f64, 0usize);
+        for v in 0..nv {
+            let mut inside: Vec<[f32; 3]> = Vec::new();
+            let mut edge: Option<[f32; 3]> = None;
+            for &k in &r.vertex_uvs[v] {
+                let Some(start) = self.walker.start_of(k) else {
+                    continue;
+                };
+                let l = self.walker.walk(start, mapped_uv[k as usize]);
+                let t = tris[l.tri as usize];
+                let mut p = [0.0f64; 3];
+                for c in 0..3 {
+                    for (i, pi) in p.iter_mut().enumerate() {
+                        *pi += l.bary[c] * proxy[t[c] as usize][i] as f64;
+                    }
+                }
+                let p = p.map(|x| x as f32);
+                if l.inside {
+                    inside.push(p);
+                } else if edge.is_none() {
+                    edge = Some(p);
+                }
+            }
+            if inside.is_empty() {
+                match edge {
+                    Some(p) => {
+                        positions[v] = p;
+                        status[v] = VertexStatus::Outside;
+                        outside += 1;
+                    }
+                    None => {
+                        positions[v] = proxy[v];
+                        status[v] = VertexStatus::NoUv;
+                        no_uv += 1;
+                    }
+                }
+                continue;
+            }
+            let n = inside.len() as f32;
+            let mean = [0, 1, 2].map(|c| inside.iter().map(|p| p[c]).sum::<f32>() / n);
+            if inside.len() > 1 {
+                let d = inside
+                    .iter()
+                    .map(|p| super::dist(p, &mean) as f64)
+                    .fold(0.0, f64::max);
+                seam_max = seam_max.max(d);
+                seam_sum += d;
+                seam_n += 1;
+            }
+            positions[v] = mean;
+        }
+        let mut folds = Vec::new();
+        for (f, ut) in r.scan.uv_tris().iter().enumerate() {
+            if !r.good[f] {
+                continue;
+            }
+            let a0 = area2(
+                uvs[ut[0] as usize],
+                uvs[ut[1] as usize],
+                uvs[ut[2] as usize],
+            );
+            let a1 = area2_f64(
+                mapped_uv[ut[0] as usize],
+                mapped_uv[ut[1] as usize],
+                mapped_uv[ut[2] as usize],
+            );
+            if a0 * a1 <= 0.0 {
+                folds.push(f as u32);
+            }
+        }
+        let folds_in_charts = folds
+            .iter()
+            .filter(|&&f| {
+                tris[f as usize]
+                    .iter()
+                    .all(|&v| status[v as usize] == VertexStatus::Inside)
+            })
+            .count();
+        Registered {
+            positions,
+            status,
+            outside,
+            continued: 0,
+            no_uv,
+            seam_disagreement_mean: if seam_n > 0 {
+                seam_sum / seam_n as f64
+            } else {
+                0.0
+            },
+            seam_disagreement_max: seam_max,
+            folds,
+            folds_in_charts,
+            mapped_uv,
+        }
+    }
+}
+
+/// Length of the bounding-box diagonal of `pos`.
+pub fn diagonal(pos: &[[f32; 3]]) -> f64 {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in pos {
+        for c in 0..3 {
+            lo[c] = lo[c].min(p[c] as f64);
+            hi[c] = hi[c].max(p[c] as f64);
+        }
+    }
+    if !lo[0].is_finite() {
+        return 0.0;
+    }
+    ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt()
+}
+
+/// Puts points on the scan: each point of `points` (with the normal of the surface it lies
+/// on in `normals`) goes to its closest scan point where that is valid (near, normals
+/// agreeing, not on the rim); the others stay. Returns how many moved.
+pub fn onto_scan(
+    source: &BakeSource,
+    points: &mut [[f32; 3]],
+    normals: &[[f32; 3]],
+    params: &BakeParams,
+) -> Vec<bool> {
+    use rayon::prelude::*;
+    let pos = source.scan.positions();
+    let tris = source.scan.tris();
+    points
+        .par_iter_mut()
+        .zip(normals.par_iter())
+        .map(|(p, n)| {
+            let x = p.map(f64::from);
+            let nn = n.map(f64::from);
+            if nn == [0.0; 3] {
+                return false;
+            }
+            match source.valid_point(x, nn, params) {
+                Some((t, b, _)) => {
+                    let tri = tris[t];
+                    let mut q = [0.0f64; 3];
+                    for k in 0..3 {
+                        for c in 0..3 {
+                            q[c] += b[k] * pos[tri[k] as usize][c] as f64;
+                        }
+                    }
+                    *p = q.map(|v| v as f32);
+                    true
+                }
+                None => false,
+            }
+        })
+        .collect()
+}
+
+/// Area-weighted vertex normals of a mesh (zero for vertices of no triangle with area).
+pub fn vertex_normals(pos: &[[f32; 3]], tris: &[[u32; 3]]) -> Vec<[f32; 3]> {
+    let mut n = vec![[0.0f64; 3]; pos.len()];
+    for t in tris {
+        let [a, b, c] = t.map(|k| pos[k as usize].map(f64::from));
+        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+        let f = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        for &k in t {
+            for i in 0..3 {
+                n[k as usize][i] += f[i];
+            }
+        }
+    }
+    n.into_iter()
+        .map(|v| {
+            let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            if l > 0.0 {
+                v.map(|x| (x / l) as f32)
+            } else {
+                [0.0; 3]
+            }
+        })
+        .collect()
+}
