@@ -20,6 +20,11 @@ fn main() -> anyhow::Result<()> {
         _ => None,
     };
     let use_truth = a.get(3).map(String::as_str) != Some("none");
+    // a smooth tangential error of the fit, mm (as a geometric fit leaves)
+    let perturb: f32 = std::env::var("UVT_PERTURB")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
     let truth = Truth::read(&dir.join("truth.json"))?;
     let scan_path = truth
         .scan_files(dir)
@@ -28,7 +33,6 @@ fn main() -> anyhow::Result<()> {
         .unwrap();
     let mut cfg = RegisterConfig::new(Method::Laplacian);
     cfg.prealign = None;
-    cfg.confidence = None;
     let rp = dir.join("neutral.obj");
     let r = load_textured(&rp, u64::MAX)?;
     let t = std::time::Instant::now();
@@ -46,11 +50,28 @@ fn main() -> anyhow::Result<()> {
     let s = load_textured(&scan_path, u64::MAX)?;
     let t_pos = &truth.scans[name.as_str()];
     let vis = &truth.visible[name.as_str()];
-    let fit: Vec<[f32; 3]> = if use_truth {
+    let mut fit: Vec<[f32; 3]> = if use_truth {
         t_pos.clone()
     } else {
         r.positions().to_vec()
     };
+    if perturb > 0.0 {
+        let n = vertex_normals(&fit, r.tris());
+        for (p, nv) in fit.iter_mut().zip(&n) {
+            let d = [
+                (p[1] / 23.0).sin() * perturb,
+                (p[2] / 31.0 + 1.0).sin() * perturb,
+                (p[0] / 27.0 + 2.0).sin() * perturb,
+            ];
+            let dn = d[0] * nv[0] + d[1] * nv[1] + d[2] * nv[2];
+            for c in 0..3 {
+                p[c] += d[c] - dn * nv[c];
+            }
+        }
+        let valid: Vec<bool> = vis.iter().map(|v| *v != 0).collect();
+        let e = uvtrack::register::vertex_error(&fit, t_pos, Some(&valid));
+        println!("perturbed fit: visible mean {:.3} p95 {:.3}", e.mean, e.p95);
+    }
     let t = std::time::Instant::now();
     let src = BakeSource::new(&s, ps.density)?;
     let (proxy, baked) = ps.proxy(&src, &fit)?;
@@ -88,6 +109,20 @@ fn main() -> anyhow::Result<()> {
         run.matches,
         flow.max_magnitude()
     );
+    flow.write_color_png(Path::new("/tmp/probe_flow.png"), None)?;
+    uvtrack::image::save_png(
+        &uvtrack::image::Image::from_planes(
+            ps.space.width,
+            ps.space.height,
+            1,
+            ps.reference.mask.clone(),
+        ),
+        Path::new("/tmp/probe_refmask.png"),
+    )?;
+    uvtrack::image::save_png(
+        &uvtrack::image::Image::from_planes(ps.space.width, ps.space.height, 1, proxy.mask.clone()),
+        Path::new("/tmp/probe_proxymask.png"),
+    )?;
     for (label, fl) in [
         ("zero flow", Flow::zeros(ps.space.width, ps.space.height)),
         ("flow", flow),
@@ -110,6 +145,32 @@ fn main() -> anyhow::Result<()> {
                     m
                 });
             println!("  status {st:?}");
+            let mut worst: Vec<(f32, usize)> = ps
+                .space
+                .vertex_of
+                .iter()
+                .enumerate()
+                .filter(|(_, &v)| vis[v as usize] != 0)
+                .map(|(i, &v)| {
+                    let a = reg.positions[i];
+                    let b = t_pos[v as usize];
+                    (
+                        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
+                            .sqrt(),
+                        i,
+                    )
+                })
+                .collect();
+            worst.sort_by(|a, b| b.0.total_cmp(&a.0));
+            for &(e, i) in worst.iter().take(4) {
+                for &k in &ps.reference.vertex_uvs[i] {
+                    let uv = ps.reference.scan.uvs()[k as usize];
+                    let q = reg.mapped_uv[k as usize];
+                    let st = ps.walker.start_of(k);
+                    let l = st.map(|s| ps.walker.walk(s, q));
+                    println!("   err {e:.2} v {i} status {:?} uv {uv:?} -> {q:?} (d {:.1} px) start {st:?} land {l:?}", reg.status[i], ((q[0]-uv[0] as f64).hypot(q[1]-uv[1] as f64))*1024.0);
+                }
+            }
             let mut dd: Vec<(f32, usize)> = ps
                 .space
                 .vertex_of
@@ -170,6 +231,21 @@ fn main() -> anyhow::Result<()> {
             reg.outside
         );
     }
+    let t = std::time::Instant::now();
+    let stretch = ps.stretch();
+    let sr = ps.register(&src, &fit, None, &[], &stretch)?;
+    let mut out = fit.clone();
+    for (i, &v) in ps.space.vertex_of.iter().enumerate() {
+        out[v as usize] = sr.positions[i];
+    }
+    let valid: Vec<bool> = vis.iter().map(|v| *v != 0).collect();
+    let e = uvtrack::register::vertex_error(&out, t_pos, Some(&valid));
+    let all = uvtrack::register::vertex_error(&out, t_pos, None);
+    let lowc = sr.confidence.iter().filter(|c| **c < 0.5).count();
+    println!(
+        "registered (confidence, stretch): visible mean {:.3} p95 {:.3} max {:.3}, all mean {:.3}; {lowc} low confidence; {:.2} s",
+        e.mean, e.p95, e.max, all.mean, t.elapsed().as_secs_f64()
+    );
     uvtrack::image::save_png(&ps.reference.map, Path::new("/tmp/probe_ref.png"))?;
     uvtrack::image::save_png(&baked.map, Path::new("/tmp/probe_proxy.png"))?;
     Ok(())

@@ -238,6 +238,160 @@ impl PreparedSpace {
     }
 }
 
+/// Most a vertex's triangles may be stretched in the space (3D length per texel,
+/// relative to the space's median) for the flow to move it: beyond, the projection
+/// degenerates (the shoulders and the underside of the chin in a cylindrical unwrap, a
+/// pole), a texel of flow is many millimetres on the surface, and the geometric fit stands.
+pub const SPACE_MAX_STRETCH: f64 = 3.0;
+
+/// One scan registered in the space.
+pub struct SpaceRegistration {
+    /// Per vertex of the space's mesh: the registered point (on the scan where it has a
+    /// counterpart there).
+    pub positions: Vec<[f32; 3]>,
+    /// Per vertex of the space's mesh: it lies on the scan.
+    pub on_scan: Vec<bool>,
+    /// The flow from the reference's bake to the proxy's, and what steered it.
+    pub flow: Flow,
+    pub run: super::FlowRun,
+    /// The flow followed over the proxy (before the confidence weighting).
+    pub followed: Registered,
+    /// Per vertex of the space's mesh: the flow's confidence (1 without confidence).
+    pub confidence: Vec<f32>,
+    pub vertex_confidence: Option<super::confidence::VertexConfidence>,
+    /// Alignment of the bakes before and after the flow.
+    pub before: super::Alignment,
+    pub after: super::Alignment,
+    /// Share of the proxy's texels with a valid scan colour.
+    pub bake_valid: f64,
+    /// The proxy's map.
+    pub proxy_map: crate::image::Image,
+}
+
+impl PreparedSpace {
+    /// Per vertex of the space's mesh: its triangles' stretch (3D length per texel)
+    /// relative to the median over the mesh, the largest over its triangles.
+    pub fn stretch(&self) -> Vec<f64> {
+        let r = &self.reference;
+        let pos = r.scan.positions();
+        let uvs = r.scan.uvs();
+        let (w, h) = (r.width as f64, r.height as f64);
+        let per_tri: Vec<f64> = r
+            .scan
+            .tris()
+            .iter()
+            .zip(r.scan.uv_tris())
+            .map(|(t, ut)| {
+                let a3 = super::space::tri_area(pos, *t);
+                let [p, q, c] = ut.map(|k| {
+                    let u = uvs[k as usize];
+                    [u[0] as f64 * w, u[1] as f64 * h]
+                });
+                let a2 = 0.5 * area2_f64(p, q, c).abs();
+                if a2 > 0.0 {
+                    (a3 / a2).sqrt()
+                } else {
+                    f64::INFINITY
+                }
+            })
+            .collect();
+        let mut finite: Vec<f64> = per_tri
+            .iter()
+            .zip(&r.good)
+            .filter(|(s, g)| **g && s.is_finite())
+            .map(|(s, _)| *s)
+            .collect();
+        let med = if finite.is_empty() {
+            1.0
+        } else {
+            let m = finite.len() / 2;
+            *finite.select_nth_unstable_by(m, f64::total_cmp).1
+        };
+        let mut out = vec![0.0f64; pos.len()];
+        for (f, t) in r.scan.tris().iter().enumerate() {
+            if !r.good[f] {
+                continue;
+            }
+            for &v in t {
+                out[v as usize] = out[v as usize].max(per_tri[f] / med);
+            }
+        }
+        out
+    }
+
+    /// Registers a scan (prepared as a bake source) whose geometric fit is `fit` (one
+    /// position per reference vertex, in the scan's frame): the proxy, the flow from the
+    /// reference's bake to it (started from `init`, steered by `extra` matches in the
+    /// space's texels), the flow followed over the proxy, confidence-weighted between the
+    /// fit and the flow, and put on the scan.
+    pub fn register(
+        &self,
+        source: &BakeSource,
+        fit: &[[f32; 3]],
+        init: Option<&Flow>,
+        extra: &[crate::flow::Match],
+        stretch: &[f64],
+    ) -> Result<SpaceRegistration> {
+        let proxy_pos = self.space.gather(fit);
+        let (proxy, baked) = self.proxy(source, fit)?;
+        let (flow, run) = self.reference.flow_to_with(&proxy, init, extra)?;
+        let followed = self.follow(&proxy_pos, &flow);
+        let before = self
+            .reference
+            .alignment(&proxy, &Flow::zeros(self.space.width, self.space.height));
+        let after = self.reference.alignment(&proxy, &flow);
+        let vc = match &self.reference.config.confidence {
+            Some(cp) => {
+                let back =
+                    super::confidence::backward_flow(&self.reference, &proxy, cp.backward_scale)?;
+                Some(super::confidence::vertex_confidence(
+                    &self.reference,
+                    &followed,
+                    &after.warped,
+                    Some(&back),
+                    cp,
+                ))
+            }
+            None => None,
+        };
+        let n = proxy_pos.len();
+        let mut confidence: Vec<f32> = match &vc {
+            Some(c) => c.confidence.clone(),
+            None => vec![1.0; n],
+        };
+        // the flow's point where it is trusted, the fit's where it is not, in between by
+        // the confidence; where the space's projection degenerates, the fit
+        let mut positions = vec![[0.0f32; 3]; n];
+        for v in 0..n {
+            let c = if stretch.get(v).copied().unwrap_or(0.0) > SPACE_MAX_STRETCH
+                || followed.status[v] != VertexStatus::Inside
+            {
+                0.0
+            } else {
+                confidence[v].clamp(0.0, 1.0)
+            };
+            confidence[v] = c;
+            let (a, b) = (proxy_pos[v], followed.positions[v]);
+            positions[v] = [0, 1, 2].map(|i| a[i] + c * (b[i] - a[i]));
+        }
+        let normals = vertex_normals(&positions, &self.space.tris);
+        let on_scan = onto_scan(source, &mut positions, &normals, &self.bake);
+        Ok(SpaceRegistration {
+            positions,
+            on_scan,
+            flow,
+            run,
+            followed,
+            confidence,
+            vertex_confidence: vc,
+            before,
+            after,
+            bake_valid: baked.valid_fraction,
+            proxy_map: baked.map,
+        })
+    }
+}
+
 /// Length of the bounding-box diagonal of `pos`.
 pub fn diagonal(pos: &[[f32; 3]]) -> f64 {
     let mut lo = [f64::INFINITY; 3];
