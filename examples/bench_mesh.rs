@@ -6,7 +6,7 @@
 //! analysis at 1024². It also compares the crate's uniform-grid locator with parry2d's
 //! `TriMesh` (BVH) point projection on a 20k-triangle layout.
 
-use parry2d::math::Point;
+use parry2d::math::Vector;
 use parry2d::query::PointQueryWithLocation;
 use parry2d::shape::TriMesh;
 use std::io::Write;
@@ -161,17 +161,18 @@ fn main() -> anyhow::Result<()> {
     );
     let t = Instant::now();
     let mesh = TriMesh::new(
-        u2.iter().map(|p| Point::new(p[0], p[1])).collect(),
+        u2.iter().map(|p| Vector::new(p[0], p[1])).collect(),
         t2.clone(),
-    );
+    )
+    .expect("the layout has triangles");
     let pb = ms(t);
     let t = Instant::now();
     let pres: Vec<(f32, u32)> = pts
         .iter()
         .map(|p| {
-            let q = Point::new(p[0], p[1]);
-            let (proj, (tri, _)) = mesh.project_local_point_and_get_location(&q, true);
-            ((proj.point - q).norm(), tri)
+            let q = Vector::new(p[0], p[1]);
+            let (proj, (tri, _)) = mesh.project_local_point_and_get_location(q, true);
+            ((proj.point - q).length(), tri)
         })
         .collect();
     let pq = ms(t);

@@ -102,11 +102,11 @@ pub struct Surface {
 
 impl Surface {
     pub fn new(scan: &Scan) -> std::result::Result<Surface, String> {
-        use parry3d::math::Point;
-        let verts: Vec<Point<f32>> = scan
+        use parry3d::math::Vector;
+        let verts: Vec<Vector> = scan
             .positions()
             .iter()
-            .map(|p| Point::new(p[0], p[1], p[2]))
+            .map(|p| Vector::new(p[0], p[1], p[2]))
             .collect();
         let mut tris = Vec::new();
         let mut tri_of = Vec::new();
@@ -128,7 +128,7 @@ impl Surface {
                 hi[c] = hi[c].max(p[c] as f64);
             }
         }
-        let mesh = parry3d::shape::TriMesh::new(verts, tris);
+        let mesh = parry3d::shape::TriMesh::new(verts, tris).map_err(|e| e.to_string())?;
         Ok(Surface {
             lo,
             hi,
@@ -148,13 +148,13 @@ impl Surface {
 
     /// Closest triangle (scan index), barycentric coordinates and distance.
     pub fn closest(&self, p: [f64; 3]) -> (usize, [f64; 3], f64) {
-        use parry3d::math::Point;
+        use parry3d::math::Vector;
         use parry3d::query::PointQueryWithLocation;
-        let q = Point::new(p[0] as f32, p[1] as f32, p[2] as f32);
-        let (proj, (fid, loc)) = self.mesh.project_local_point_and_get_location(&q, false);
+        let q = Vector::new(p[0] as f32, p[1] as f32, p[2] as f32);
+        let (proj, (fid, loc)) = self.mesh.project_local_point_and_get_location(q, false);
         let fid = fid as usize;
         let b = loc.barycentric_coordinates().unwrap_or([1.0 / 3.0; 3]);
-        let d = ((proj.point - q).norm()) as f64;
+        let d = (proj.point - q).length() as f64;
         (
             self.tri_of[fid % self.tri_of.len()],
             [b[0] as f64, b[1] as f64, b[2] as f64],
