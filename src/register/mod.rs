@@ -724,6 +724,18 @@ impl PreparedReference {
         init: Option<&Flow>,
         extra: &[Match],
     ) -> Result<(Flow, FlowRun)> {
+        self.flow_to_prealigned(target, init, extra, self.config.prealign)
+    }
+
+    /// [`flow_to_with`](Self::flow_to_with) with the pre-alignment given (`None`: the flow
+    /// starts from `init` or zero), e.g. for maps that geometry has already aligned.
+    pub fn flow_to_prealigned(
+        &self,
+        target: &PreparedScan,
+        init: Option<&Flow>,
+        extra: &[Match],
+        prealign: Option<Motion>,
+    ) -> Result<(Flow, FlowRun)> {
         if self.config.flow.method == Method::Lk {
             let r = crate::flow::lucas_kanade(
                 &self.map,
@@ -754,7 +766,7 @@ impl PreparedReference {
         let pre = match init {
             Some(_) => None,
             None => prealign_maps(
-                self.config.prealign,
+                prealign,
                 self.config.lighting,
                 self.flow_map.as_ref().unwrap_or(&self.map),
                 &self.mask,

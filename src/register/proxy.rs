@@ -334,7 +334,8 @@ impl PreparedSpace {
     ) -> Result<SpaceRegistration> {
         let proxy_pos = self.space.gather(fit);
         let (proxy, baked) = self.proxy(source, fit)?;
-        let (flow, run) = self.reference.flow_to_with(&proxy, init, extra)?;
+        // the bakes are aligned by the geometry: no global pre-alignment
+        let (flow, run) = self.reference.flow_to_prealigned(&proxy, init, extra, None)?;
         let followed = self.follow(&proxy_pos, &flow);
         let before = self
             .reference
