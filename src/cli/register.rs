@@ -8,6 +8,7 @@ use uvtrack::flow::parametric::Motion;
 use uvtrack::flow::Method;
 use uvtrack::image::Lighting;
 use uvtrack::register::report::{write_html, write_json, RunInfo};
+use uvtrack::register::report3d::write_views;
 use uvtrack::register::sequence::{
     register_sequence, select_shard, LandmarkInputs, SequenceOptions,
 };
@@ -68,6 +69,11 @@ pub struct RegisterArgs {
     /// Do not steer the flow with automatic sparse feature matches between the UV maps.
     #[arg(long)]
     pub no_matches: bool,
+    /// Ground truth (a truth.json as the sample generator writes it: per scan stem the true
+    /// position of every reference vertex): the report's 3D view colours the registered
+    /// meshes by their distance to it, and report.json gives the distances.
+    #[arg(long, value_name = "truth.json")]
+    pub truth: Option<PathBuf>,
 }
 
 /// `--prealign`: a motion model or none.
@@ -137,8 +143,35 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
     if let Some(m) = &a.mask {
         cfg.mask = Some(uvtrack::image::load_with_limit(m, max_pixels)?);
     }
+    // a bad truth file stops the run before any scan
+    let truth = a
+        .truth
+        .as_deref()
+        .map(uvtrack::register::truth::Truth::read)
+        .transpose()?;
     let reference = PreparedReference::new(&a.reference, &cfg)?;
     let hidden = reference.hidden.iter().filter(|h| **h).count();
+    if let (Some(t), Some(tp)) = (&truth, &a.truth) {
+        let nv = reference.scan.positions().len();
+        if let Some((name, p)) = t.scans.iter().find(|(_, p)| p.len() != nv) {
+            anyhow::bail!(
+                "{}: scan {name} has {} positions, the reference {} has {nv} vertices",
+                tp.display(),
+                p.len(),
+                a.reference.display()
+            );
+        }
+        let stems = a
+            .scans
+            .iter()
+            .map(|s| uvtrack::register::sequence::stem_of(s));
+        if !quiet && !stems.into_iter().any(|s| t.scans.contains_key(&s)) {
+            eprintln!(
+                "warning: {} has none of the scans (by file stem): no error colours",
+                tp.display()
+            );
+        }
+    }
     let todo = select_shard(&a.scans, shard).len();
     let pb = super::progress_bar(todo as u64, "register", quiet);
     let opts = SequenceOptions {
@@ -192,8 +225,19 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         hidden_reference_vertices: hidden,
         seconds: t0.elapsed().as_secs_f64(),
     };
-    write_json(&a.out, &info, &results)?;
-    write_html(&a.out, &info, &results)?;
+    let views = write_views(
+        &a.out,
+        reference.scan.tris(),
+        reference.scan.positions().len(),
+        &results,
+        truth.as_ref(),
+        &uvtrack::mesh::LoadOptions {
+            max_vertices: limits.max_vertices,
+            ..uvtrack::mesh::LoadOptions::geometry_only()
+        },
+    )?;
+    write_json(&a.out, &info, &results, Some(&views))?;
+    write_html(&a.out, &info, &results, Some(&views))?;
     let failed = results.iter().filter(|r| r.status == "failed").count();
     if !quiet {
         eprintln!(

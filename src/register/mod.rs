@@ -15,6 +15,7 @@
 pub mod confidence;
 pub mod landmarks;
 pub mod report;
+pub mod report3d;
 pub mod sequence;
 pub mod temporal;
 pub mod truth;

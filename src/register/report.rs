@@ -1,5 +1,6 @@
 //! report.json and report.html of a registration run.
 
+use super::report3d::{self, Views3d};
 use super::sequence::ScanResult;
 use crate::error::Result;
 use crate::fsutil::write_bytes_atomic;
@@ -22,9 +23,18 @@ pub struct RunInfo {
     pub seconds: f64,
 }
 
-/// Writes DIR/report.json.
-pub fn write_json(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<()> {
-    let j = serde_json::json!({ "run": info, "scans": results });
+/// Writes DIR/report.json; with `views`, their frames (GLB files and sizes, distances to
+/// the ground truth) as `view3d`.
+pub fn write_json(
+    dir: &Path,
+    info: &RunInfo,
+    results: &[ScanResult],
+    views: Option<&Views3d>,
+) -> Result<()> {
+    let mut j = serde_json::json!({ "run": info, "scans": results });
+    if let Some(v) = views {
+        j["view3d"] = serde_json::to_value(v).map_err(|e| crate::Error::invalid(e.to_string()))?;
+    }
     let text =
         serde_json::to_string_pretty(&j).map_err(|e| crate::Error::invalid(e.to_string()))?;
     write_bytes_atomic(&dir.join("report.json"), text.as_bytes())
@@ -38,11 +48,19 @@ fn esc(s: &str) -> String {
 }
 
 /// Writes DIR/report.html: per scan the maps, the warped scan, the differences before and
-/// after, the flow colour map and the folds, with the figures.
-pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<()> {
+/// after, the flow colour map and the folds, with the figures; with `views` (written by
+/// [`report3d::write_views`]) the 3D player through the frames and a 3D view per scan.
+pub fn write_html(
+    dir: &Path,
+    info: &RunInfo,
+    results: &[ScanResult],
+    views: Option<&Views3d>,
+) -> Result<()> {
     let mut h = String::new();
     h.push_str("<!doctype html><html><head><meta charset=\"utf-8\"><title>uvtrack registration report</title>");
-    h.push_str("<style>body{font-family:sans-serif;margin:2em;background:#fafafa}table{border-collapse:collapse}td,th{padding:3px 8px;border-bottom:1px solid #ddd;text-align:right}th{background:#eee}.scan{margin:2em 0;padding:1em;background:#fff;border:1px solid #ddd}.pics{display:flex;flex-wrap:wrap;gap:8px}.pics figure{margin:0}.pics img{width:256px;height:auto;display:block}figcaption{font-size:80%;text-align:center}.failed{color:#b00}</style></head><body>");
+    h.push_str("<style>body{font-family:sans-serif;margin:2em;background:#fafafa}table{border-collapse:collapse}td,th{padding:3px 8px;border-bottom:1px solid #ddd;text-align:right}th{background:#eee}.scan{margin:2em 0;padding:1em;background:#fff;border:1px solid #ddd}.pics{display:flex;flex-wrap:wrap;gap:8px}.pics figure{margin:0}.pics img{width:256px;height:auto;display:block}figcaption{font-size:80%;text-align:center}.failed{color:#b00}");
+    h.push_str(report3d::CSS);
+    h.push_str("</style></head><body>");
     h.push_str(&format!(
         "<h1>Registration report</h1><p>Reference <code>{}</code>: {} vertices ({} in folds of its UV layout, not visible in its texture); UV map {}×{}; method <b>{}</b>, mode <b>{}</b>; {:.1} s in all.</p>",
         esc(&info.reference),
@@ -75,6 +93,9 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
         ));
     }
     h.push_str("</table>");
+    if let Some(v) = views {
+        h.push_str(&report3d::html_player(v));
+    }
     for r in results {
         h.push_str(&format!(
             "<div class=\"scan\" id=\"{0}\"><h2>{0}</h2>",
@@ -84,8 +105,17 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
             h.push_str(&format!("<p class=\"failed\">{}</p></div>", esc(e)));
             continue;
         }
+        let view3d = |h: &mut String| {
+            if let Some(v) = views {
+                if let Some(k) = v.frames.iter().position(|f| f.name == r.name) {
+                    h.push_str(&report3d::html_scan_view(v, k));
+                }
+            }
+        };
         if r.status != "ok" {
-            h.push_str("<p>Outputs were up to date; not recomputed.</p></div>");
+            h.push_str("<p>Outputs were up to date; not recomputed.</p>");
+            view3d(&mut h);
+            h.push_str("</div>");
             continue;
         }
         h.push_str(&format!(
@@ -178,7 +208,12 @@ pub fn write_html(dir: &Path, info: &RunInfo, results: &[ScanResult]) -> Result<
                 r.smoothing_change_max
             ));
         }
-        h.push_str(&format!("<p>{}.</p></div>", extra.join("; ")));
+        h.push_str(&format!("<p>{}.</p>", extra.join("; ")));
+        view3d(&mut h);
+        h.push_str("</div>");
+    }
+    if let Some(v) = views {
+        h.push_str(&report3d::html_scripts(v));
     }
     h.push_str("</body></html>\n");
     write_bytes_atomic(&dir.join("report.html"), h.as_bytes())
