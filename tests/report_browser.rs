@@ -274,6 +274,37 @@ fn browser_checks(out: &Path) {
     if let Some(keep) = std::env::var_os("UVTRACK_REPORT_SCREENSHOT") {
         std::fs::write(&keep, &png).unwrap();
     }
+    // the checks can fail: a copy of the page with an image off file:// (on a port Chromium
+    // refuses) and a console error fails the image, request and console checks, not the
+    // start of the 3D view (the page-wide checks only)
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    let broken = html.replace(
+        "</body>",
+        "<img src=\"http://127.0.0.1:9/planted.png\"><script>console.error('planted')</script></body>",
+    );
+    std::fs::write(out.join("broken.html"), broken).unwrap();
+    let o = Command::new(python())
+        .arg(&script)
+        .arg(out.join("broken.html"))
+        .arg("--page-only")
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(1), "{text}");
+    let failed: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("FAIL "))
+        .collect();
+    assert_eq!(failed.len(), 3, "{text}");
+    for (f, what) in failed.iter().zip([
+        "every image loads",
+        "no request leaves file://",
+        "no console errors",
+    ]) {
+        assert!(f.starts_with(what), "{text}");
+    }
+    assert!(text.contains("planted.png") && text.contains("console.error: planted"));
+    assert!(text.contains("PASS 3D view starts"), "{text}");
 }
 
 #[test]

@@ -66,22 +66,31 @@ def find_chromium(arg):
     return None
 
 
+def _count(mask):
+    """Pixels of a mode-L mask that are 255."""
+    return mask.histogram()[255]
+
+
 def stats(png):
-    """Pixel statistics of a PNG screenshot."""
-    from PIL import Image
+    """Pixel statistics of a PNG screenshot (Pillow's C routines: a few ms a picture)."""
+    from PIL import Image, ImageChops
 
     im = Image.open(io.BytesIO(png)).convert("RGB")
-    b = im.tobytes()
-    px = list(zip(b[0::3], b[1::3], b[2::3]))
-    n = len(px)
-    bg = sum(1 for p in px if max(abs(p[k] - BACKGROUND[k]) for k in range(3)) <= 24)
-    green = sum(1 for p in px if p[1] > p[0] + 30 and p[1] > p[2] + 30)
-    distinct = len({(p[0] >> 2, p[1] >> 2, p[2] >> 2) for p in px})
+    n = im.size[0] * im.size[1]
+    r, g, b = ImageChops.difference(im, Image.new("RGB", im.size, BACKGROUND)).split()
+    far = ImageChops.lighter(ImageChops.lighter(r, g), b).point(lambda v: 255 if v > 24 else 0)
+    r, g, b = im.split()
+
+    def ahead(x, y):
+        return ImageChops.subtract(x, y).point(lambda v: 255 if v > 30 else 0)
+
+    green = ImageChops.darker(ahead(g, r), ahead(g, b))
+    distinct = im.point(lambda v: v >> 2).getcolors(maxcolors=1 << 18)
     return {
         "size": list(im.size),
-        "non_background": round(1 - bg / n, 4),
-        "green": round(green / n, 4),
-        "distinct_colours": distinct,
+        "non_background": round(_count(far) / n, 4),
+        "green": round(_count(green) / n, 4),
+        "distinct_colours": len(distinct),
     }
 
 
@@ -93,9 +102,9 @@ def changed(a, b):
     ib = Image.open(io.BytesIO(b)).convert("RGB")
     if ia.size != ib.size:
         return 1.0
-    d = ImageChops.difference(ia, ib).tobytes()
-    n = ia.size[0] * ia.size[1]
-    return round(sum(1 for p in zip(d[0::3], d[1::3], d[2::3]) if max(p) > 16) / n, 4)
+    r, g, b = ImageChops.difference(ia, ib).split()
+    d = ImageChops.lighter(ImageChops.lighter(r, g), b).point(lambda v: 255 if v > 16 else 0)
+    return round(_count(d) / (ia.size[0] * ia.size[1]), 4)
 
 
 class Checks:
@@ -116,6 +125,11 @@ def main():
     ap.add_argument("--frames", type=int, help="expected number of frames in the player")
     ap.add_argument("--chromium")
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds per wait")
+    ap.add_argument(
+        "--page-only",
+        action="store_true",
+        help="only the page-wide checks (start, images, requests, console), not the canvases",
+    )
     a = ap.parse_args()
     try:
         from playwright.sync_api import sync_playwright
@@ -166,6 +180,10 @@ def main():
         bad = [s for s, done, w in imgs if not (done and w > 0)]
         c.check("every image loads", len(imgs) > 0 and not bad, images=len(imgs), broken=bad[:5])
 
+        if a.page_only:
+            page_checks(c, page, requests, failures, errors)
+            browser.close()
+            return summary(c, chromium, t, t0)
         names = page.evaluate(
             "JSON.parse(document.getElementById('v3d-data').textContent).frames.map(f => f.name)"
         )
@@ -302,20 +320,27 @@ def main():
             a.screenshot.parent.mkdir(parents=True, exist_ok=True)
             page.locator("#view3d").screenshot(path=str(a.screenshot))
 
-        resources = page.evaluate(
-            "performance.getEntriesByType('resource').map(e => e.name)"
-        )
-        outside = [u for u in requests + resources if not u.startswith("file://")]
-        c.check(
-            "no request leaves file://",
-            not outside and len(requests) > 0 and not failures,
-            requests=len(requests),
-            resources=len(resources),
-            outside=outside[:5],
-            failed=failures[:5],
-        )
-        c.check("no console errors", not errors, errors=errors[:10])
+        page_checks(c, page, requests, failures, errors)
         browser.close()
+    return summary(c, chromium, t, t0)
+
+
+def page_checks(c, page, requests, failures, errors):
+    """The checks over everything the page did: its requests and its console."""
+    resources = page.evaluate("performance.getEntriesByType('resource').map(e => e.name)")
+    outside = [u for u in requests + resources if not u.startswith("file://")]
+    c.check(
+        "no request leaves file://",
+        not outside and len(requests) > 0 and not failures,
+        requests=len(requests),
+        resources=len(resources),
+        outside=outside[:5],
+        failed=failures[:5],
+    )
+    c.check("no console errors", not errors, errors=errors[:10])
+
+
+def summary(c, chromium, t, t0):
     t["total_s"] = round(time.time() - t0, 2)
     failed = [r["check"] for r in c.results if not r["ok"]]
     print(

@@ -105,21 +105,23 @@ pub fn write_html(
             h.push_str(&format!("<p class=\"failed\">{}</p></div>", esc(e)));
             continue;
         }
-        let view3d = |h: &mut String| {
-            if let Some(v) = views {
-                if let Some(k) = v.frames.iter().position(|f| f.name == r.name) {
-                    h.push_str(&report3d::html_scan_view(v, k));
-                }
-            }
-        };
+        // this scan's frame of the 3D view: the view and its figures
+        let frame = views.and_then(|v| {
+            let k = v.frames.iter().position(|f| f.name == r.name)?;
+            Some((report3d::html_scan_view(v, k), report3d::scan_figures(v, k)))
+        });
+        let (view3d, figures3d) = frame.unwrap_or_default();
         if r.status != "ok" {
             h.push_str("<p>Outputs were up to date; not recomputed.</p>");
-            view3d(&mut h);
+            h.push_str(&view3d);
+            if let Some(f) = figures3d {
+                h.push_str(&format!("<p>{f}.</p>"));
+            }
             h.push_str("</div>");
             continue;
         }
         h.push_str(&format!(
-            "<p><img src=\"report/{}_strip.png\" alt=\"summary strip\" style=\"max-width:100%\"></p><div class=\"pics\">",
+            "<p><img src=\"report/{}_strip.png\" alt=\"summary strip\" style=\"max-width:100%\"></p>{view3d}<div class=\"pics\">",
             esc(&r.name)
         ));
         let pics = [
@@ -208,9 +210,8 @@ pub fn write_html(
                 r.smoothing_change_max
             ));
         }
-        h.push_str(&format!("<p>{}.</p>", extra.join("; ")));
-        view3d(&mut h);
-        h.push_str("</div>");
+        extra.extend(figures3d);
+        h.push_str(&format!("<p>{}.</p></div>", extra.join("; ")));
     }
     if let Some(v) = views {
         h.push_str(&report3d::html_scripts(v));

@@ -557,6 +557,9 @@ fn esc(s: &str) -> String {
 /// The player section of report.html: one large view, the frame slider and the toggles.
 pub fn html_player(v: &Views3d) -> String {
     let n = v.frames.len();
+    if n == 0 {
+        return "<div class=\"v3d-player\" id=\"view3d\"><h2>3D view</h2><p>No scan was registered: nothing to show in 3D.</p></div>".into();
+    }
     let has_conf = v.frames.iter().any(|f| f.confidence);
     let has_err = v.frames.iter().any(|f| f.truth.is_some());
     let mut h = String::from("<div class=\"v3d-player\" id=\"view3d\"><h2>3D view</h2>");
@@ -610,20 +613,24 @@ pub fn html_player(v: &Views3d) -> String {
     h
 }
 
-/// The view of scan `index` (in [`Views3d::frames`]) for its section of the report.
+/// The 3D view of scan `index` (in [`Views3d::frames`]) for its section of the report
+/// (empty when its frame could not be written).
 pub fn html_scan_view(v: &Views3d, index: usize) -> String {
-    let Some(f) = v.frames.get(index) else {
-        return String::new();
-    };
-    let mut h = String::new();
-    if f.glb.is_some() {
-        h.push_str(&format!(
+    match v.frames.get(index) {
+        Some(f) if f.glb.is_some() => format!(
             "<figure class=\"v3d-fig\"><canvas class=\"v3d\" data-frame-index=\"{index}\" width=\"520\" height=\"360\"></canvas><figcaption>registered mesh and scan in 3D (<a href=\"{}\" download>{}.glb</a>, {:.0} kB)</figcaption></figure>",
             f.glb.as_deref().unwrap_or(""),
             esc(&f.name),
             f.bytes as f64 / 1000.0
-        ));
+        ),
+        _ => String::new(),
     }
+}
+
+/// The figures of scan `index`'s 3D view for its section (HTML): the distances to the
+/// truth, and what could not be shown.
+pub fn scan_figures(v: &Views3d, index: usize) -> Option<String> {
+    let f = v.frames.get(index)?;
     let mut figs = Vec::new();
     if let Some(t) = &f.truth {
         let u = esc(v.units.as_deref().unwrap_or(""));
@@ -635,14 +642,15 @@ pub fn html_scan_view(v: &Views3d, index: usize) -> String {
     if let Some(n) = &f.note {
         figs.push(esc(n));
     }
-    if !figs.is_empty() {
-        h.push_str(&format!("<p>{}.</p>", figs.join("; ")));
-    }
-    h
+    (!figs.is_empty()).then(|| figs.join("; "))
 }
 
-/// The scripts at the end of report.html: three.js, the frames as JSON, the viewer.
+/// The scripts at the end of report.html: three.js, the frames as JSON, the viewer (none
+/// without frames).
 pub fn html_scripts(v: &Views3d) -> String {
+    if v.frames.is_empty() {
+        return String::new();
+    }
     let frames: Vec<serde_json::Value> = v
         .frames
         .iter()
@@ -660,7 +668,7 @@ pub fn html_scripts(v: &Views3d) -> String {
 }
 
 /// The CSS of the 3D view.
-pub const CSS: &str = ".v3d-player{margin:2em 0;padding:1em;background:#fff;border:1px solid #ddd}.v3d-bar{display:flex;flex-wrap:wrap;gap:12px;align-items:center;margin:6px 0}#v3d-frame{width:320px}canvas.v3d{display:block;background:#2b2f36;max-width:100%;cursor:grab;touch-action:none}.v3d-fig{margin:8px 0}.v3d-legend{font-size:85%}.sw{display:inline-block;width:0.9em;height:0.9em;vertical-align:middle;border:1px solid #999}";
+pub const CSS: &str = ".v3d-player{margin:2em 0;padding:1em;background:#fff;border:1px solid #ddd}.v3d-bar{display:flex;flex-wrap:wrap;gap:12px;align-items:center;margin:6px 0}#v3d-frame{width:320px}canvas.v3d{display:block;background:#2b2f36;max-width:100%;cursor:grab;touch-action:none}.v3d-fig{margin:8px 0;display:inline-block}.v3d-legend{font-size:85%}.sw{display:inline-block;width:0.9em;height:0.9em;vertical-align:middle;border:1px solid #999}";
 
 #[cfg(test)]
 mod tests {
@@ -802,6 +810,154 @@ mod tests {
         p[4][2] = f32::NAN;
         let e = ok(&p, &t).unwrap_err().to_string();
         assert!(e.contains("vertex 4"), "{e}");
+    }
+
+    fn frame(name: &str, written: bool) -> Frame3d {
+        Frame3d {
+            name: name.into(),
+            glb: written.then(|| format!("report/3d/{}.glb", url_segment(name))),
+            script: written.then(|| format!("report/3d/{}.glb.js", url_segment(name))),
+            bytes: 1000,
+            vertices: 9,
+            triangles: 8,
+            scan_vertices: 0,
+            scan_triangles: 0,
+            confidence: true,
+            truth: None,
+            note: (!written).then(|| "3D view not written: broken".to_string()),
+        }
+    }
+
+    #[test]
+    fn html_escapes_names_and_leaves_out_frames_without_files() {
+        let v = Views3d {
+            frames: vec![frame("a</script><b>", true), frame("c", false)],
+            error_scale: None,
+            units: None,
+            bytes: 1000,
+        };
+        let s = html_scripts(&v);
+        assert_eq!(s.matches("</script>").count(), 3, "{s}");
+        assert!(s.contains(r#""name":"a\u003c/script>\u003cb>""#), "{s}");
+        assert!(s.contains(r#""script":"report/3d/a%3C%2Fscript%3E%3Cb%3E.glb.js""#));
+        let p = html_player(&v);
+        assert!(p.contains("max=\"1\"") && p.contains("a&lt;/script&gt;&lt;b&gt;"));
+        assert!(!p.contains("<b>"));
+        // no error colours without a truth
+        assert!(p.contains("value=\"confidence\"") && !p.contains("value=\"error\""));
+        assert!(html_scan_view(&v, 0).contains("data-frame-index=\"0\""));
+        assert!(html_scan_view(&v, 1).is_empty());
+        assert!(html_scan_view(&v, 2).is_empty());
+        assert_eq!(scan_figures(&v, 0), None);
+        assert_eq!(
+            scan_figures(&v, 1).as_deref(),
+            Some("3D view not written: broken")
+        );
+        let none = Views3d {
+            frames: Vec::new(),
+            error_scale: None,
+            units: None,
+            bytes: 0,
+        };
+        assert!(html_scripts(&none).is_empty());
+        assert!(!html_player(&none).contains("<canvas"));
+    }
+
+    fn result(
+        name: &str,
+        status: &str,
+        input: &Path,
+        positions: Option<Vec<[f32; 3]>>,
+    ) -> ScanResult {
+        use super::super::sequence::AlignmentFigures;
+        ScanResult {
+            name: name.into(),
+            input: input.to_path_buf(),
+            status: status.into(),
+            error: (status == "failed").then(|| "it failed".to_string()),
+            seconds: 0.0,
+            flow_seconds: 0.0,
+            before: AlignmentFigures::default(),
+            after: AlignmentFigures::default(),
+            folds: 0,
+            fold_faces: Vec::new(),
+            folds_in_charts: 0,
+            outside: 0,
+            outside_continued: 0,
+            no_uv: 0,
+            seam_disagreement_mean: 0.0,
+            seam_disagreement_max: 0.0,
+            usable_scan_triangles: 1.0,
+            output: None,
+            max_flow: 0.0,
+            confidence: None,
+            landmarks: None,
+            confidence_seconds: 0.0,
+            smoothed_output: None,
+            smoothing_change_mean: 0.0,
+            smoothing_change_max: 0.0,
+            prealign: None,
+            matches: 0,
+            positions,
+            vertex_confidence: None,
+        }
+    }
+
+    /// A frame that cannot be shown whole is written with a note, one that cannot be
+    /// read at all is noted and left without files, failed scans are left out, and the
+    /// error scale is the 95th percentile of the distances, rounded up.
+    #[test]
+    fn write_views_notes_what_it_cannot_show() {
+        let dir = tempfile::tempdir().unwrap();
+        let (p, t) = grid(4);
+        let moved: Vec<[f32; 3]> = p.iter().map(|q| [q[0], q[1], q[2] + 0.3]).collect();
+        let gone = dir.path().join("no_such_scan.obj");
+        let results = [
+            result("ok_no_scan", "ok", &gone, Some(moved.clone())),
+            result("failed", "failed", &gone, None),
+            // skipped, but its registered OBJ is not there to read back
+            result("skipped_no_obj", "skipped", &gone, None),
+        ];
+        let truth = Truth {
+            units: "mm".into(),
+            scans: [("ok_no_scan".to_string(), p.clone())].into(),
+            visible: Default::default(),
+        };
+        let v = write_views(
+            dir.path(),
+            &t,
+            p.len(),
+            &results,
+            Some(&truth),
+            &LoadOptions::geometry_only(),
+        )
+        .unwrap();
+        let names: Vec<&str> = v.frames.iter().map(|f| f.name.as_str()).collect();
+        assert_eq!(names, ["ok_no_scan", "skipped_no_obj"]);
+        let (a, b) = (&v.frames[0], &v.frames[1]);
+        assert!(a.glb.is_some() && a.scan_vertices == 0);
+        let note = a.note.as_deref().unwrap();
+        assert!(note.starts_with("scan not shown: ") && note.contains("no_such_scan.obj"));
+        let t0 = a.truth.unwrap();
+        assert!((t0.visible.mean - 0.3).abs() < 1e-6 && t0.visible.vertices == p.len());
+        assert_eq!(v.error_scale, Some(0.5));
+        assert!(b.glb.is_none() && b.bytes == 0);
+        let note = b.note.as_deref().unwrap();
+        assert!(
+            note.starts_with("3D view not written: ") && note.contains("skipped_no_obj.obj"),
+            "{note}"
+        );
+        let d3 = dir.path().join(SUBDIR);
+        let glb = std::fs::read(d3.join("ok_no_scan.glb")).unwrap();
+        assert_eq!(glb.len(), a.bytes);
+        assert_eq!(v.bytes, a.bytes);
+        let g = gltf::Gltf::from_slice(&glb).unwrap();
+        assert_eq!(g.nodes().count(), 1, "no scan node without the scan");
+        assert!(!d3.join("skipped_no_obj.glb").exists());
+        assert_eq!(
+            std::fs::read(d3.join("three.report.min.js")).unwrap(),
+            THREE_JS
+        );
     }
 
     #[test]
