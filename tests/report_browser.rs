@@ -269,6 +269,14 @@ fn browser_checks(out: &Path) {
         serde_json::from_str(text.lines().rfind(|l| l.starts_with('{')).unwrap()).unwrap();
     assert!(summary["checks"].as_u64().unwrap() >= 15, "{summary}");
     assert_eq!(summary["failed"], serde_json::json!([]));
+    // per registered scan the strip, seven pictures and the confidence picture
+    let images = summary["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["check"] == "every image loads")
+        .unwrap();
+    assert_eq!(images["images"], 27, "{images}");
     let png = std::fs::read(&shot).unwrap();
     assert!(png.starts_with(b"\x89PNG"));
     if let Some(keep) = std::env::var_os("UVTRACK_REPORT_SCREENSHOT") {

@@ -178,7 +178,7 @@ def main():
             "Array.from(document.images).map(i => [i.getAttribute('src'), i.complete, i.naturalWidth])"
         )
         bad = [s for s, done, w in imgs if not (done and w > 0)]
-        c.check("every image loads", len(imgs) > 0 and not bad, images=len(imgs), broken=bad[:5])
+        c.check("every image loads", not bad, images=len(imgs), broken=bad[:5])
 
         if a.page_only:
             page_checks(c, page, requests, failures, errors)
@@ -350,6 +350,7 @@ def summary(c, chromium, t, t0):
                 "checks": len(c.results),
                 "failed": failed,
                 "timings": t,
+                "results": c.results,
             }
         )
     )
