@@ -17,6 +17,7 @@ pub mod confidence;
 pub mod landmarks;
 pub mod proxy;
 pub mod report;
+pub mod report3d;
 pub mod sequence;
 pub mod space;
 pub mod temporal;
