@@ -164,7 +164,28 @@ fn main() -> anyhow::Result<()> {
         if let Ok(v) = std::env::var("UVT_MEPS") {
             cfg.flow.variational.match_epsilon = v.parse()?;
         }
-        let r = PreparedReference::new(&dir.join("neutral.obj"), &cfg)?;
+        // where the flow runs: UVT_UVSPACE=auto|scan|registration|geometry (geometry: the
+        // fit alone), UVT_LAYOUT=own|cylindrical (the registration space's layout)
+        if let Ok(v) = std::env::var("UVT_UVSPACE") {
+            cfg.uv_space = match v.as_str() {
+                "auto" => uvtrack::register::UvSpace::Auto,
+                "scan" => uvtrack::register::UvSpace::Scan,
+                "registration" => uvtrack::register::UvSpace::Registration,
+                "geometry" => {
+                    cfg.geometry_only = true;
+                    uvtrack::register::UvSpace::Auto
+                }
+                o => anyhow::bail!("UVT_UVSPACE={o}: auto, scan, registration or geometry"),
+            };
+        }
+        if let Ok(v) = std::env::var("UVT_LAYOUT") {
+            cfg.space_layout = match v.as_str() {
+                "own" => Some(uvtrack::register::space::SpaceKind::Own),
+                "cylindrical" => Some(uvtrack::register::space::SpaceKind::Cylindrical),
+                o => anyhow::bail!("UVT_LAYOUT={o}: own or cylindrical"),
+            };
+        }
+        let r = uvtrack::register::reference::Registration::new(&dir.join("neutral.obj"), &cfg)?;
         let opts = SequenceOptions {
             mode,
             out_dir: out.clone(),
@@ -199,7 +220,7 @@ fn main() -> anyhow::Result<()> {
                 );
             }
             eprintln!(
-                "{} {:?} {}: face {:.3}/{:.3}, visible mean {:.3} p95 {:.3} (all {:.3}) folds {} matches {}",
+                "{} {:?} {}: face {:.3}/{:.3}, visible mean {:.3} p95 {:.3} (all {:.3} p95 {:.3}) folds {} matches {} uv {} fallback {} ({:.2} s: geometry {:.2}, flow {:.2})",
                 method.name(),
                 mode,
                 x.name,
@@ -208,8 +229,14 @@ fn main() -> anyhow::Result<()> {
                 vis.mean,
                 vis.p95,
                 all.mean,
+                all.p95,
                 x.folds,
-                x.matches
+                x.matches,
+                x.uv_space,
+                x.geometric_fallback,
+                x.seconds,
+                x.geometry_seconds,
+                x.flow_seconds
             );
             m += vis.mean;
             p += vis.p95;

@@ -21,7 +21,7 @@ use uvtrack::flow::Method;
 use uvtrack::register::sequence::{register_sequence, SequenceOptions};
 use uvtrack::register::temporal::{smooth_sequence, TemporalParams};
 use uvtrack::register::truth::Truth;
-use uvtrack::register::{Mode, PreparedReference, RegisterConfig};
+use uvtrack::register::{Mode, RegisterConfig};
 
 #[derive(serde::Serialize, serde::Deserialize)]
 struct Run {
@@ -130,7 +130,8 @@ fn main() -> Result<()> {
             if !(method == Method::Laplacian && mode == Mode::Tracked) {
                 cfg.confidence = None;
             }
-            let r = PreparedReference::new(&dir.join("neutral.obj"), &cfg)?;
+            let r =
+                uvtrack::register::reference::Registration::new(&dir.join("neutral.obj"), &cfg)?;
             let out = std::env::temp_dir().join(format!(
                 "uvtrack_seq_{}_{:?}_{}",
                 method.name(),

@@ -7,12 +7,14 @@ use std::time::Instant;
 use uvtrack::flow::parametric::Motion;
 use uvtrack::flow::Method;
 use uvtrack::image::Lighting;
+use uvtrack::register::reference::Registration;
 use uvtrack::register::report::{write_html, write_json, RunInfo};
 use uvtrack::register::report3d::write_views;
 use uvtrack::register::sequence::{
     register_sequence, select_shard, LandmarkInputs, SequenceOptions,
 };
-use uvtrack::register::{Mode, PreparedReference, RegisterConfig};
+use uvtrack::register::space::SpaceKind;
+use uvtrack::register::{Mode, RegisterConfig, UvSpace};
 
 #[derive(Args, Debug)]
 pub struct RegisterArgs {
@@ -32,9 +34,23 @@ pub struct RegisterArgs {
     /// UV map width in texels (default: the reference texture's).
     #[arg(long)]
     pub resolution: Option<usize>,
-    /// Flow method.
-    #[arg(long, value_enum, default_value_t = Method::Laplacian)]
-    pub method: Method,
+    /// Flow method; `geometry`: no flow, the rigid and non-rigid geometric fit alone (the
+    /// geometry-only baseline).
+    #[arg(long, value_enum, default_value_t = RegisterMethod::Laplacian)]
+    pub method: RegisterMethod,
+    /// Where the flow runs: `scan` between the scans' own UV maps and the reference's (for
+    /// captures whose layouts are alike), `registration` in one registration space into
+    /// which every scan is baked through the geometric fit (any layout), `auto` per scan by
+    /// a layout-similarity test.
+    #[arg(long, value_enum, default_value_t = UvSpaceArg::Auto)]
+    pub uv_space: UvSpaceArg,
+    /// The registration space's layout: `own` (the reference's own UVs), `cylindrical` (an
+    /// unwrap about the head's axis), `auto` (own where one chart covers the face).
+    #[arg(long, value_enum, default_value_t = SpaceLayoutArg::Auto)]
+    pub space_layout: SpaceLayoutArg,
+    /// Align scans by a similarity (with scale), for scans in other units.
+    #[arg(long)]
+    pub scale: bool,
     /// Data mask in the reference UV layout (grey image; dark texels carry no data term).
     #[arg(long)]
     pub mask: Option<PathBuf>,
@@ -76,6 +92,54 @@ pub struct RegisterArgs {
     pub truth: Option<PathBuf>,
 }
 
+/// `--method`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum RegisterMethod {
+    /// The Laplacian-mesh flow (Li, Cosker, Brown).
+    Laplacian,
+    /// Brox et al.'s flow.
+    Brox,
+    /// Horn-Schunck, coarse to fine.
+    Hs,
+    /// Lucas-Kanade.
+    Lk,
+    /// No flow: the geometric fit alone.
+    Geometry,
+}
+
+impl RegisterMethod {
+    fn flow(self) -> Method {
+        match self {
+            RegisterMethod::Brox => Method::Brox,
+            RegisterMethod::Hs => Method::Hs,
+            RegisterMethod::Lk => Method::Lk,
+            RegisterMethod::Laplacian | RegisterMethod::Geometry => Method::Laplacian,
+        }
+    }
+    fn name(self) -> &'static str {
+        match self {
+            RegisterMethod::Geometry => "geometry",
+            m => m.flow().name(),
+        }
+    }
+}
+
+/// `--uv-space`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum UvSpaceArg {
+    Auto,
+    Scan,
+    Registration,
+}
+
+/// `--space-layout`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SpaceLayoutArg {
+    Auto,
+    Own,
+    Cylindrical,
+}
+
 /// `--prealign`: a motion model or none.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PrealignArg {
@@ -115,7 +179,19 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
     let max_pixels = limits.max_pixels;
     let t0 = Instant::now();
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
-    let mut cfg = RegisterConfig::new(a.method);
+    let mut cfg = RegisterConfig::new(a.method.flow());
+    cfg.geometry_only = a.method == RegisterMethod::Geometry;
+    cfg.uv_space = match a.uv_space {
+        UvSpaceArg::Auto => UvSpace::Auto,
+        UvSpaceArg::Scan => UvSpace::Scan,
+        UvSpaceArg::Registration => UvSpace::Registration,
+    };
+    cfg.space_layout = match a.space_layout {
+        SpaceLayoutArg::Auto => None,
+        SpaceLayoutArg::Own => Some(SpaceKind::Own),
+        SpaceLayoutArg::Cylindrical => Some(SpaceKind::Cylindrical),
+    };
+    cfg.geometry.rigid.scale = a.scale;
     cfg.resolution = a.resolution;
     cfg.max_texture_pixels = max_pixels;
     cfg.max_vertices = limits.max_vertices;
@@ -149,10 +225,11 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         .as_deref()
         .map(uvtrack::register::truth::Truth::read)
         .transpose()?;
-    let reference = PreparedReference::new(&a.reference, &cfg)?;
+    let reg = Registration::new(&a.reference, &cfg)?;
+    let reference = reg.prepared();
     let hidden = reference.hidden.iter().filter(|h| **h).count();
     if let (Some(t), Some(tp)) = (&truth, &a.truth) {
-        let nv = reference.scan.positions().len();
+        let nv = reg.reference.positions().len();
         if let Some((name, p)) = t.scans.iter().find(|(_, p)| p.len() != nv) {
             anyhow::bail!(
                 "{}: scan {name} has {} positions, the reference {} has {nv} vertices",
@@ -186,19 +263,22 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
             scan_dir: a.scan_landmarks.clone(),
         }),
     };
-    let results = register_sequence(&reference, &a.scans, &opts, &mut |r| {
+    let results = register_sequence(&reg, &a.scans, &opts, &mut |r| {
         let line = match r.status.as_str() {
             "ok" => format!(
-                "{}: {:.2} s, residual {:.4} → {:.4}, MI {:.3} → {:.3}, folds {}, outside {} ({} across a seam)",
+                "{}: {:.2} s, {} UV space, rigid {:.2} (inliers {:.0} %), fit {:.2} ({:.0} % matched), NCC {:.3} → {:.3}, folds {}, fit kept at {} vertices{}",
                 r.name,
                 r.seconds,
-                r.before.data_residual,
-                r.after.data_residual,
-                r.before.mi,
-                r.after.mi,
+                r.uv_space,
+                r.rigid.as_ref().map_or(0.0, |g| g.rms),
+                r.rigid.as_ref().map_or(0.0, |g| 100.0 * g.inlier_fraction),
+                r.fit.as_ref().map_or(0.0, |f| f.residual_mean),
+                r.fit.as_ref().map_or(0.0, |f| 100.0 * f.matched_fraction),
+                r.before.ncc,
+                r.after.ncc,
                 r.folds,
-                r.outside,
-                r.outside_continued
+                r.geometric_fallback,
+                r.flags.iter().map(|f| format!("; {f}")).collect::<String>()
             ),
             "skipped" => format!("{}: up to date, skipped (--force to recompute)", r.name),
             _ => format!("{}: FAILED: {}", r.name, r.error.as_deref().unwrap_or("")),
@@ -221,14 +301,20 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         lighting: a.lighting.name().into(),
         width: reference.width,
         height: reference.height,
-        reference_vertices: reference.scan.positions().len(),
+        reference_vertices: reg.reference.positions().len(),
         hidden_reference_vertices: hidden,
+        uv_space: cfg.uv_space.name().into(),
+        space_layout: format!("{:?}", reg.space.space.kind).to_lowercase(),
+        space_area_share: reg.space.space.area_share,
+        own_chart_share: reg.space.space.own_chart_share,
+        space_frame: reg.space.space.frame,
+        reference_seconds: reg.seconds,
         seconds: t0.elapsed().as_secs_f64(),
     };
     let views = write_views(
         &a.out,
-        reference.scan.tris(),
-        reference.scan.positions().len(),
+        reg.reference.tris(),
+        reg.reference.positions().len(),
         &results,
         truth.as_ref(),
         &uvtrack::mesh::LoadOptions {

@@ -1,8 +1,22 @@
-//! Small shared geometry: 2-D triangle meshes in texel coordinates, barycentric
-//! coordinates, closest points on a scan's 3D surface.
+//! Shared geometry, the lowest floor with `error`: 2-D triangle meshes in texel
+//! coordinates and barycentric coordinates (here); 3-D meshes (`mesh3`), closest points on
+//! a surface (`surface`), similarity transforms and their Umeyama fit (`similarity`),
+//! rigid / similarity ICP (`icp`) and the non-rigid fit of a mesh to a surface (`nricp`).
+
+pub mod icp;
+pub mod mesh3;
+pub mod nricp;
+pub mod similarity;
+mod sparse;
+pub mod surface;
+
+pub use icp::{align_rigid, RigidFit, RigidParams};
+pub use mesh3::MeshRef;
+pub use nricp::{fit_nonrigid, Correspondence, NonRigidFit, NonRigidMethod, NonRigidParams};
+pub use similarity::{fit_similarity, umeyama, Similarity};
+pub use surface::{Hit, Surface};
 
 use crate::error::{Error, Result};
-use crate::mesh::Scan;
 
 /// A 2-D triangle mesh. Vertex positions are in `texel` coordinates of some image
 /// (x right, y down, pixel centres at integers) unless a function says otherwise.
@@ -87,80 +101,6 @@ pub fn barycentric(p: [f32; 2], a: [f32; 2], b: [f32; 2], c: [f32; 2]) -> Option
     let l1 = signed_area2(p, b, c) / d;
     let l2 = signed_area2(a, p, c) / d;
     Some([l1, l2, 1.0 - l1 - l2])
-}
-
-/// Closest-point queries on a scan's 3D surface (parry3d's BVH over its non-degenerate
-/// triangles).
-pub struct Surface {
-    /// Bounding box of the vertices.
-    lo: [f64; 3],
-    hi: [f64; 3],
-    mesh: parry3d::shape::TriMesh,
-    /// Index in the scan of each triangle of `mesh`.
-    tri_of: Vec<usize>,
-}
-
-impl Surface {
-    pub fn new(scan: &Scan) -> std::result::Result<Surface, String> {
-        use parry3d::math::Vector;
-        let verts: Vec<Vector> = scan
-            .positions()
-            .iter()
-            .map(|p| Vector::new(p[0], p[1], p[2]))
-            .collect();
-        let mut tris = Vec::new();
-        let mut tri_of = Vec::new();
-        for (i, t) in scan.tris().iter().enumerate() {
-            let [a, b, c] = t.map(|k| nalgebra::Vector3::from(scan.positions()[k as usize]));
-            if (b - a).cross(&(c - a)).norm() > 0.0 {
-                tris.push(*t);
-                tri_of.push(i);
-            }
-        }
-        if tris.is_empty() {
-            return Err("the mesh has no triangle of non-zero area to snap to".into());
-        }
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in scan.positions() {
-            for c in 0..3 {
-                lo[c] = lo[c].min(p[c] as f64);
-                hi[c] = hi[c].max(p[c] as f64);
-            }
-        }
-        let mesh = parry3d::shape::TriMesh::new(verts, tris).map_err(|e| e.to_string())?;
-        Ok(Surface {
-            lo,
-            hi,
-            mesh,
-            tri_of,
-        })
-    }
-
-    /// Distance from `p` to the vertices' bounding box (a lower bound of the distance to
-    /// the surface).
-    pub fn box_distance(&self, p: [f64; 3]) -> f64 {
-        (0..3)
-            .map(|c| (self.lo[c] - p[c]).max(p[c] - self.hi[c]).max(0.0).powi(2))
-            .sum::<f64>()
-            .sqrt()
-    }
-
-    /// Closest triangle (scan index), barycentric coordinates and distance.
-    pub fn closest(&self, p: [f64; 3]) -> (usize, [f64; 3], f64) {
-        use parry3d::math::Vector;
-        use parry3d::query::PointQueryWithLocation;
-        let q = Vector::new(p[0] as f32, p[1] as f32, p[2] as f32);
-        let (proj, (fid, loc)) = self.mesh.project_local_point_and_get_location(q, false);
-        let fid = fid as usize;
-        let b = loc.barycentric_coordinates().unwrap_or([1.0 / 3.0; 3]);
-        let d = (proj.point - q).length() as f64;
-        (
-            self.tri_of[fid % self.tri_of.len()],
-            [b[0] as f64, b[1] as f64, b[2] as f64],
-            d,
-        )
-    }
 }
 
 #[cfg(test)]

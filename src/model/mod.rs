@@ -14,11 +14,12 @@ pub mod procrustes;
 pub mod render;
 
 use crate::error::{Error, Result};
+use crate::geom::{fit_similarity, Similarity};
 use crate::image::Image;
 use crate::mesh::{load_scan, LoadOptions, Scan, ScanParts};
 use npz::{NpyArray, NpyData};
 use pca::{Pca, Selection};
-use procrustes::{fit_similarity, generalised_procrustes, Align, GpaOptions, Similarity};
+use procrustes::{generalised_procrustes, Align, GpaOptions};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 

@@ -1,10 +1,11 @@
-//! Rigid and similarity alignment of corresponded point sets: the Kabsch / Umeyama
-//! solution for two sets and generalised Procrustes analysis (GPA) for many.
+//! Rigid and similarity alignment of corresponded point sets: generalised Procrustes
+//! analysis (GPA) for many sets. The two-set Kabsch / Umeyama solution lives in
+//! [`crate::geom::similarity`] and is re-exported here.
 //!
 //! All positions are `world` space, stored as f32; sums are accumulated in f64.
 
 use crate::error::{Error, Result};
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 use rayon::prelude::*;
 
 /// What alignment removes before the shape statistics.
@@ -39,67 +40,7 @@ impl Align {
     }
 }
 
-/// `world_from_source(p) = scale · rotation · p + translation`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Similarity {
-    pub scale: f64,
-    pub rotation: Matrix3<f64>,
-    pub translation: Vector3<f64>,
-}
-
-impl Similarity {
-    /// The identity transform.
-    pub fn identity() -> Similarity {
-        Similarity {
-            scale: 1.0,
-            rotation: Matrix3::identity(),
-            translation: Vector3::zeros(),
-        }
-    }
-
-    /// Applies the transform to one point.
-    #[inline]
-    pub fn apply(&self, p: [f32; 3]) -> [f32; 3] {
-        let q = self.apply64(p);
-        [q.x as f32, q.y as f32, q.z as f32]
-    }
-
-    #[inline]
-    fn apply64(&self, p: [f32; 3]) -> Vector3<f64> {
-        let v = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-        self.rotation * v * self.scale + self.translation
-    }
-
-    /// The inverse transform.
-    pub fn inverse(&self) -> Similarity {
-        let rt = self.rotation.transpose();
-        Similarity {
-            scale: 1.0 / self.scale,
-            rotation: rt,
-            translation: -(rt * self.translation) / self.scale,
-        }
-    }
-
-    /// `self ∘ other` (apply `other` first).
-    pub fn compose(&self, other: &Similarity) -> Similarity {
-        Similarity {
-            scale: self.scale * other.scale,
-            rotation: self.rotation * other.rotation,
-            translation: self.rotation * other.translation * self.scale + self.translation,
-        }
-    }
-
-    /// The rotation angle in degrees (0..180).
-    pub fn rotation_degrees(&self) -> f64 {
-        let c = ((self.rotation.trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
-        c.acos().to_degrees()
-    }
-
-    /// Applies the transform to every point, in place.
-    pub fn apply_all(&self, points: &mut [[f32; 3]]) {
-        points.par_iter_mut().for_each(|p| *p = self.apply(*p));
-    }
-}
+pub use crate::geom::similarity::{fit_similarity, umeyama, Similarity};
 
 fn centroid(p: &[[f32; 3]]) -> Vector3<f64> {
     let mut c = Vector3::zeros();
@@ -107,74 +48,6 @@ fn centroid(p: &[[f32; 3]]) -> Vector3<f64> {
         c += Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64);
     }
     c / p.len().max(1) as f64
-}
-
-/// The transform `T` minimising `Σ |T(src_i) − dst_i|²` over rotations and translations, and
-/// uniform scales when `with_scale` (Umeyama 1991; the rotation from the SVD of the 3×3
-/// cross-covariance, with the reflection removed).
-///
-/// ```
-/// use uvtrack::model::procrustes::fit_similarity;
-/// let a = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-/// let b: Vec<[f32; 3]> = a.iter().map(|p| [2.0 * p[0] + 1.0, 2.0 * p[1], 2.0 * p[2]]).collect();
-/// let t = fit_similarity(&a, &b, true).unwrap();
-/// assert!((t.scale - 2.0).abs() < 1e-6 && (t.translation.x - 1.0).abs() < 1e-6);
-/// ```
-///
-/// Errors: different point counts, fewer than 3 points, or all points of `src` equal.
-pub fn fit_similarity(src: &[[f32; 3]], dst: &[[f32; 3]], with_scale: bool) -> Result<Similarity> {
-    if src.len() != dst.len() {
-        return Err(Error::invalid(format!(
-            "cannot align {} points onto {}",
-            src.len(),
-            dst.len()
-        )));
-    }
-    if src.len() < 3 {
-        return Err(Error::invalid("alignment needs at least 3 points"));
-    }
-    let cs = centroid(src);
-    let cd = centroid(dst);
-    let (h, var_src) = src
-        .par_chunks(4096)
-        .zip(dst.par_chunks(4096))
-        .map(|(a, b)| {
-            let mut h = Matrix3::<f64>::zeros();
-            let mut var = 0.0;
-            for (p, q) in a.iter().zip(b) {
-                let x = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - cs;
-                let y = Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64) - cd;
-                h += y * x.transpose();
-                var += x.norm_squared();
-            }
-            (h, var)
-        })
-        .reduce(|| (Matrix3::zeros(), 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-    if var_src <= 0.0 || !var_src.is_finite() {
-        return Err(Error::invalid(
-            "cannot align: all points of the shape coincide",
-        ));
-    }
-    // h = Σ y xᵀ = U S Vᵀ; R = U diag(1, 1, d) Vᵀ maximises tr(Rᵀ h)
-    let svd = h.svd(true, true);
-    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
-        return Err(Error::invalid("alignment: SVD failed"));
-    };
-    let d = (u * vt).determinant().signum();
-    let dm = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d));
-    let rotation = u * dm * vt;
-    let s = &svd.singular_values;
-    let scale = if with_scale {
-        (s[0] + s[1] + d * s[2]) / var_src
-    } else {
-        1.0
-    };
-    let translation = cd - rotation * cs * scale;
-    Ok(Similarity {
-        scale,
-        rotation,
-        translation,
-    })
 }
 
 /// Generalised Procrustes analysis settings.
@@ -313,54 +186,4 @@ fn rms_radius(p: &[[f32; 3]]) -> f64 {
         .map(|q| (Vector3::new(q[0] as f64, q[1] as f64, q[2] as f64) - c).norm_squared())
         .sum();
     (s / p.len().max(1) as f64).sqrt()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use nalgebra::Rotation3;
-
-    fn cloud(n: usize, seed: u64) -> Vec<[f32; 3]> {
-        let mut r = crate::model::Rng::new(seed);
-        (0..n)
-            .map(|_| {
-                [
-                    r.normal() as f32 * 50.0,
-                    r.normal() as f32 * 30.0,
-                    r.normal() as f32 * 20.0,
-                ]
-            })
-            .collect()
-    }
-
-    #[test]
-    fn inverse_and_compose() {
-        let t = Similarity {
-            scale: 1.7,
-            rotation: *Rotation3::from_euler_angles(0.3, -0.2, 1.1).matrix(),
-            translation: Vector3::new(1.0, -2.0, 3.0),
-        };
-        let id = t.compose(&t.inverse());
-        assert!((id.rotation - Matrix3::identity()).norm() < 1e-12);
-        assert!(id.translation.norm() < 1e-12 && (id.scale - 1.0).abs() < 1e-12);
-        let p = [3.0, 4.0, 5.0];
-        let q = t.inverse().apply(t.apply(p));
-        assert!(dist2(p, q) < 1e-10);
-    }
-
-    #[test]
-    fn reflection_is_not_returned() {
-        // a mirrored cloud: the best proper rotation, det +1
-        let a = cloud(50, 1);
-        let b: Vec<[f32; 3]> = a.iter().map(|p| [-p[0], p[1], p[2]]).collect();
-        let t = fit_similarity(&a, &b, false).unwrap();
-        assert!((t.rotation.determinant() - 1.0).abs() < 1e-9);
-    }
-
-    #[test]
-    fn degenerate_and_mismatched_inputs_are_errors() {
-        let a = vec![[1.0, 1.0, 1.0]; 5];
-        assert!(fit_similarity(&a, &a, true).is_err());
-        assert!(fit_similarity(&a, &a[..4], true).is_err());
-    }
 }

@@ -87,11 +87,12 @@ impl VertexConfidence {
             return ConfidenceSummary::default();
         }
         let n = idx.len() as f64;
-        let mean = idx.iter().map(|&i| self.confidence[i] as f64).sum::<f64>() / n;
-        let low = idx.iter().filter(|&&i| self.confidence[i] < 0.5).count() as f64 / n;
+        let c = |i: usize| self.confidence.get(i).copied().unwrap_or(0.0);
+        let mean = idx.iter().map(|&i| c(i) as f64).sum::<f64>() / n;
+        let low = idx.iter().filter(|&&i| c(i) < 0.5).count() as f64 / n;
         let mut fb: Vec<f64> = idx
             .iter()
-            .map(|&i| self.fb_error[i] as f64)
+            .filter_map(|&i| self.fb_error.get(i).map(|&x| x as f64))
             .filter(|x| x.is_finite())
             .collect();
         fb.sort_by(f64::total_cmp);
@@ -299,17 +300,19 @@ pub fn confidence_colour(c: f32) -> [f32; 3] {
     }
 }
 
-/// The reference UV layout painted with per-vertex confidence (interpolated over each
-/// triangle), `size` pixels wide, over a dark background.
+/// A mesh's UV layout painted with per-vertex confidence (interpolated over each
+/// triangle), `size` pixels wide with the aspect `aspect_w × aspect_h`, over a dark
+/// background.
 pub fn confidence_picture(
-    reference: &PreparedReference,
+    mesh: &crate::mesh::Scan,
     confidence: &[f32],
+    aspect_w: usize,
+    aspect_h: usize,
     size: usize,
 ) -> Result<Image> {
-    let r = &reference.scan;
+    let r = mesh;
     let w = size.max(16);
-    let h =
-        ((w as f64 * reference.height as f64 / reference.width as f64).round() as usize).max(16);
+    let h = ((w as f64 * aspect_h as f64 / aspect_w.max(1) as f64).round() as usize).max(16);
     let raster = crate::uv::rasterise(r.uvs(), r.uv_tris(), w, h)?;
     let mut img = Image::from_planes(w, h, 3, vec![0.12; 3 * w * h]);
     let n = w * h;
@@ -321,7 +324,7 @@ pub fn confidence_picture(
             }
             let t = r.tris()[hit.tri as usize];
             let c: f32 = (0..3)
-                .map(|k| hit.bary[k] * confidence[t[k] as usize])
+                .map(|k| hit.bary[k] * confidence.get(t[k] as usize).copied().unwrap_or(0.0))
                 .sum();
             let rgb = confidence_colour(c);
             for (ch, v) in rgb.iter().enumerate() {

@@ -141,6 +141,28 @@ pub struct LandmarkPair {
     pub weight: f32,
 }
 
+/// The landmarks of the reference and a scan paired by name, in 3D.
+pub fn landmark_pairs(
+    reference: &[super::landmarks::Placed],
+    scan: &[super::landmarks::Placed],
+) -> Vec<LandmarkPair> {
+    let by_name: std::collections::BTreeMap<&str, &super::landmarks::Placed> =
+        scan.iter().map(|p| (p.name.as_str(), p)).collect();
+    reference
+        .iter()
+        .filter_map(|r| {
+            let s = by_name.get(r.name.as_str())?;
+            Some(LandmarkPair {
+                face: r.face,
+                bary: r.bary,
+                reference: r.position,
+                scan: s.position,
+                weight: r.weight.min(s.weight),
+            })
+        })
+        .collect()
+}
+
 /// The rigid alignment of `reference` to the scan's `surface`: Umeyama on the landmark pairs
 /// (three or more) gives a start, ICP refines it and tries the other starts.
 pub fn align(
@@ -151,11 +173,8 @@ pub fn align(
 ) -> Result<(Similarity, RigidFigures)> {
     let t = Instant::now();
     let init = if landmarks.len() >= 3 {
-        let src: Vec<[f64; 3]> = landmarks
-            .iter()
-            .map(|l| l.reference.map(f64::from))
-            .collect();
-        let dst: Vec<[f64; 3]> = landmarks.iter().map(|l| l.scan.map(f64::from)).collect();
+        let src: Vec<[f32; 3]> = landmarks.iter().map(|l| l.reference).collect();
+        let dst: Vec<[f32; 3]> = landmarks.iter().map(|l| l.scan).collect();
         let w: Vec<f64> = landmarks.iter().map(|l| l.weight as f64).collect();
         umeyama(&src, &dst, Some(&w), cfg.rigid.scale).ok()
     } else {
@@ -164,13 +183,21 @@ pub fn align(
     let from_landmarks = init.is_some();
     let mesh = MeshRef::new(reference.positions(), reference.tris())?;
     let fit = align_rigid(mesh, surface, init, &cfg.rigid)?;
-    let m = fit.transform.matrix();
+    let tr = &fit.transform;
+    let m: [[f64; 4]; 4] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| match (i, j) {
+            (3, 3) => 1.0,
+            (3, _) => 0.0,
+            (_, 3) => tr.translation[i],
+            _ => tr.scale * tr.rotation[(i, j)],
+        })
+    });
     let start = match (fit.start, from_landmarks) {
-        (crate::geom::Start::Init, true) => "landmarks".to_string(),
+        (crate::geom::icp::Start::Init, true) => "landmarks".to_string(),
         (s, _) => s.name(),
     };
     Ok((
-        fit.transform.clone(),
+        fit.transform,
         RigidFigures {
             rotation_deg: fit.transform.rotation_degrees(),
             translation: [
@@ -212,7 +239,11 @@ pub fn fit(
                 reference.positions().len()
             )))
         }
-        None => reference.positions().iter().map(|p| pose.apply(*p)).collect(),
+        None => reference
+            .positions()
+            .iter()
+            .map(|p| pose.apply(*p))
+            .collect(),
     };
     // a landmark pulls the corner of its face nearest to it, offset as in the reference
     let tris = reference.tris();

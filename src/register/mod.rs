@@ -14,8 +14,11 @@
 
 pub mod bake;
 pub mod confidence;
+pub mod geometry;
 pub mod landmarks;
+mod pictures;
 pub mod proxy;
+pub mod reference;
 pub mod report;
 pub mod report3d;
 pub mod sequence;
@@ -129,6 +132,42 @@ pub struct RegisterConfig {
     /// Weight of a landmark correspondence relative to an automatic match (times the
     /// landmark's own `weight`).
     pub landmark_weight: f32,
+    /// Which UV space the flow runs in ([`UvSpace`]).
+    pub uv_space: UvSpace,
+    /// The registration space's layout (`None`: the reference's own where it is one chart
+    /// that covers the face, else a cylindrical unwrap; see [`space`]).
+    pub space_layout: Option<space::SpaceKind>,
+    /// No flow: the geometric fit alone (`--method geometry`, the geometry-only baseline).
+    pub geometry_only: bool,
+    /// The rigid alignment and the non-rigid fit.
+    pub geometry: geometry::GeometryConfig,
+}
+
+/// Where the flow runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum UvSpace {
+    /// Per scan: between the scan's own UV map and the reference's where the two layouts
+    /// are alike ([`space::layout_similarity`]) and the reference's own layout is the
+    /// registration space, else in the registration space.
+    #[default]
+    Auto,
+    /// Between the scan's own UV map and the reference's (the seed paper's path, for
+    /// captures whose layouts are consistent), with the geometric fit where the flow is
+    /// not confident or leaves the surface.
+    Scan,
+    /// In the registration space: the scan baked into it through the geometric fit.
+    Registration,
+}
+
+impl UvSpace {
+    pub fn name(self) -> &'static str {
+        match self {
+            UvSpace::Auto => "auto",
+            UvSpace::Scan => "scan",
+            UvSpace::Registration => "registration",
+        }
+    }
 }
 
 /// What steered one scan's flow besides the images.
@@ -235,6 +274,10 @@ impl RegisterConfig {
             matches: true,
             features: FeatureParams::default(),
             landmark_weight: REGISTER_LANDMARK_WEIGHT,
+            uv_space: UvSpace::Auto,
+            space_layout: None,
+            geometry_only: false,
+            geometry: geometry::GeometryConfig::default(),
         }
     }
 }

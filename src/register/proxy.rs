@@ -335,7 +335,9 @@ impl PreparedSpace {
         let proxy_pos = self.space.gather(fit);
         let (proxy, baked) = self.proxy(source, fit)?;
         // the bakes are aligned by the geometry: no global pre-alignment
-        let (flow, run) = self.reference.flow_to_prealigned(&proxy, init, extra, None)?;
+        let (flow, run) = self
+            .reference
+            .flow_to_prealigned(&proxy, init, extra, None)?;
         let followed = self.follow(&proxy_pos, &flow);
         let before = self
             .reference
@@ -390,6 +392,57 @@ impl PreparedSpace {
             bake_valid: baked.valid_fraction,
             proxy_map: baked.map,
         })
+    }
+}
+
+impl PreparedSpace {
+    /// Landmark pairs as flow constraints in the space's texels: the reference's landmark
+    /// at its UV in the space (where its face is in the space), the scan's at the space UV
+    /// of its nearest point on the fit (the reference fitted to the scan, positions per
+    /// reference vertex). Returns (reference texel, scan texel, weight).
+    pub fn landmark_matches(
+        &self,
+        pairs: &[super::geometry::LandmarkPair],
+        fit: &[[f32; 3]],
+    ) -> Vec<([f32; 2], [f32; 2], f32)> {
+        if pairs.is_empty() {
+            return Vec::new();
+        }
+        let s = &self.space;
+        let mut in_space =
+            vec![u32::MAX; s.tri_of.iter().map(|&t| t as usize + 1).max().unwrap_or(0)];
+        for (i, &t) in s.tri_of.iter().enumerate() {
+            in_space[t as usize] = i as u32;
+        }
+        let Ok(mesh) = s.mesh(s.gather(fit), None) else {
+            return Vec::new();
+        };
+        let Ok(surface) = crate::geom::Surface::new(&mesh) else {
+            return Vec::new();
+        };
+        let (w, h) = (self.reference.width, self.reference.height);
+        let uv_of = |tri: usize, b: [f64; 3]| -> [f32; 2] {
+            let ut = s.uv_tris[tri];
+            let uv = [0, 1].map(|i| {
+                (0..3)
+                    .map(|k| b[k] * s.uvs[ut[k] as usize][i] as f64)
+                    .sum::<f64>()
+            });
+            let t = texel_from_uv(uv, [0.0, 0.0], w, h);
+            [t[0] as f32, t[1] as f32]
+        };
+        pairs
+            .iter()
+            .filter_map(|p| {
+                let st = *in_space.get(p.face as usize)?;
+                if st == u32::MAX {
+                    return None;
+                }
+                let from = uv_of(st as usize, p.bary);
+                let (t, b, d) = surface.closest(p.scan.map(f64::from));
+                (d <= self.bake.max_distance).then(|| (from, uv_of(t, b), p.weight))
+            })
+            .collect()
     }
 }
 

@@ -20,6 +20,17 @@ pub struct RunInfo {
     pub height: usize,
     pub reference_vertices: usize,
     pub hidden_reference_vertices: usize,
+    /// `--uv-space` ("auto", "scan", "registration"); each scan's choice is in its entry.
+    pub uv_space: String,
+    /// The registration space: its layout ("own" or "cylindrical"), the share of the
+    /// reference's area it shows, the share of the reference's area in its own largest UV
+    /// chart (the test for "own"), and the unwrap's frame for made layouts.
+    pub space_layout: String,
+    pub space_area_share: f64,
+    pub own_chart_share: f64,
+    pub space_frame: Option<super::space::CylinderFrame>,
+    /// Seconds preparing the reference (once per run).
+    pub reference_seconds: f64,
     pub seconds: f64,
 }
 

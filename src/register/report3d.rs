@@ -869,38 +869,12 @@ mod tests {
         input: &Path,
         positions: Option<Vec<[f32; 3]>>,
     ) -> ScanResult {
-        use super::super::sequence::AlignmentFigures;
-        ScanResult {
-            name: name.into(),
-            input: input.to_path_buf(),
-            status: status.into(),
-            error: (status == "failed").then(|| "it failed".to_string()),
-            seconds: 0.0,
-            flow_seconds: 0.0,
-            before: AlignmentFigures::default(),
-            after: AlignmentFigures::default(),
-            folds: 0,
-            fold_faces: Vec::new(),
-            folds_in_charts: 0,
-            outside: 0,
-            outside_continued: 0,
-            no_uv: 0,
-            seam_disagreement_mean: 0.0,
-            seam_disagreement_max: 0.0,
-            usable_scan_triangles: 1.0,
-            output: None,
-            max_flow: 0.0,
-            confidence: None,
-            landmarks: None,
-            confidence_seconds: 0.0,
-            smoothed_output: None,
-            smoothing_change_mean: 0.0,
-            smoothing_change_max: 0.0,
-            prealign: None,
-            matches: 0,
-            positions,
-            vertex_confidence: None,
-        }
+        let mut r = ScanResult::failed(name.into(), input.to_path_buf(), String::new());
+        r.status = status.into();
+        r.error = (status == "failed").then(|| "it failed".to_string());
+        r.usable_scan_triangles = 1.0;
+        r.positions = positions;
+        r
     }
 
     /// A frame that cannot be shown whole is written with a note, one that cannot be

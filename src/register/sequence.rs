@@ -2,10 +2,12 @@
 //! sharding and per-scan failure handling.
 
 use super::confidence::{backward_flow, confidence_picture, vertex_confidence, ConfidenceSummary};
+use super::pictures::{save_picture, write_pictures};
+use super::reference::Registration;
 use super::{compose, Mode, PreparedReference, PreparedScan};
 use crate::error::{Error, Result};
 use crate::flow::field::Flow;
-use crate::image::Image;
+use crate::mesh::Scan;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -101,6 +103,20 @@ pub struct ScanResult {
     /// Sparse matches that steered the flow (0 when matches are off, in chain mode, or when
     /// the flow was read back from an up-to-date output).
     pub matches: usize,
+    /// Where the flow ran: "scan" (between the scan's own UV map and the reference's),
+    /// "registration" (in the registration space) or "geometry" (no flow: the fit alone).
+    pub uv_space: String,
+    /// The comparison of the scan's layout with the reference's (`--uv-space auto`).
+    pub layout: Option<super::space::LayoutSimilarity>,
+    /// The rigid alignment and the non-rigid fit.
+    pub rigid: Option<super::geometry::RigidFigures>,
+    pub fit: Option<super::geometry::FitFigures>,
+    /// Seconds spent on the geometry (alignment and fit).
+    pub geometry_seconds: f64,
+    /// Vertices where the geometric fit stood rather than the flow.
+    pub geometric_fallback: usize,
+    /// What the reader should know (a blank texture registered by geometry alone, ...).
+    pub flags: Vec<String>,
     #[serde(skip)]
     pub positions: Option<Vec<[f32; 3]>>,
     /// Per-vertex confidence in [0, 1] (reference vertex order).
@@ -109,7 +125,8 @@ pub struct ScanResult {
 }
 
 impl ScanResult {
-    fn failed(name: String, input: PathBuf, e: String) -> Self {
+    /// A failed scan's result with error `e` and every figure empty.
+    pub fn failed(name: String, input: PathBuf, e: String) -> Self {
         ScanResult {
             name,
             input,
@@ -138,6 +155,13 @@ impl ScanResult {
             smoothing_change_max: 0.0,
             prealign: None,
             matches: 0,
+            uv_space: String::new(),
+            layout: None,
+            rigid: None,
+            fit: None,
+            geometry_seconds: 0.0,
+            geometric_fallback: 0,
+            flags: Vec::new(),
             positions: None,
             vertex_confidence: None,
         }
@@ -166,10 +190,23 @@ pub fn select_shard(scans: &[PathBuf], shard: Option<(usize, usize)>) -> Vec<Pat
 /// Registers `scans` (in the order given) to the prepared reference. Per-scan failures are
 /// recorded in the results and the others go on; `on_done` is called after each scan.
 pub fn register_sequence(
-    reference: &PreparedReference,
+    reg: &Registration,
     scans: &[PathBuf],
     opts: &SequenceOptions,
     on_done: &mut dyn FnMut(&ScanResult),
+) -> Result<Vec<ScanResult>> {
+    register_sequence_until(reg, scans, opts, on_done, &mut || false)
+}
+
+/// [`register_sequence`] that stops before the next scan once `stop` returns true (a
+/// caller's interrupt: every output written so far is complete). The scans not begun are
+/// left out of the results.
+pub fn register_sequence_until(
+    reg: &Registration,
+    scans: &[PathBuf],
+    opts: &SequenceOptions,
+    on_done: &mut dyn FnMut(&ScanResult),
+    stop: &mut dyn FnMut() -> bool,
 ) -> Result<Vec<ScanResult>> {
     if let Some((i, n)) = opts.shard {
         if n == 0 || i >= n {
@@ -204,218 +241,29 @@ pub fn register_sequence(
     // the reference's landmarks: a bad file stops the run before any scan
     let ref_landmarks = match &opts.landmarks {
         Some(li) => {
-            Some(super::landmarks::LandmarkSet::read(&li.reference)?.place(&reference.scan)?)
+            Some(super::landmarks::LandmarkSet::read(&li.reference)?.place(&reg.reference)?)
         }
         None => None,
     };
     save_picture(
-        &reference.map,
+        &reg.prepared().map,
         &pics.join("reference.png"),
         opts.picture_size,
     )?;
     let mut results = Vec::with_capacity(scans.len());
-    // previous scan's state for tracked and chain modes
-    let mut prev_flow: Option<Flow> = None;
-    let mut prev_scan: Option<PreparedScan> = None;
+    let mut track = Track::default();
     for path in &scans {
+        if stop() {
+            break;
+        }
         let name = stem_of(path);
         let t0 = Instant::now();
-        let r = (|| -> Result<ScanResult> {
-            let obj = opts.out_dir.join(format!("{name}.obj"));
-            let flo = opts.out_dir.join(format!("{name}.flo"));
-            let conf_path = opts.out_dir.join(format!("{name}.confidence.npy"));
-            let mut outputs: Vec<PathBuf> = ["obj", "mtl", "png", "flo"]
-                .iter()
-                .map(|e| opts.out_dir.join(format!("{name}.{e}")))
-                .collect();
-            if reference.config.confidence.is_some() {
-                outputs.push(conf_path.clone());
-            }
-            crate::fsutil::ensure_not_input(&obj, &[path.as_path(), reference.path.as_path()])?;
-            let newest_input = [mtime(path), mtime(&reference.path)]
-                .into_iter()
-                .flatten()
-                .max();
-            // Outputs are written pictures first and the .flo last, each atomically, so a
-            // complete .flo newer than the inputs means the scan's outputs are complete.
-            let up_to_date = !opts.force
-                && newest_input
-                    .is_some_and(|i| outputs.iter().all(|o| mtime(o).is_some_and(|m| m >= i)));
-            if up_to_date && opts.mode == Mode::Direct {
-                let mut res = ScanResult::failed(name.clone(), path.clone(), String::new());
-                res.status = "skipped".into();
-                res.error = None;
-                res.output = Some(obj);
-                return Ok(res);
-            }
-            let scan = super::load_textured_with_limits(
-                path,
-                reference.config.max_texture_pixels,
-                reference.config.max_vertices,
-            )?;
-            let target = PreparedScan::new(scan, reference.width, reference.height)
-                .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
-            // this scan's landmarks, paired with the reference's (a missing or bad file
-            // fails the scan)
-            let (mut lm_fig, scan_landmarks, lm_pairs) = match (&opts.landmarks, &ref_landmarks) {
-                (Some(li), Some(rl)) => {
-                    let lp = super::landmarks::scan_landmark_path(path, li.scan_dir.as_deref());
-                    if !lp.exists() {
-                        return Err(Error::format(
-                            &lp,
-                            "no such landmark file: with --landmarks every scan needs one (an empty list, {\"landmarks\": []}, where a frame has none)",
-                        ));
-                    }
-                    let placed = super::landmarks::LandmarkSet::read(&lp)?.place(&target.scan)?;
-                    let pairs = super::landmarks::pair(rl, &placed);
-                    let fig = LandmarkFigures {
-                        file: Some(lp),
-                        pairs: pairs.pairs.len(),
-                        unpaired: pairs.unpaired.clone(),
-                        ..Default::default()
-                    };
-                    (Some(fig), placed, pairs)
-                }
-                _ => (None, Vec::new(), super::landmarks::Pairs::default()),
-            };
-            let tf = Instant::now();
-            // landmark pairs as flow constraints (chain steps, between consecutive scans,
-            // take none)
-            let extra: Vec<crate::flow::Match> = lm_pairs
-                .texel_pairs(reference.width, reference.height)
-                .into_iter()
-                .map(|(from, to, weight)| crate::flow::Match {
-                    from,
-                    to,
-                    weight: weight * reference.config.landmark_weight,
-                })
-                .collect();
-            let (flow, run) = if up_to_date {
-                (Flow::read_flo(&flo)?, super::FlowRun::default())
-            } else {
-                match (opts.mode, &prev_flow, &prev_scan) {
-                    (Mode::Tracked, Some(pf), _) => {
-                        reference.flow_to_with(&target, Some(pf), &extra)?
-                    }
-                    (Mode::Chain, Some(pf), Some(ps)) => {
-                        let (step, pre) = chain_step(reference, ps, &target)?;
-                        (
-                            compose(pf, &step),
-                            super::FlowRun {
-                                prealign: pre,
-                                ..Default::default()
-                            },
-                        )
-                    }
-                    _ => reference.flow_to_with(&target, None, &extra)?,
-                }
-            };
-            let flow_seconds = tf.elapsed().as_secs_f64();
-            let reg = reference.resample(&target, &flow)?;
-            if let (Some(fig), Some(rl)) = (lm_fig.as_mut(), &ref_landmarks) {
-                if let Some((m, x)) = super::landmarks::landmark_error(
-                    &reference.scan,
-                    &reg.positions,
-                    rl,
-                    &scan_landmarks,
-                ) {
-                    fig.error_mean = Some(m);
-                    fig.error_max = Some(x);
-                }
-            }
-            let before =
-                reference.alignment(&target, &Flow::zeros(reference.width, reference.height));
-            let after = reference.alignment(&target, &flow);
-            let out_scan =
-                reference.registered_scan(reg.positions.clone(), after.warped.clone(), path)?;
-            let tc = Instant::now();
-            let conf = match &reference.config.confidence {
-                Some(cp) => {
-                    let back = backward_flow(reference, &target, cp.backward_scale)?;
-                    Some(vertex_confidence(
-                        reference,
-                        &reg,
-                        &after.warped,
-                        Some(&back),
-                        cp,
-                    ))
-                }
-                None => None,
-            };
-            let confidence_seconds = tc.elapsed().as_secs_f64();
-            if let Some(c) = &conf {
-                let pic = confidence_picture(reference, &c.confidence, opts.picture_size)?;
-                crate::image::save_png(&pic, &pics.join(format!("{name}_confidence.png")))?;
-            }
-            write_pictures(
-                reference,
-                &target,
-                &flow,
-                &before.warped,
-                &after.warped,
-                &reg.folds,
-                &pics,
-                &name,
-                opts.picture_size,
-            )?;
-            crate::mesh::write_obj(&out_scan, &obj)?;
-            if let Some(c) = &conf {
-                let arr = crate::model::npz::NpyArray::new(
-                    &[c.confidence.len()],
-                    crate::model::npz::NpyData::F32(c.confidence.clone()),
-                )?;
-                crate::model::npz::write_npy(&conf_path, &arr)?;
-            }
-            flow.write_flo(&flo)?;
-            let res = ScanResult {
-                name: name.clone(),
-                input: path.clone(),
-                status: "ok".into(),
-                error: None,
-                seconds: 0.0,
-                flow_seconds,
-                before: AlignmentFigures {
-                    data_residual: before.data_residual,
-                    mi: before.mi,
-                    ncc: before.ncc,
-                },
-                after: AlignmentFigures {
-                    data_residual: after.data_residual,
-                    mi: after.mi,
-                    ncc: after.ncc,
-                },
-                folds: reg.folds.len(),
-                fold_faces: reg.folds.clone(),
-                folds_in_charts: reg.folds_in_charts,
-                outside: reg.outside,
-                outside_continued: reg.continued,
-                no_uv: reg.no_uv,
-                seam_disagreement_mean: reg.seam_disagreement_mean,
-                seam_disagreement_max: reg.seam_disagreement_max,
-                usable_scan_triangles: target.usable_fraction(),
-                output: Some(obj),
-                max_flow: flow.max_magnitude(),
-                confidence: conf.as_ref().map(|c| c.summary(&reg.status)),
-                landmarks: lm_fig,
-                confidence_seconds,
-                smoothed_output: None,
-                smoothing_change_mean: 0.0,
-                smoothing_change_max: 0.0,
-                prealign: run.prealign,
-                matches: run.matches,
-                positions: Some(reg.positions),
-                vertex_confidence: conf.map(|c| c.confidence),
-            };
-            prev_flow = Some(flow);
-            prev_scan = Some(target);
-            Ok(res)
-        })();
+        let r = register_scan(reg, path, &name, opts, ref_landmarks.as_deref(), &mut track);
         let mut res = match r {
             Ok(r) => r,
             Err(e) => {
                 // a failed scan breaks the chain: the next one starts from the reference
-                prev_flow = None;
-                prev_scan = None;
+                track = Track::default();
                 ScanResult::failed(name, path.clone(), format!("{e}"))
             }
         };
@@ -424,16 +272,585 @@ pub fn register_sequence(
         results.push(res);
     }
     if let Some(tp) = &opts.temporal {
-        smooth_outputs(reference, &mut results, &opts.out_dir, tp)?;
+        smooth_outputs(reg, &mut results, &opts.out_dir, tp)?;
     }
     Ok(results)
+}
+
+/// What tracked and chain modes carry from one scan to the next.
+#[derive(Default)]
+struct Track {
+    /// The flow to the previous scan (paper path).
+    flow: Option<Flow>,
+    /// The previous scan's own map (chain mode).
+    scan: Option<PreparedScan>,
+    /// The previous scan's registration and pose (tracked mode in the registration space).
+    positions: Option<Vec<[f32; 3]>>,
+    pose: Option<crate::geom::Similarity>,
+}
+
+/// The output files of one scan.
+struct Outputs {
+    obj: PathBuf,
+    flo: PathBuf,
+    confidence: PathBuf,
+    all: Vec<PathBuf>,
+}
+
+impl Outputs {
+    fn new(opts: &SequenceOptions, name: &str, confidence: bool) -> Self {
+        let mut all: Vec<PathBuf> = ["obj", "mtl", "png", "flo"]
+            .iter()
+            .map(|e| opts.out_dir.join(format!("{name}.{e}")))
+            .collect();
+        let confidence_path = opts.out_dir.join(format!("{name}.confidence.npy"));
+        if confidence {
+            all.push(confidence_path.clone());
+        }
+        Outputs {
+            obj: opts.out_dir.join(format!("{name}.obj")),
+            flo: opts.out_dir.join(format!("{name}.flo")),
+            confidence: confidence_path,
+            all,
+        }
+    }
+
+    /// Outputs are written pictures first and the .flo last, each atomically, so a
+    /// complete .flo newer than the inputs means the scan's outputs are complete.
+    fn up_to_date(&self, inputs: &[&Path]) -> bool {
+        let newest = inputs.iter().filter_map(|p| mtime(p)).max();
+        newest.is_some_and(|i| self.all.iter().all(|o| mtime(o).is_some_and(|m| m >= i)))
+    }
+}
+
+/// Which path registered a scan.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum UvPath {
+    /// The flow between the scan's own UV map and the reference's, over the fit.
+    Scan,
+    /// The flow in the registration space.
+    Registration,
+    /// The geometric fit alone.
+    Geometry,
+}
+
+impl UvPath {
+    fn name(self) -> &'static str {
+        match self {
+            UvPath::Scan => "scan",
+            UvPath::Registration => "registration",
+            UvPath::Geometry => "geometry",
+        }
+    }
+}
+
+/// Grey standard deviation (texture values in [0, 1]) below which a scan's texture says
+/// nothing for the flow: blank, or all one colour (8-bit quantisation alone is 0.001).
+pub const BLANK_TEXTURE_STD: f64 = 0.004;
+
+/// Standard deviation of a scan's grey texture over the texels its UV triangles cover.
+fn texture_std(scan: &Scan) -> Result<f64> {
+    let Some(tex) = scan.texture() else {
+        return Ok(0.0);
+    };
+    let grey = tex.to_grey();
+    let (w, h) = (grey.width.min(512), grey.height.min(512));
+    let small = if (w, h) == (grey.width, grey.height) {
+        grey
+    } else {
+        super::uv_map(&grey, w, h)
+    };
+    let cover = crate::uv::rasterise(scan.uvs(), scan.uv_tris(), w, h)?;
+    let (mut s, mut s2, mut n) = (0.0f64, 0.0f64, 0usize);
+    for (v, hit) in small.data.iter().zip(&cover.hits) {
+        if hit.tri != u32::MAX {
+            s += *v as f64;
+            s2 += (*v as f64).powi(2);
+            n += 1;
+        }
+    }
+    if n < 2 {
+        return Ok(0.0);
+    }
+    let m = s / n as f64;
+    Ok((s2 / n as f64 - m * m).max(0.0).sqrt())
+}
+
+/// Least confidence at which the flow's point stands on the scan's-own-UV path; below, the
+/// geometric fit does.
+pub const SCAN_PATH_MIN_CONFIDENCE: f32 = 0.5;
+
+/// Farthest the scan's-own-UV path's point may be from the geometric fit, as a fraction of
+/// the reference's diagonal, before the fit stands (a flow that left the surface, a wrong
+/// chart): 2 % is 7 mm on a head and shoulders, about the largest tangential error a
+/// geometric fit leaves.
+pub const SCAN_PATH_MAX_FROM_FIT: f64 = 0.02;
+
+/// Registers one scan (see the module docs of [`super`] for the stages).
+fn register_scan(
+    reg: &Registration,
+    path: &Path,
+    name: &str,
+    opts: &SequenceOptions,
+    ref_landmarks: Option<&[super::landmarks::Placed]>,
+    track: &mut Track,
+) -> Result<ScanResult> {
+    let prepared = reg.prepared();
+    let cfg = &reg.config;
+    let out = Outputs::new(opts, name, cfg.confidence.is_some());
+    crate::fsutil::ensure_not_input(&out.obj, &[path, reg.path.as_path()])?;
+    let up_to_date = !opts.force && out.up_to_date(&[path, reg.path.as_path()]);
+    if up_to_date && opts.mode == Mode::Direct {
+        let mut res = ScanResult::failed(name.to_string(), path.to_path_buf(), String::new());
+        res.status = "skipped".into();
+        res.error = None;
+        res.output = Some(out.obj);
+        return Ok(res);
+    }
+    // load
+    let scan = super::load_textured_with_limits(path, cfg.max_texture_pixels, cfg.max_vertices)?;
+    // this scan's landmarks, paired with the reference's (a missing or bad file fails the
+    // scan)
+    let (mut lm_fig, scan_landmarks, lm_pairs) = match (&opts.landmarks, ref_landmarks) {
+        (Some(li), Some(rl)) => {
+            let lp = super::landmarks::scan_landmark_path(path, li.scan_dir.as_deref());
+            if !lp.exists() {
+                return Err(Error::format(
+                    &lp,
+                    "no such landmark file: with --landmarks every scan needs one (an empty list, {\"landmarks\": []}, where a frame has none)",
+                ));
+            }
+            let placed = super::landmarks::LandmarkSet::read(&lp)?.place(&scan)?;
+            let pairs = super::landmarks::pair(rl, &placed);
+            let fig = LandmarkFigures {
+                file: Some(lp),
+                pairs: pairs.pairs.len(),
+                unpaired: pairs.unpaired.clone(),
+                ..Default::default()
+            };
+            (Some(fig), placed, pairs)
+        }
+        _ => (None, Vec::new(), super::landmarks::Pairs::default()),
+    };
+    let pairs3d = match ref_landmarks {
+        Some(rl) => super::geometry::landmark_pairs(rl, &scan_landmarks),
+        None => Vec::new(),
+    };
+    // align and fit
+    let tg = Instant::now();
+    let source = super::bake::BakeSource::new(&scan, reg.space.density)
+        .map_err(|e| Error::format(path, e.to_string()))?;
+    let start = match (opts.mode, &track.positions, &track.pose) {
+        (Mode::Tracked, Some(p), Some(_)) => Some(p.as_slice()),
+        _ => None,
+    };
+    let mut geo = super::geometry::register_geometry(
+        &reg.reference,
+        &source.surface,
+        &pairs3d,
+        None,
+        &cfg.geometry,
+    )
+    .map_err(|e| Error::format(path, e.to_string()))?;
+    if let (Some(prev), Some(prev_pose)) = (start, &track.pose) {
+        // tracked: the fit starts from the previous frame's shape, carried into this
+        // frame's pose
+        let carry = geo.pose.compose(&prev_pose.inverse());
+        let moved: Vec<[f32; 3]> = prev.iter().map(|p| carry.apply(*p)).collect();
+        let (fit, matched, figures) = super::geometry::fit(
+            &reg.reference,
+            &geo.pose,
+            Some(&moved),
+            &source.surface,
+            &pairs3d,
+            &[],
+            &cfg.geometry,
+        )?;
+        geo.fit = fit;
+        geo.matched = matched;
+        geo.fit_figures = figures;
+    }
+    if let Some(why) = geo.failure(reg.diagonal) {
+        return Err(Error::format(path, why));
+    }
+    // the fit on the scan: where a vertex has a counterpart it lies on the scan's surface
+    let fit_normals = super::proxy::vertex_normals(&geo.fit, reg.reference.tris());
+    let mut fit_on_scan = geo.fit.clone();
+    super::proxy::onto_scan(&source, &mut fit_on_scan, &fit_normals, &reg.space.bake);
+    let geometry_seconds = tg.elapsed().as_secs_f64();
+    // which path
+    let mut flags = Vec::new();
+    let std = texture_std(&scan)?;
+    let blank = std < BLANK_TEXTURE_STD;
+    if blank {
+        flags.push(format!(
+            "blank texture (grey standard deviation {std:.4}): registered by geometry alone"
+        ));
+    }
+    let layout = if reg.own_layout() && cfg.uv_space == super::UvSpace::Auto {
+        Some(compare_layouts(reg, &geo.fit, &fit_normals, &source))
+    } else {
+        None
+    };
+    let uv_path = if cfg.geometry_only || blank {
+        UvPath::Geometry
+    } else if opts.mode == Mode::Chain && reg.own_layout() {
+        UvPath::Scan
+    } else {
+        match cfg.uv_space {
+            super::UvSpace::Scan if reg.own_layout() => UvPath::Scan,
+            super::UvSpace::Scan => {
+                return Err(Error::invalid(
+                    "--uv-space scan needs a reference whose own layout is one chart covering the face (the registration space is a made unwrap): use --uv-space registration",
+                ))
+            }
+            super::UvSpace::Registration => UvPath::Registration,
+            super::UvSpace::Auto => match &layout {
+                Some(l) if l.alike => UvPath::Scan,
+                _ => UvPath::Registration,
+            },
+        }
+    };
+    // the flow and the registered vertices
+    let tf = Instant::now();
+    let extra = flow_landmarks(reg, uv_path, &lm_pairs, &pairs3d, &geo.fit);
+    let nv = reg.reference.positions().len();
+    let (positions, conf, flow, run, folds, target, before, after, registered, fallback) =
+        match uv_path {
+            UvPath::Scan => {
+                let target = PreparedScan::new(scan.clone(), prepared.width, prepared.height)
+                    .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+                let (flow, run) = if up_to_date {
+                    (Flow::read_flo(&out.flo)?, super::FlowRun::default())
+                } else {
+                    match (opts.mode, &track.flow, &track.scan) {
+                        (Mode::Tracked, Some(pf), _) => {
+                            prepared.flow_to_with(&target, Some(pf), &extra)?
+                        }
+                        (Mode::Chain, Some(pf), Some(ps)) => {
+                            let (step, pre) = chain_step(prepared, ps, &target)?;
+                            (
+                                compose(pf, &step),
+                                super::FlowRun {
+                                    prealign: pre,
+                                    ..Default::default()
+                                },
+                            )
+                        }
+                        _ => prepared.flow_to_with(&target, None, &extra)?,
+                    }
+                };
+                let r = prepared.resample(&target, &flow)?;
+                let before =
+                    prepared.alignment(&target, &Flow::zeros(prepared.width, prepared.height));
+                let after = prepared.alignment(&target, &flow);
+                let conf = match &cfg.confidence {
+                    Some(cp) => {
+                        let back = backward_flow(prepared, &target, cp.backward_scale)?;
+                        Some(vertex_confidence(
+                            prepared,
+                            &r,
+                            &after.warped,
+                            Some(&back),
+                            cp,
+                        ))
+                    }
+                    None => None,
+                };
+                // the geometric fit where the flow is not confident, left the scan's
+                // charts, or strayed from the fit
+                let far = SCAN_PATH_MAX_FROM_FIT * reg.diagonal;
+                let mut positions = r.positions.clone();
+                let mut fallback = 0usize;
+                for v in 0..nv {
+                    let c = conf.as_ref().map_or(1.0, |c| c.confidence[v]);
+                    let off = super::dist(&positions[v], &fit_on_scan[v]) as f64;
+                    if r.status[v] != super::VertexStatus::Inside
+                        || c < SCAN_PATH_MIN_CONFIDENCE
+                        || off > far
+                    {
+                        positions[v] = fit_on_scan[v];
+                        fallback += 1;
+                    }
+                }
+                let folds = r.folds.clone();
+                (
+                    positions, conf, flow, run, folds, target, before, after, r, fallback,
+                )
+            }
+            UvPath::Registration | UvPath::Geometry => {
+                let sp = &reg.space;
+                let (proxy, _) = sp.proxy(&source, &geo.fit)?;
+                let mut positions = fit_on_scan.clone();
+                if uv_path == UvPath::Geometry {
+                    let zero = Flow::zeros(sp.space.width, sp.space.height);
+                    let before = prepared.alignment(&proxy, &zero);
+                    let after = before.clone();
+                    let r = sp.follow(&sp.space.gather(&geo.fit), &zero);
+                    let conf = super::confidence::VertexConfidence {
+                        confidence: geo
+                            .matched
+                            .iter()
+                            .map(|m| f32::from(u8::from(*m)))
+                            .collect(),
+                        ..Default::default()
+                    };
+                    (
+                        positions,
+                        Some(conf),
+                        zero,
+                        super::FlowRun::default(),
+                        Vec::new(),
+                        proxy,
+                        before,
+                        after,
+                        r,
+                        nv,
+                    )
+                } else {
+                    let sr = sp.register(&source, &geo.fit, None, &extra, &reg.stretch)?;
+                    let mut conf = vec![0.0f32; nv];
+                    for (i, &v) in sp.space.vertex_of.iter().enumerate() {
+                        positions[v as usize] = sr.positions[i];
+                        conf[v as usize] = sr.confidence[i];
+                    }
+                    let fallback = conf
+                        .iter()
+                        .filter(|c| **c < SCAN_PATH_MIN_CONFIDENCE)
+                        .count();
+                    let folds = sr
+                        .followed
+                        .folds
+                        .iter()
+                        .map(|&f| sp.space.tri_of[f as usize])
+                        .collect();
+                    let vc = super::confidence::VertexConfidence {
+                        confidence: conf,
+                        ..Default::default()
+                    };
+                    (
+                        positions,
+                        Some(vc),
+                        sr.flow,
+                        sr.run,
+                        folds,
+                        proxy,
+                        sr.before,
+                        sr.after,
+                        sr.followed,
+                        fallback,
+                    )
+                }
+            }
+        };
+    let flow_seconds = tf.elapsed().as_secs_f64();
+    if let (Some(fig), Some(rl)) = (lm_fig.as_mut(), ref_landmarks) {
+        if let Some((m, x)) =
+            super::landmarks::landmark_error(&reg.reference, &positions, rl, &scan_landmarks)
+        {
+            fig.error_mean = Some(m);
+            fig.error_max = Some(x);
+        }
+    }
+    // the output texture: the scan's colours in the reference's own layout
+    let texture = if reg.own_layout() && uv_path != UvPath::Geometry {
+        after.warped.clone()
+    } else {
+        let tex = reg.reference.texture().map(|t| (t.width, t.height));
+        let (tw, th) = tex.unwrap_or((prepared.width, prepared.height));
+        let (tw, th) = match cfg.resolution {
+            Some(r) => (
+                r,
+                ((r as f64 * th as f64 / tw as f64).round() as usize).max(16),
+            ),
+            None => (tw, th),
+        };
+        let mesh = reg.registered_mesh(positions.clone(), None)?;
+        super::bake::bake(&mesh, &source, tw, th, &reg.space.bake)?.map
+    };
+    let out_scan = reg.registered_mesh(positions.clone(), Some(texture))?;
+    let conf_summary = conf
+        .as_ref()
+        .map(|c| c.summary(&registered_status(reg, &registered, uv_path)));
+    let confidence_seconds = 0.0;
+    let pics = opts.out_dir.join("report");
+    if let Some(c) = &conf {
+        let pic = confidence_picture(
+            &reg.reference,
+            &c.confidence,
+            reg.prepared().width,
+            reg.prepared().height,
+            opts.picture_size,
+        )?;
+        crate::image::save_png(&pic, &pics.join(format!("{name}_confidence.png")))?;
+    }
+    write_pictures(
+        prepared,
+        &target,
+        &flow,
+        &before.warped,
+        &after.warped,
+        &registered.folds,
+        &pics,
+        name,
+        opts.picture_size,
+    )?;
+    crate::mesh::write_obj(&out_scan, &out.obj)?;
+    if let Some(c) = &conf {
+        let arr = crate::model::npz::NpyArray::new(
+            &[c.confidence.len()],
+            crate::model::npz::NpyData::F32(c.confidence.clone()),
+        )?;
+        crate::model::npz::write_npy(&out.confidence, &arr)?;
+    }
+    flow.write_flo(&out.flo)?;
+    let res = ScanResult {
+        name: name.to_string(),
+        input: path.to_path_buf(),
+        status: "ok".into(),
+        error: None,
+        seconds: 0.0,
+        flow_seconds,
+        before: AlignmentFigures {
+            data_residual: before.data_residual,
+            mi: before.mi,
+            ncc: before.ncc,
+        },
+        after: AlignmentFigures {
+            data_residual: after.data_residual,
+            mi: after.mi,
+            ncc: after.ncc,
+        },
+        folds: folds.len(),
+        fold_faces: folds,
+        folds_in_charts: registered.folds_in_charts,
+        outside: registered.outside,
+        outside_continued: registered.continued,
+        no_uv: registered.no_uv,
+        seam_disagreement_mean: registered.seam_disagreement_mean,
+        seam_disagreement_max: registered.seam_disagreement_max,
+        usable_scan_triangles: target.usable_fraction(),
+        output: Some(out.obj),
+        max_flow: flow.max_magnitude(),
+        confidence: conf_summary,
+        landmarks: lm_fig,
+        confidence_seconds,
+        smoothed_output: None,
+        smoothing_change_mean: 0.0,
+        smoothing_change_max: 0.0,
+        prealign: run.prealign,
+        matches: run.matches,
+        uv_space: uv_path.name().to_string(),
+        layout,
+        rigid: Some(geo.rigid.clone()),
+        fit: Some(geo.fit_figures.clone()),
+        geometry_seconds,
+        geometric_fallback: fallback,
+        flags,
+        positions: Some(positions.clone()),
+        vertex_confidence: conf.map(|c| c.confidence),
+    };
+    track.flow = Some(flow);
+    track.scan = Some(target);
+    track.positions = Some(positions);
+    track.pose = Some(geo.pose);
+    Ok(res)
+}
+
+/// The status per reference vertex of a registration (for the confidence summary):
+/// the space's statuses scattered to the reference's vertices, those outside the space
+/// counted as without UV.
+fn registered_status(
+    reg: &Registration,
+    r: &super::Registered,
+    uv_path: UvPath,
+) -> Vec<super::VertexStatus> {
+    if uv_path == UvPath::Scan || reg.own_layout() {
+        return r.status.clone();
+    }
+    let mut s = vec![super::VertexStatus::NoUv; reg.reference.positions().len()];
+    for (i, &v) in reg.space.space.vertex_of.iter().enumerate() {
+        s[v as usize] = r.status[i];
+    }
+    s
+}
+
+/// The layouts of the reference and a scan compared through the fit: for each reference
+/// vertex with a counterpart on the scan, its own UV and the scan's UV there.
+fn compare_layouts(
+    reg: &Registration,
+    fit: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    source: &super::bake::BakeSource,
+) -> super::space::LayoutSimilarity {
+    let r = &reg.reference;
+    let mut first = vec![u32::MAX; fit.len()];
+    for (t, ut) in r.tris().iter().zip(r.uv_tris()) {
+        for k in 0..3 {
+            if first[t[k] as usize] == u32::MAX {
+                first[t[k] as usize] = ut[k];
+            }
+        }
+    }
+    let step = (fit.len() / 4000).max(1);
+    let pairs: Vec<([f64; 2], [f64; 2])> = (0..fit.len())
+        .step_by(step)
+        .filter(|&v| first[v] != u32::MAX)
+        .filter_map(|v| {
+            let q = source.uv_at(
+                fit[v].map(f64::from),
+                normals[v].map(f64::from),
+                &reg.space.bake,
+            )?;
+            let u = r.uvs()[first[v] as usize];
+            Some(([u[0] as f64, u[1] as f64], q))
+        })
+        .collect();
+    super::space::layout_similarity(&pairs)
+}
+
+/// The landmark pairs as flow constraints in the map of the path: between the UV maps
+/// (the scan's own layout), or in the registration space (the reference's landmark at its
+/// UV there, the scan's at the space UV of its nearest point on the fit).
+fn flow_landmarks(
+    reg: &Registration,
+    uv_path: UvPath,
+    pairs: &super::landmarks::Pairs,
+    pairs3d: &[super::geometry::LandmarkPair],
+    fit: &[[f32; 3]],
+) -> Vec<crate::flow::Match> {
+    let prepared = reg.prepared();
+    let (w, h) = (prepared.width, prepared.height);
+    let weight = reg.config.landmark_weight;
+    match uv_path {
+        UvPath::Geometry => Vec::new(),
+        UvPath::Scan => pairs
+            .texel_pairs(w, h)
+            .into_iter()
+            .map(|(from, to, wt)| crate::flow::Match {
+                from,
+                to,
+                weight: wt * weight,
+            })
+            .collect(),
+        UvPath::Registration => reg
+            .space
+            .landmark_matches(pairs3d, fit)
+            .into_iter()
+            .map(|(from, to, wt)| crate::flow::Match {
+                from,
+                to,
+                weight: wt * weight,
+            })
+            .collect(),
+    }
 }
 
 /// The temporal post-pass over the scans that were registered (or skipped as up to date:
 /// their positions and confidence are read back from their outputs), in order; failed
 /// scans are left out of the sequence.
 fn smooth_outputs(
-    reference: &PreparedReference,
+    reg: &Registration,
     results: &mut [ScanResult],
     out_dir: &Path,
     params: &super::temporal::TemporalParams,
@@ -441,7 +858,7 @@ fn smooth_outputs(
     let mut idx = Vec::new();
     let mut frames = Vec::new();
     let mut conf = Vec::new();
-    let nv = reference.scan.positions().len();
+    let nv = reg.reference.positions().len();
     for (k, r) in results.iter().enumerate() {
         if r.status == "failed" {
             continue;
@@ -494,7 +911,7 @@ fn smooth_outputs(
         r.smoothing_change_mean = d.iter().sum::<f64>() / d.len().max(1) as f64;
         r.smoothing_change_max = d.iter().cloned().fold(0.0, f64::max);
         // the texture is not written: the smoothed mesh names the registered scan's
-        let scan = reference.registered_shape(sm, None, &r.input)?;
+        let scan = reg.registered_mesh(sm, None)?;
         let path = dir.join(format!("{}.obj", r.name));
         crate::mesh::write_obj_with_texture_ref(&scan, &path, &format!("../{}.png", r.name))?;
         r.smoothed_output = Some(path);
@@ -534,150 +951,4 @@ fn chain_step(
     let init = pre.as_ref().and_then(|p| p.0.as_ref());
     let flow = r.flow_to_masked(tm, Some(&target.mask), init, &mut |_, _| {})?;
     Ok((flow, pre.map(|p| p.1)))
-}
-
-fn scaled(img: &Image, max_side: usize) -> Image {
-    let s = max_side as f32 / img.width.max(img.height) as f32;
-    if s >= 1.0 {
-        return img.clone();
-    }
-    let (w, h) = (
-        ((img.width as f32 * s).round() as usize).max(1),
-        ((img.height as f32 * s).round() as usize).max(1),
-    );
-    super::uv_map(img, w, h)
-}
-
-/// Images side by side (top-aligned, 4-pixel white gaps), three channels.
-fn strip(parts: &[Image]) -> Image {
-    let gap = 4;
-    let h = parts.iter().map(|p| p.height).max().unwrap_or(1);
-    let w = parts.iter().map(|p| p.width).sum::<usize>() + gap * parts.len().saturating_sub(1);
-    let mut out = Image::from_planes(w, h, 3, vec![1.0; w * h * 3]);
-    let mut x0 = 0;
-    for p in parts {
-        for c in 0..3 {
-            let pc = c.min(p.channels - 1);
-            for y in 0..p.height {
-                for x in 0..p.width {
-                    out.data[(c * h + y) * w + x0 + x] = p.get(pc, x, y);
-                }
-            }
-        }
-        x0 += p.width + gap;
-    }
-    out
-}
-
-fn save_picture(img: &Image, path: &Path, max_side: usize) -> Result<()> {
-    crate::image::save_png(&scaled(img, max_side), path)
-}
-
-#[allow(clippy::too_many_arguments)]
-fn write_pictures(
-    reference: &PreparedReference,
-    target: &PreparedScan,
-    flow: &Flow,
-    before: &Image,
-    after: &Image,
-    folds: &[u32],
-    dir: &Path,
-    name: &str,
-    max_side: usize,
-) -> Result<()> {
-    save_picture(&target.map, &dir.join(format!("{name}_scan.png")), max_side)?;
-    save_picture(after, &dir.join(format!("{name}_warped.png")), max_side)?;
-    let diff = |img: &Image| {
-        let a = reference.map.to_grey();
-        let b = img.to_grey();
-        let d: Vec<f32> = a
-            .data
-            .iter()
-            .zip(&b.data)
-            .zip(&reference.mask)
-            .map(|((x, y), m)| {
-                if *m > 0.5 {
-                    (0.5 + 4.0 * (y - x)).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                }
-            })
-            .collect();
-        Image::from_planes(a.width, a.height, 1, d)
-    };
-    save_picture(
-        &diff(before),
-        &dir.join(format!("{name}_diff_before.png")),
-        max_side,
-    )?;
-    save_picture(
-        &diff(after),
-        &dir.join(format!("{name}_diff_after.png")),
-        max_side,
-    )?;
-    let fs = max_side.min(flow.width.max(flow.height));
-    let small = {
-        let s = fs as f32 / flow.width.max(flow.height) as f32;
-        flow.resized(
-            ((flow.width as f32 * s) as usize).max(1),
-            ((flow.height as f32 * s) as usize).max(1),
-        )
-    };
-    small.write_color_png(&dir.join(format!("{name}_flow.png")), None)?;
-    // one strip for people: reference, scan, warped scan, difference before, after, flow
-    let side = 256;
-    let colour = |img: &Image| {
-        let g = scaled(img, side);
-        if g.channels == 3 {
-            g
-        } else {
-            Image::from_planes(
-                g.width,
-                g.height,
-                3,
-                [g.data.clone(), g.data.clone(), g.data].concat(),
-            )
-        }
-    };
-    let flow_img = {
-        let rgb = small.to_color(None);
-        let n = small.width * small.height;
-        let mut data = vec![0.0f32; 3 * n];
-        for i in 0..n {
-            for c in 0..3 {
-                data[c * n + i] = rgb[3 * i + c] as f32 / 255.0;
-            }
-        }
-        Image::from_planes(small.width, small.height, 3, data)
-    };
-    let parts = [
-        colour(&reference.map),
-        colour(&target.map),
-        colour(after),
-        colour(&diff(before)),
-        colour(&diff(after)),
-        colour(&flow_img),
-    ];
-    crate::image::save_png(&strip(&parts), &dir.join(format!("{name}_strip.png")))?;
-    // folds drawn in red over the reference layout
-    let r = &reference.scan;
-    let mut report = crate::uv::analyse_flips(
-        r.uvs(),
-        r.uv_tris(),
-        &crate::uv::FlipParams {
-            resolution: 256,
-            ..Default::default()
-        },
-    )?;
-    report.flipped_faces = folds.to_vec();
-    report.flipped = folds.len();
-    report.overlapping_texels = 0;
-    let pic = crate::uv::draw_uv_layout(
-        r.uvs(),
-        r.uv_tris(),
-        &report,
-        Some(&scaled(&reference.map, max_side)),
-        max_side,
-    )?;
-    crate::image::save_png(&pic, &dir.join(format!("{name}_folds.png")))
 }
