@@ -6,6 +6,7 @@
 
 use crate::image::Image;
 use rayon::prelude::*;
+use wide::f32x8;
 
 /// Parameters of the flow median filter.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -287,32 +288,31 @@ fn network(r: usize) -> &'static Network {
 
 /// Largest supported plain median radius (7×7).
 pub const MAX_PLAIN_RADIUS: usize = 3;
+/// Inputs of the largest network (49 padded to the next power of two).
+const MAX_NETWORK_SIZE: usize = 64;
 
 /// Applies the network's comparators to LANES independent columns at once.
 #[inline]
-fn compare_exchange_all(v: &mut [[f32; LANES]], pairs: &[(u16, u16)]) {
+fn compare_exchange_all(v: &mut [f32x8], pairs: &[(u16, u16)]) {
     for &(a, b) in pairs {
         let (a, b) = (a as usize, b as usize);
-        debug_assert!(a < b && b < v.len());
-        // SAFETY: a < b < v.len() for every comparator of a network of v.len() inputs.
-        let (pa, pb) = unsafe {
-            let p = v.as_mut_ptr();
-            (&mut *p.add(a), &mut *p.add(b))
-        };
-        let (x, y) = (*pa, *pb);
-        let mut lo = [0.0f32; LANES];
-        let mut hi = [0.0f32; LANES];
-        for l in 0..LANES {
-            lo[l] = if x[l] < y[l] { x[l] } else { y[l] };
-            hi[l] = if x[l] < y[l] { y[l] } else { x[l] };
-        }
-        *pa = lo;
-        *pb = hi;
+        let (x, y) = (v[a], v[b]);
+        v[a] = x.fast_min(y);
+        v[b] = x.fast_max(y);
     }
 }
 
+/// Eight consecutive values of `s` from `at`.
+#[inline(always)]
+fn load8(s: &[f32], at: usize) -> f32x8 {
+    let mut a = [0.0f32; LANES];
+    a.copy_from_slice(&s[at..at + LANES]);
+    f32x8::from(a)
+}
+
 /// Plain (2r+1)² median of row `y` of `src` into `out`, border clamped, LANES pixels at a
-/// time through the sorting network (branch-free min/max, auto-vectorised).
+/// time through the sorting network (f32x8 min/max). Interior chunks load each window
+/// column with one vector load; chunks at the left and right borders gather clamped lanes.
 fn plain_median_row(
     src: &[f32],
     w: usize,
@@ -324,31 +324,43 @@ fn plain_median_row(
 ) {
     let r = r.min(MAX_PLAIN_RADIUS);
     let side = 2 * r + 1;
-    let rows: Vec<usize> = (0..side)
-        .map(|k| (y as isize + k as isize - r as isize).clamp(0, h as isize - 1) as usize * w)
-        .collect();
-    let mut v = vec![[f32::INFINITY; LANES]; net.size];
+    let mut rows = [0usize; 2 * MAX_PLAIN_RADIUS + 1];
+    for (k, ro) in rows.iter_mut().enumerate().take(side) {
+        *ro = (y as isize + k as isize - r as isize).clamp(0, h as isize - 1) as usize * w;
+    }
+    let rows = &rows[..side];
+    let mut store = [f32x8::splat(f32::INFINITY); MAX_NETWORK_SIZE];
+    let v = &mut store[..net.size];
+    let mid = net.inputs / 2;
     let mut x0 = 0;
     while x0 < w {
         let lanes = LANES.min(w - x0);
         for slot in v.iter_mut().skip(net.inputs) {
-            *slot = [f32::INFINITY; LANES];
+            *slot = f32x8::splat(f32::INFINITY);
         }
         let mut k = 0;
-        for &ro in &rows {
-            for dx in 0..side {
-                let lane = &mut v[k];
-                for (l, item) in lane.iter_mut().enumerate().take(lanes) {
-                    let xx = (x0 + l + dx) as isize - r as isize;
-                    let xx = xx.clamp(0, w as isize - 1) as usize;
-                    *item = src[ro + xx];
+        if x0 >= r && x0 + LANES + r <= w {
+            for &ro in rows {
+                for dx in 0..side {
+                    v[k] = load8(src, ro + x0 + dx - r);
+                    k += 1;
                 }
-                k += 1;
+            }
+        } else {
+            for &ro in rows {
+                for dx in 0..side {
+                    let mut a = [0.0f32; LANES];
+                    for (l, item) in a.iter_mut().enumerate() {
+                        let xx = (x0 + l.min(lanes - 1) + dx) as isize - r as isize;
+                        *item = src[ro + xx.clamp(0, w as isize - 1) as usize];
+                    }
+                    v[k] = f32x8::from(a);
+                    k += 1;
+                }
             }
         }
-        compare_exchange_all(&mut v, &net.pairs);
-        let mid = net.inputs / 2;
-        out[x0..x0 + lanes].copy_from_slice(&v[mid][..lanes]);
+        compare_exchange_all(v, &net.pairs);
+        out[x0..x0 + lanes].copy_from_slice(&v[mid].as_array_ref()[..lanes]);
         x0 += lanes;
     }
 }

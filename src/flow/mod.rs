@@ -19,6 +19,7 @@ pub mod laplacian;
 pub mod median;
 pub mod metrics;
 pub mod parametric;
+pub mod sor;
 pub mod sparse;
 pub mod variational;
 

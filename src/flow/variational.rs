@@ -8,6 +8,7 @@
 use super::field::Flow;
 use super::laplacian::MeshOperator;
 use super::median::{filter_flow, MedianParams, MedianScratch};
+use super::sor::{RedBlack, System};
 use super::sparse::{validate_matches, LevelMatches, Match};
 use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
@@ -407,16 +408,6 @@ impl Reference {
     }
 }
 
-/// Fewest pixels one rayon task of a red-black SOR phase takes.
-const SOR_TASK_PIXELS: usize = 8192;
-
-/// A raw pointer that may be shared between the rayon workers of one red-black phase, each
-/// writing disjoint pixels.
-#[derive(Clone, Copy)]
-struct SharedMut(*mut f32);
-unsafe impl Send for SharedMut {}
-unsafe impl Sync for SharedMut {}
-
 /// Work buffers of one level, allocated once and reused by every warp.
 struct LevelSolver<'a> {
     rl: &'a RefLevel,
@@ -452,6 +443,8 @@ struct LevelSolver<'a> {
     gv: Vec<f32>,
     cm: Vec<f32>,
     median: MedianScratch,
+    /// The packed red-black solver of each warp's linear system.
+    rb: RedBlack,
 }
 
 /// The gradient-constancy planes (Ixx, Ixy, Iyy, Ixz, Iyz) of one channel at pixel offset
@@ -519,6 +512,7 @@ impl<'a> LevelSolver<'a> {
             gv: z(),
             cm: Vec::new(),
             median: MedianScratch::default(),
+            rb: RedBlack::new(w, h, rl.mesh.is_some()),
         }
     }
 
@@ -557,13 +551,27 @@ impl<'a> LevelSolver<'a> {
             self.dv.iter_mut().for_each(|x| *x = 0.0);
             for _ in 0..self.p.inner {
                 self.build_system(u, v, op);
+                self.rb.load(&System {
+                    a11: &self.a11,
+                    a12: &self.a12,
+                    a22: &self.a22,
+                    b1: &self.b1,
+                    b2: &self.b2,
+                    wx: &self.wx,
+                    wy: &self.wy,
+                    damp: self.p.damping * self.p.alpha,
+                    diag: op.map(|_| &self.dm[..]),
+                    du: &self.du,
+                    dv: &self.dv,
+                });
                 for _ in 0..self.p.sor_iters {
                     if let Some(op) = op {
                         self.mesh_residual(u, v, op);
                     }
-                    self.sor_phase(0);
-                    self.sor_phase(1);
+                    self.rb.half_sweep(0, self.p.omega);
+                    self.rb.half_sweep(1, self.p.omega);
                 }
+                self.rb.unpack(&mut self.du, &mut self.dv);
             }
             if std::env::var("UVT_DEBUG").is_ok() {
                 let m = self.du.iter().fold(0.0f32, |a, b| a.max(b.abs()));
@@ -849,12 +857,15 @@ impl<'a> LevelSolver<'a> {
     }
 
     /// gu, gv = Mᵀ C M (u + du) minus the diagonal part, for the current du (Jacobi
-    /// treatment of the mesh coupling inside each SOR sweep).
+    /// treatment of the mesh coupling inside each SOR sweep), into the packed solver's
+    /// explicit term.
     fn mesh_residual(&mut self, u: &[f32], v: &[f32], op: &MeshOperator) {
+        let w = self.w;
         for &c in &op.support {
             self.gu[c as usize] = 0.0;
             self.gv[c as usize] = 0.0;
         }
+        let rb = &self.rb;
         for k in 0..op.rows() {
             let ck = self.cm[k];
             if ck == 0.0 {
@@ -864,8 +875,9 @@ impl<'a> LevelSolver<'a> {
             let (mut mu, mut mv) = (0.0f32, 0.0f32);
             for (&c, &x) in cols.iter().zip(vals) {
                 let c = c as usize;
-                mu += x * (u[c] + self.du[c]);
-                mv += x * (v[c] + self.dv[c]);
+                let (du, dv) = rb.get(c % w, c / w);
+                mu += x * (u[c] + du);
+                mv += x * (v[c] + dv);
             }
             for (&c, &x) in cols.iter().zip(vals) {
                 self.gu[c as usize] += ck * x * mu;
@@ -874,110 +886,14 @@ impl<'a> LevelSolver<'a> {
         }
         for &c in &op.support {
             let c = c as usize;
+            let (x, y) = (c % w, c / w);
+            let (du, dv) = self.rb.get(x, y);
             // remove the diagonal part acting on du (it is treated implicitly)
-            self.gu[c] -= self.dm[c] * self.du[c];
-            self.gv[c] -= self.dm[c] * self.dv[c];
+            let (gu, gv) = (self.gu[c] - self.dm[c] * du, self.gv[c] - self.dm[c] * dv);
+            let (col, j) = self.rb.index(x, y);
+            let (pu, pv) = self.rb.explicit_mut(col);
+            pu[j] = gu;
+            pv[j] = gv;
         }
-    }
-
-    /// One red (colour 0) or black (colour 1) half-sweep of block SOR.
-    fn sor_phase(&mut self, colour: usize) {
-        let (w, h) = (self.w, self.h);
-        let omega = self.p.omega;
-        let du_p = SharedMut(self.du.as_mut_ptr());
-        let dv_p = SharedMut(self.dv.as_mut_ptr());
-        let (a11, a12, a22, b1, b2) = (&self.a11, &self.a12, &self.a22, &self.b1, &self.b2);
-        let (wx, wy) = (&self.wx, &self.wy);
-        let (dm, gu, gv) = (&self.dm, &self.gu, &self.gv);
-        let mesh = self.rl.mesh.is_some();
-        let damp = self.p.damping * self.p.alpha;
-        // rows per task: enough pixels that scheduling does not dominate on small levels
-        let min_rows = (SOR_TASK_PIXELS / w.max(1)).max(1);
-        (0..h)
-            .into_par_iter()
-            .with_min_len(min_rows)
-            .for_each(move |y| {
-                let (du_p, dv_p) = (du_p, dv_p);
-                let du = du_p.0;
-                let dv = dv_p.0;
-                let start = (y + colour) % 2;
-                // Interior rows: every neighbour index is in range, and the edge weights across
-                // the left and right image borders are zero (wx is 0 in the last column, which
-                // is also the left neighbour of the next row's first pixel), so no branches.
-                let interior = y > 0 && y + 1 < h;
-                for x in (start..w).step_by(2) {
-                    let i = y * w + x;
-                    // SAFETY: in this phase only pixels of one colour are written; each is
-                    // written by the one worker that owns its row, and only neighbours of the
-                    // other colour (not written in this phase) are read. All indices are in
-                    // range: interior rows have i − w ≥ 0 and i + w < w·h; border rows check.
-                    unsafe {
-                        let (mut s, mut r1, mut r2) =
-                            (0.0f32, *b1.get_unchecked(i), *b2.get_unchecked(i));
-                        if interior {
-                            let (er, el, ed, eu) = (
-                                *wx.get_unchecked(i),
-                                *wx.get_unchecked(i - 1),
-                                *wy.get_unchecked(i),
-                                *wy.get_unchecked(i - w),
-                            );
-                            s = er + el + ed + eu;
-                            r1 += er * *du.add(i + 1)
-                                + el * *du.add(i - 1)
-                                + ed * *du.add(i + w)
-                                + eu * *du.add(i - w);
-                            r2 += er * *dv.add(i + 1)
-                                + el * *dv.add(i - 1)
-                                + ed * *dv.add(i + w)
-                                + eu * *dv.add(i - w);
-                        } else {
-                            if x + 1 < w {
-                                let e = wx[i];
-                                s += e;
-                                r1 += e * *du.add(i + 1);
-                                r2 += e * *dv.add(i + 1);
-                            }
-                            if x > 0 {
-                                let e = wx[i - 1];
-                                s += e;
-                                r1 += e * *du.add(i - 1);
-                                r2 += e * *dv.add(i - 1);
-                            }
-                            if y + 1 < h {
-                                let e = wy[i];
-                                s += e;
-                                r1 += e * *du.add(i + w);
-                                r2 += e * *dv.add(i + w);
-                            }
-                            if y > 0 {
-                                let e = wy[i - w];
-                                s += e;
-                                r1 += e * *du.add(i - w);
-                                r2 += e * *dv.add(i - w);
-                            }
-                        }
-                        let mut d11 = *a11.get_unchecked(i) + s + damp;
-                        let mut d22 = *a22.get_unchecked(i) + s + damp;
-                        if mesh {
-                            d11 += *dm.get_unchecked(i);
-                            d22 += *dm.get_unchecked(i);
-                            r1 -= *gu.get_unchecked(i);
-                            r2 -= *gv.get_unchecked(i);
-                        }
-                        let c = *a12.get_unchecked(i);
-                        let det = d11 * d22 - c * c;
-                        if det <= 1e-20 {
-                            continue;
-                        }
-                        let inv = 1.0 / det;
-                        let nu = (d22 * r1 - c * r2) * inv;
-                        let nv = (d11 * r2 - c * r1) * inv;
-                        let pu = du.add(i);
-                        let pv = dv.add(i);
-                        *pu += omega * (nu - *pu);
-                        *pv += omega * (nv - *pv);
-                    }
-                }
-            });
     }
 }

@@ -1,0 +1,507 @@
+//! Red-black block SOR on a checkerboard-packed layout, eight pixels per f32x8 operation.
+//!
+//! Each warp of the variational solver solves, per pixel, the 2×2 block system
+//!
+//! ```text
+//! (A_i + Σ_n w_in + d_i) du_i − Σ_n w_in du_n = b_i
+//! ```
+//!
+//! over the four neighbours n (edge weights w, zero across the image border). Red pixels
+//! ((x + y) even) depend only on black ones and the other way round, so each half-sweep
+//! updates one colour from the other. Storing each colour by itself, row by row (pixel
+//! (x, y) of colour c at index k = x / 2 of row y of that colour), makes every neighbour of
+//! eight consecutive pixels of one colour eight consecutive values of the other colour:
+//! left and right at k + s − 1 and k + s of the same row (s = (x + y − c)... the parity of
+//! the row's first pixel of that colour), up and down at k of the rows above and below.
+//! So a half-sweep is plain vector loads, multiply-adds and stores with no gathers, no masks
+//! and no two workers writing the same cache line's values: each worker owns whole rows of
+//! the colour it updates and only reads the other colour.
+//!
+//! Rows carry one pad value on each side and the layout one pad row above and below; pads
+//! have zero coefficients and stay zero, so the borders need no branches.
+
+use rayon::prelude::*;
+use wide::f32x8;
+
+const LANES: usize = 8;
+
+/// Fewest pixels of one colour that one rayon task of a half-sweep takes.
+const TASK_PIXELS: usize = 4096;
+
+/// One colour's unknowns and coefficients, packed (see the module doc).
+#[derive(Default)]
+struct Colour {
+    du: Vec<f32>,
+    dv: Vec<f32>,
+    /// Edge weights to the left, right, upper and lower neighbour.
+    wl: Vec<f32>,
+    wr: Vec<f32>,
+    wu: Vec<f32>,
+    wd: Vec<f32>,
+    /// The inverse of the pixel's 2×2 diagonal block (symmetric: m11, m12, m22).
+    m11: Vec<f32>,
+    m12: Vec<f32>,
+    m22: Vec<f32>,
+    /// Right-hand side.
+    b1: Vec<f32>,
+    b2: Vec<f32>,
+    /// Explicit part subtracted from the right-hand side at every sweep (the mesh term's
+    /// off-diagonal coupling); empty when there is none.
+    gu: Vec<f32>,
+    gv: Vec<f32>,
+}
+
+impl Colour {
+    fn resize(&mut self, len: usize, explicit: bool) {
+        for v in [
+            &mut self.du,
+            &mut self.dv,
+            &mut self.wl,
+            &mut self.wr,
+            &mut self.wu,
+            &mut self.wd,
+            &mut self.m11,
+            &mut self.m12,
+            &mut self.m22,
+            &mut self.b1,
+            &mut self.b2,
+        ] {
+            v.clear();
+            v.resize(len, 0.0);
+        }
+        for v in [&mut self.gu, &mut self.gv] {
+            v.clear();
+            if explicit {
+                v.resize(len, 0.0);
+            }
+        }
+    }
+}
+
+/// The natural-layout (row-major, `w × h`) system of one warp, as [`RedBlack::load`] takes it.
+pub struct System<'a> {
+    /// The data term's 2×2 block per pixel (symmetric) and right-hand side.
+    pub a11: &'a [f32],
+    pub a12: &'a [f32],
+    pub a22: &'a [f32],
+    pub b1: &'a [f32],
+    pub b2: &'a [f32],
+    /// Smoothness weights of the edge to the right (`wx`, 0 in the last column) and below
+    /// (`wy`, 0 in the last row).
+    pub wx: &'a [f32],
+    pub wy: &'a [f32],
+    /// Added to both diagonal entries of every pixel (the increment's damping).
+    pub damp: f32,
+    /// Added to both diagonal entries pixel by pixel (the mesh term's implicit part).
+    pub diag: Option<&'a [f32]>,
+    /// The starting increment.
+    pub du: &'a [f32],
+    pub dv: &'a [f32],
+}
+
+/// The packed red-black solver of one pyramid level; buffers are reused by every warp.
+pub struct RedBlack {
+    w: usize,
+    h: usize,
+    /// Row stride of the packed layout.
+    stride: usize,
+    cols: [Colour; 2],
+    explicit: bool,
+}
+
+impl RedBlack {
+    /// A solver for `w × h` pixels; `explicit` reserves the per-sweep explicit term
+    /// ([`RedBlack::explicit_mut`]).
+    pub fn new(w: usize, h: usize, explicit: bool) -> Self {
+        let half = w.div_ceil(2);
+        let stride = half.div_ceil(LANES) * LANES + 2;
+        let len = (h + 2) * stride;
+        let mut cols = [Colour::default(), Colour::default()];
+        for c in &mut cols {
+            c.resize(len, explicit);
+        }
+        RedBlack {
+            w,
+            h,
+            stride,
+            cols,
+            explicit,
+        }
+    }
+
+    /// Colour and packed index of pixel (x, y).
+    #[inline]
+    pub fn index(&self, x: usize, y: usize) -> (usize, usize) {
+        ((x + y) & 1, (y + 1) * self.stride + 1 + x / 2)
+    }
+
+    /// Packs the system and the starting increment.
+    pub fn load(&mut self, sys: &System) {
+        let (w, h, stride) = (self.w, self.h, self.stride);
+        for (c, col) in self.cols.iter_mut().enumerate() {
+            for (y, (dur, dvr)) in col
+                .du
+                .chunks_mut(stride)
+                .zip(col.dv.chunks_mut(stride))
+                .skip(1)
+                .take(h)
+                .enumerate()
+            {
+                for (k, x) in (((c + y) & 1)..w).step_by(2).enumerate() {
+                    dur[k + 1] = sys.du[y * w + x];
+                    dvr[k + 1] = sys.dv[y * w + x];
+                }
+            }
+            let rows = (
+                col.wl.par_chunks_mut(stride),
+                col.wr.par_chunks_mut(stride),
+                col.wu.par_chunks_mut(stride),
+                col.wd.par_chunks_mut(stride),
+                col.m11.par_chunks_mut(stride),
+                col.m12.par_chunks_mut(stride),
+                col.m22.par_chunks_mut(stride),
+                col.b1.par_chunks_mut(stride),
+            );
+            rows.into_par_iter()
+                .zip(col.b2.par_chunks_mut(stride))
+                .enumerate()
+                .skip(1)
+                .take(h)
+                .with_min_len((TASK_PIXELS / w.max(1)).max(1))
+                .for_each(|(py, ((wl, wr, wu, wd, m11, m12, m22, b1), b2))| {
+                    let y = py - 1;
+                    let s = (c + y) & 1;
+                    for (k, x) in (s..w).step_by(2).enumerate() {
+                        let i = y * w + x;
+                        let j = k + 1;
+                        let l = if x > 0 { sys.wx[i - 1] } else { 0.0 };
+                        let r = sys.wx[i];
+                        let u = if y > 0 { sys.wy[i - w] } else { 0.0 };
+                        let d = sys.wy[i];
+                        let extra = sys.damp + sys.diag.map_or(0.0, |g| g[i]) + l + r + u + d;
+                        let d11 = sys.a11[i] + extra;
+                        let d22 = sys.a22[i] + extra;
+                        let o = sys.a12[i];
+                        let det = d11 * d22 - o * o;
+                        let (i11, i12, i22) = if det > 1e-20 {
+                            let inv = 1.0 / det;
+                            (d22 * inv, -o * inv, d11 * inv)
+                        } else {
+                            (0.0, 0.0, 0.0)
+                        };
+                        wl[j] = l;
+                        wr[j] = r;
+                        wu[j] = u;
+                        wd[j] = d;
+                        m11[j] = i11;
+                        m12[j] = i12;
+                        m22[j] = i22;
+                        b1[j] = sys.b1[i];
+                        b2[j] = sys.b2[i];
+                    }
+                });
+        }
+    }
+
+    /// The explicit term (gu, gv) of colour `c`, packed; the caller sets it before a sweep
+    /// at the pixels it touches (the others stay as they were, zero at first).
+    pub fn explicit_mut(&mut self, c: usize) -> (&mut [f32], &mut [f32]) {
+        let col = &mut self.cols[c];
+        (&mut col.gu, &mut col.gv)
+    }
+
+    /// The unknowns of colour `c`, packed.
+    pub fn unknowns(&self, c: usize) -> (&[f32], &[f32]) {
+        (&self.cols[c].du, &self.cols[c].dv)
+    }
+
+    /// The increment at pixel (x, y).
+    #[inline]
+    pub fn get(&self, x: usize, y: usize) -> (f32, f32) {
+        let (c, j) = self.index(x, y);
+        (self.cols[c].du[j], self.cols[c].dv[j])
+    }
+
+    /// One half-sweep: every pixel of colour `c` (0: (x + y) even) solves its block from the
+    /// current values of the other colour, over-relaxed by `omega`.
+    pub fn half_sweep(&mut self, c: usize, omega: f32) {
+        let (w, h, stride) = (self.w, self.h, self.stride);
+        let explicit = self.explicit;
+        let (me, other) = {
+            let (a, b) = self.cols.split_at_mut(1);
+            if c == 0 {
+                (&mut a[0], &b[0])
+            } else {
+                (&mut b[0], &a[0])
+            }
+        };
+        // the unknowns of this colour are written, everything else is read: split them off
+        let mut du = std::mem::take(&mut me.du);
+        let mut dv = std::mem::take(&mut me.dv);
+        let (ou, ov) = (&other.du[..], &other.dv[..]);
+        let co = &*me;
+        let (wl, wr, wu, wd) = (&co.wl, &co.wr, &co.wu, &co.wd);
+        let (m11, m12, m22, b1, b2) = (&co.m11, &co.m12, &co.m22, &co.b1, &co.b2);
+        let (gu, gv) = (&co.gu, &co.gv);
+        let om = f32x8::splat(omega);
+        let body = stride * h;
+        du[stride..stride + body]
+            .par_chunks_mut(stride)
+            .zip(dv[stride..stride + body].par_chunks_mut(stride))
+            .enumerate()
+            .with_min_len((2 * TASK_PIXELS / w.max(1)).max(1))
+            .for_each(|(y, (dur, dvr))| {
+                let s = (c + y) & 1;
+                let count = (w - s).div_ceil(2);
+                let o = (y + 1) * stride;
+                let mut j = 1;
+                while j < 1 + count {
+                    let at = o + j;
+                    let (l, r) = (at + s - 1, at + s);
+                    let (up, dn) = (at - stride, at + stride);
+                    let (el, er) = (load(wl, at), load(wr, at));
+                    let (eu, ed) = (load(wu, at), load(wd, at));
+                    let mut r1 = load(b1, at)
+                        + el * load(ou, l)
+                        + er * load(ou, r)
+                        + eu * load(ou, up)
+                        + ed * load(ou, dn);
+                    let mut r2 = load(b2, at)
+                        + el * load(ov, l)
+                        + er * load(ov, r)
+                        + eu * load(ov, up)
+                        + ed * load(ov, dn);
+                    if explicit {
+                        r1 -= load(gu, at);
+                        r2 -= load(gv, at);
+                    }
+                    let (i11, i12, i22) = (load(m11, at), load(m12, at), load(m22, at));
+                    let nu = i11 * r1 + i12 * r2;
+                    let nv = i12 * r1 + i22 * r2;
+                    let pu = load(dur, j);
+                    let pv = load(dvr, j);
+                    store(dur, j, pu + om * (nu - pu));
+                    store(dvr, j, pv + om * (nv - pv));
+                    j += LANES;
+                }
+            });
+        me.du = du;
+        me.dv = dv;
+    }
+
+    /// Writes the increment back in natural layout.
+    pub fn unpack(&self, du: &mut [f32], dv: &mut [f32]) {
+        let (w, stride) = (self.w, self.stride);
+        let cols = &self.cols;
+        du.par_chunks_mut(w)
+            .zip(dv.par_chunks_mut(w))
+            .enumerate()
+            .with_min_len((TASK_PIXELS / w.max(1)).max(1))
+            .for_each(|(y, (dur, dvr))| {
+                let o = (y + 1) * stride + 1;
+                for x in 0..w {
+                    let col = &cols[(x + y) & 1];
+                    dur[x] = col.du[o + x / 2];
+                    dvr[x] = col.dv[o + x / 2];
+                }
+            });
+    }
+}
+
+#[inline(always)]
+fn load(s: &[f32], at: usize) -> f32x8 {
+    let mut a = [0.0f32; LANES];
+    a.copy_from_slice(&s[at..at + LANES]);
+    f32x8::from(a)
+}
+
+#[inline(always)]
+fn store(s: &mut [f32], at: usize, v: f32x8) {
+    s[at..at + LANES].copy_from_slice(v.as_array_ref());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The reference: the natural-layout red-black block SOR the packed solver replaces.
+    #[allow(clippy::too_many_arguments)]
+    fn reference_sweeps(
+        sys: &System,
+        w: usize,
+        h: usize,
+        omega: f32,
+        sweeps: usize,
+        du: &mut [f32],
+        dv: &mut [f32],
+    ) {
+        for _ in 0..sweeps {
+            for colour in 0..2 {
+                for y in 0..h {
+                    for x in ((y + colour) % 2..w).step_by(2) {
+                        let i = y * w + x;
+                        let (mut s, mut r1, mut r2) = (0.0f32, sys.b1[i], sys.b2[i]);
+                        let mut nb = |e: f32, j: usize| {
+                            s += e;
+                            r1 += e * du[j];
+                            r2 += e * dv[j];
+                        };
+                        if x + 1 < w {
+                            nb(sys.wx[i], i + 1);
+                        }
+                        if x > 0 {
+                            nb(sys.wx[i - 1], i - 1);
+                        }
+                        if y + 1 < h {
+                            nb(sys.wy[i], i + w);
+                        }
+                        if y > 0 {
+                            nb(sys.wy[i - w], i - w);
+                        }
+                        let extra = s + sys.damp + sys.diag.map_or(0.0, |g| g[i]);
+                        let (d11, d22, c) = (sys.a11[i] + extra, sys.a22[i] + extra, sys.a12[i]);
+                        let det = d11 * d22 - c * c;
+                        let nu = (d22 * r1 - c * r2) / det;
+                        let nv = (d11 * r2 - c * r1) / det;
+                        du[i] += omega * (nu - du[i]);
+                        dv[i] += omega * (nv - dv[i]);
+                    }
+                }
+            }
+        }
+    }
+
+    fn random(n: usize, seed: u32, lo: f32, hi: f32) -> Vec<f32> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 17;
+                s ^= s << 5;
+                lo + (hi - lo) * (s % 10007) as f32 / 10007.0
+            })
+            .collect()
+    }
+
+    #[test]
+    fn packed_sweeps_match_the_natural_layout_sweeps_on_odd_and_even_sizes() {
+        for (w, h) in [(1, 1), (2, 3), (7, 5), (16, 9), (37, 23), (64, 2)] {
+            let n = w * h;
+            let (d1, d2) = (random(n, 1, 0.0, 2.0), random(n, 2, 0.0, 2.0));
+            // a PSD data block: a12² ≤ a11 a22
+            let a12: Vec<f32> = random(n, 3, -1.0, 1.0)
+                .iter()
+                .zip(d1.iter().zip(&d2))
+                .map(|(t, (a, b))| t * (a * b).sqrt())
+                .collect();
+            let mut wx = random(n, 4, 0.01, 1.0);
+            let mut wy = random(n, 5, 0.01, 1.0);
+            for y in 0..h {
+                wx[y * w + w - 1] = 0.0;
+            }
+            for x in 0..w {
+                wy[(h - 1) * w + x] = 0.0;
+            }
+            let (b1, b2) = (random(n, 6, -1.0, 1.0), random(n, 7, -1.0, 1.0));
+            let diag = random(n, 8, 0.0, 0.5);
+            let (u0, v0) = (random(n, 9, -0.5, 0.5), random(n, 10, -0.5, 0.5));
+            let sys = System {
+                a11: &d1,
+                a12: &a12,
+                a22: &d2,
+                b1: &b1,
+                b2: &b2,
+                wx: &wx,
+                wy: &wy,
+                damp: 0.01,
+                diag: Some(&diag),
+                du: &u0,
+                dv: &v0,
+            };
+            let (mut ru, mut rv) = (u0.clone(), v0.clone());
+            reference_sweeps(&sys, w, h, 1.7, 6, &mut ru, &mut rv);
+            let mut rb = RedBlack::new(w, h, false);
+            rb.load(&sys);
+            for _ in 0..6 {
+                rb.half_sweep(0, 1.7);
+                rb.half_sweep(1, 1.7);
+            }
+            let (mut pu, mut pv) = (vec![0.0; n], vec![0.0; n]);
+            rb.unpack(&mut pu, &mut pv);
+            let scale = ru.iter().fold(1e-3f32, |a, b| a.max(b.abs()));
+            for i in 0..n {
+                assert!(
+                    (pu[i] - ru[i]).abs() <= 1e-4 * scale && (pv[i] - rv[i]).abs() <= 1e-4 * scale,
+                    "{w}×{h} pixel {i}: ({}, {}) vs ({}, {})",
+                    pu[i],
+                    pv[i],
+                    ru[i],
+                    rv[i]
+                );
+                let (x, y) = (i % w, i / w);
+                assert_eq!(rb.get(x, y), (pu[i], pv[i]));
+            }
+            // the pads stay zero
+            for col in &rb.cols {
+                for y in 0..h + 2 {
+                    assert_eq!(col.du[y * rb.stride], 0.0);
+                }
+                assert!(col.du[..rb.stride].iter().all(|v| *v == 0.0));
+                assert!(col.du[(h + 1) * rb.stride..].iter().all(|v| *v == 0.0));
+            }
+        }
+    }
+
+    #[test]
+    fn the_sweeps_solve_a_known_system() {
+        // data term only at the centre pixel, smoothness elsewhere: the solution is the
+        // constant field the centre pixel's data term asks for.
+        let (w, h) = (21, 15);
+        let n = w * h;
+        let c = (h / 2) * w + w / 2;
+        let mut a11 = vec![0.0; n];
+        let mut a22 = vec![0.0; n];
+        let (mut b1, mut b2) = (vec![0.0; n], vec![0.0; n]);
+        a11[c] = 4.0;
+        a22[c] = 2.0;
+        b1[c] = 4.0 * 0.75;
+        b2[c] = 2.0 * -1.5;
+        let mut wx = vec![1.0; n];
+        let mut wy = vec![1.0; n];
+        for y in 0..h {
+            wx[y * w + w - 1] = 0.0;
+        }
+        for x in 0..w {
+            wy[(h - 1) * w + x] = 0.0;
+        }
+        let zero = vec![0.0; n];
+        let sys = System {
+            a11: &a11,
+            a12: &zero,
+            a22: &a22,
+            b1: &b1,
+            b2: &b2,
+            wx: &wx,
+            wy: &wy,
+            damp: 0.0,
+            diag: None,
+            du: &zero,
+            dv: &zero,
+        };
+        let mut rb = RedBlack::new(w, h, false);
+        rb.load(&sys);
+        for _ in 0..2000 {
+            rb.half_sweep(0, 1.9);
+            rb.half_sweep(1, 1.9);
+        }
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = rb.get(x, y);
+                assert!(
+                    (u - 0.75).abs() < 1e-3 && (v + 1.5).abs() < 1e-3,
+                    "({x}, {y}): {u} {v}"
+                );
+            }
+        }
+    }
+}
