@@ -1,7 +1,7 @@
 //! The Middlebury benchmark: every method on the eight training pairs with ground truth.
 //!
 //! `cargo run --release --example middlebury -- [DATA_DIR] [--methods laplacian,brox,hs,lk]
-//! [--json OUT.json]` prints, per sequence and method, EPE, AAE, mutual information and the
+//! [--preset fast|balanced|accurate] [--json OUT.json]` prints, per sequence and method, EPE, AAE, mutual information and the
 //! wall time of the flow computation, then the means (time: median over the pairs), as the
 //! Markdown tables in README.md. DATA_DIR defaults to ../shared/data/middlebury. Set
 //! RAYON_NUM_THREADS to fix the thread count.
@@ -9,7 +9,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 use uvtrack::flow::metrics::flow_mutual_information;
-use uvtrack::flow::{estimate, flow_error, Flow, FlowConfig, Method};
+use uvtrack::flow::{estimate, flow_error, Flow, FlowConfig, Method, Preset};
 
 const SEQS: [&str; 8] = [
     "Dimetrodon",
@@ -27,6 +27,7 @@ fn main() -> anyhow::Result<()> {
     let mut root = PathBuf::from("../shared/data/middlebury");
     let mut methods = vec![Method::Laplacian, Method::Brox, Method::Hs, Method::Lk];
     let mut json_out: Option<PathBuf> = None;
+    let mut preset = Preset::Balanced;
     while let Some(a) = args.next() {
         match a.as_str() {
             "--methods" => {
@@ -43,13 +44,19 @@ fn main() -> anyhow::Result<()> {
                     .collect::<anyhow::Result<_>>()?;
             }
             "--json" => json_out = args.next().map(PathBuf::from),
+            "--preset" => {
+                use clap::ValueEnum;
+                let v = args.next().unwrap_or_default();
+                preset =
+                    Preset::from_str(&v, true).map_err(|e| anyhow::anyhow!("--preset: {e}"))?;
+            }
             _ => root = PathBuf::from(a),
         }
     }
     let threads = rayon::current_num_threads();
     let mut rows = Vec::new();
     for m in &methods {
-        let cfg = FlowConfig::new(*m);
+        let cfg = FlowConfig::preset(*m, preset);
         for s in SEQS {
             let dir = root.join(s);
             let i1 = uvtrack::image::load(&dir.join("frame10.png"))?;
@@ -72,7 +79,7 @@ fn main() -> anyhow::Result<()> {
             rows.push((m.name(), s, e.epe, e.aae, mi, secs));
         }
     }
-    println!("\n{threads} thread(s)\n");
+    println!("\n{threads} thread(s), preset {}\n", preset.name());
     println!("| method | mean EPE | mean AAE (°) | mean MI | median time (s) |");
     println!("|---|---|---|---|---|");
     let mut summary = Vec::new();

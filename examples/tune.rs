@@ -46,6 +46,13 @@ fn main() {
             "min" => p.min_size = v.parse().unwrap(),
             "ratio" => p.ratio = v.parse().unwrap(),
             "levels" => p.mesh_levels = v.parse().unwrap(),
+            "finest" => p.finest_level = v.parse().unwrap(),
+            "preset" => {
+                use clap::ValueEnum;
+                uvtrack::flow::Preset::from_str(v, true)
+                    .unwrap()
+                    .apply(&mut p)
+            }
             "deformed" => p.deformed_weights = v.parse().unwrap(),
             "spacing" => spacing = v.parse().unwrap(),
             "grey" => grey = v.parse().unwrap(),

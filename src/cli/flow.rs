@@ -5,7 +5,7 @@ use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
-use uvtrack::flow::{estimate, FlowConfig, MeshSpec, Method};
+use uvtrack::flow::{estimate, FlowConfig, MeshSpec, Method, Preset};
 use uvtrack::fsutil::ensure_not_input;
 use uvtrack::image;
 
@@ -21,6 +21,10 @@ pub struct FlowArgs {
     /// Flow method.
     #[arg(long, value_enum, default_value_t = Method::Laplacian)]
     pub method: Method,
+    /// Speed against accuracy: `fast` (about ten times faster, a preview), `balanced` (the
+    /// defaults) or `accurate` (slower). `lk` ignores it.
+    #[arg(long, value_enum, default_value_t = Preset::Balanced)]
+    pub preset: Preset,
     /// Lay this mesh's UV layout over the image as the Laplacian mesh (OBJ; UV (0,0) is the
     /// bottom-left corner of the image, (1,1) the top-right, as in OBJ).
     #[arg(long, conflicts_with = "spacing")]
@@ -62,7 +66,7 @@ pub fn run(a: FlowArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<Ex
     } else {
         (i1, i2)
     };
-    let mut cfg = FlowConfig::new(a.method);
+    let mut cfg = FlowConfig::preset(a.method, a.preset);
     if let Some(s) = a.spacing {
         cfg.mesh = MeshSpec::Grid(s);
     }
@@ -91,6 +95,7 @@ pub fn run(a: FlowArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<Ex
     if a.json {
         let j = serde_json::json!({
             "method": a.method.name(),
+            "preset": a.preset.name(),
             "width": i1.width,
             "height": i1.height,
             "levels": out.levels,

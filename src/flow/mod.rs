@@ -73,6 +73,57 @@ pub enum MeshSpec {
 /// Default vertex spacing of the regular grid mesh (pixels), as in the paper.
 pub const DEFAULT_GRID_SPACING: f32 = 10.0;
 
+/// A ladder of speed against accuracy, as DIS has ([`FlowConfig::preset`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// About ten times faster than `balanced`: the pyramid halves from level to level, one
+    /// warp per level with fewer SOR sweeps, the plain median only, and the finest level is
+    /// skipped (the flow of half the resolution, interpolated). A preview.
+    Fast,
+    /// The documented defaults of each method.
+    Balanced,
+    /// Slower and more accurate: a finer pyramid, more warps and sweeps, a larger weighted
+    /// median.
+    Accurate,
+}
+
+impl Preset {
+    /// Lower-case name as used on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Fast => "fast",
+            Preset::Balanced => "balanced",
+            Preset::Accurate => "accurate",
+        }
+    }
+
+    /// The preset applied to the variational parameters `p` (the `balanced` values of a
+    /// method): only the schedule (pyramid, warps, sweeps, median) changes, never the
+    /// energy's weights.
+    pub fn apply(self, p: &mut VariationalParams) {
+        match self {
+            Preset::Balanced => {}
+            Preset::Fast => {
+                p.ratio = 0.5;
+                p.warps = 1;
+                p.sor_iters = 10;
+                p.median.weighted_radius = 0;
+                p.mesh_levels = p.mesh_levels.max(1);
+                p.finest_level = 1;
+            }
+            Preset::Accurate => {
+                p.ratio = 0.8;
+                p.warps += 1;
+                p.sor_iters += p.sor_iters / 3;
+                if p.median.weighted_radius > 0 {
+                    p.median.weighted_radius += 2;
+                }
+            }
+        }
+    }
+}
+
 /// A complete flow configuration: the method and its parameters.
 #[derive(Clone, Debug)]
 pub struct FlowConfig {
@@ -100,6 +151,17 @@ impl FlowConfig {
             lk: LkParams::default(),
             mesh: MeshSpec::Grid(DEFAULT_GRID_SPACING),
         }
+    }
+
+    /// The defaults of `method` with `preset` applied to its schedule ([`Preset::apply`];
+    /// `lk` has no preset and keeps its defaults). `FlowConfig::preset(m, Preset::Balanced)`
+    /// is `FlowConfig::new(m)`.
+    pub fn preset(method: Method, preset: Preset) -> Self {
+        let mut c = Self::new(method);
+        if method != Method::Lk {
+            preset.apply(&mut c.variational);
+        }
+        c
     }
 }
 

@@ -203,11 +203,31 @@ impl RedBlack {
         }
     }
 
-    /// The explicit term (gu, gv) of colour `c`, packed; the caller sets it before a sweep
-    /// at the pixels it touches (the others stay as they were, zero at first).
-    pub fn explicit_mut(&mut self, c: usize) -> (&mut [f32], &mut [f32]) {
-        let col = &mut self.cols[c];
-        (&mut col.gu, &mut col.gv)
+    /// One number for the colour and packed index of pixel (x, y), for
+    /// [`RedBlack::get_flat`] and [`RedBlack::set_explicit_flat`].
+    #[inline]
+    pub fn flat(&self, x: usize, y: usize) -> u32 {
+        let (c, j) = self.index(x, y);
+        (c * self.cols[0].du.len() + j) as u32
+    }
+
+    /// The increment at a pixel given by [`RedBlack::flat`].
+    #[inline]
+    pub fn get_flat(&self, f: u32) -> (f32, f32) {
+        let len = self.cols[0].du.len();
+        let (c, j) = ((f as usize) / len, (f as usize) % len);
+        (self.cols[c].du[j], self.cols[c].dv[j])
+    }
+
+    /// Sets the explicit term (subtracted from the right-hand side at every sweep) at a pixel
+    /// given by [`RedBlack::flat`]; pixels never set keep zero. Needs `explicit` at
+    /// construction.
+    #[inline]
+    pub fn set_explicit_flat(&mut self, f: u32, gu: f32, gv: f32) {
+        let len = self.cols[0].du.len();
+        let (c, j) = ((f as usize) / len, (f as usize) % len);
+        self.cols[c].gu[j] = gu;
+        self.cols[c].gv[j] = gv;
     }
 
     /// The unknowns of colour `c`, packed.

@@ -70,6 +70,10 @@ pub struct VariationalParams {
     pub median: MedianParams,
     /// The mesh term acts on this many of the finest levels.
     pub mesh_levels: usize,
+    /// The flow is solved on the pyramid levels down to this one (0 = the full resolution)
+    /// and then brought to the full resolution by bilinear interpolation: each level skipped
+    /// divides the work by about 1/ratio² (the `fast` preset skips one).
+    pub finest_level: usize,
     /// Re-evaluate the cotangent weights on the mesh deformed by the current flow at each
     /// warp (otherwise rest-pose weights).
     pub deformed_weights: bool,
@@ -102,6 +106,7 @@ impl VariationalParams {
             presmooth: 0.6,
             median: MedianParams::default(),
             mesh_levels: 2,
+            finest_level: 0,
             deformed_weights: false,
             match_weight: DEFAULT_MATCH_WEIGHT,
             match_epsilon: DEFAULT_MATCH_EPSILON,
@@ -361,7 +366,8 @@ impl Reference {
         let mut u: Vec<f32> = Vec::new();
         let mut v: Vec<f32> = Vec::new();
         let (mut pw, mut ph) = (0usize, 0usize);
-        for l in (0..nl).rev() {
+        let stop = p.finest_level.min(nl - 1);
+        for l in (stop..nl).rev() {
             let rl = &self.levels[l];
             let (w, h) = (rl.img.width, rl.img.height);
             if l == nl - 1 {
@@ -399,12 +405,210 @@ impl Reference {
             (pw, ph) = (w, h);
             progress(nl - l, nl);
         }
-        Ok(Flow {
-            width: w0,
-            height: h0,
+        let flow = Flow {
+            width: pw,
+            height: ph,
             u,
             v,
+        };
+        Ok(if stop > 0 {
+            progress(nl, nl);
+            flow.resized(w0, h0)
+        } else {
+            flow
         })
+    }
+}
+
+/// Fewest pixels one rayon task of a row-wise pass takes.
+const ROW_TASK_PIXELS: usize = 8192;
+
+/// The data term's inputs: the derivative planes and robust-penalty parameters.
+struct DataTerm<'a> {
+    d: &'a [f32],
+    n: usize,
+    nc: usize,
+    du: &'a [f32],
+    dv: &'a [f32],
+    outside: &'a [u8],
+    mask: Option<&'a [f32]>,
+    tmask: Option<&'a [f32]>,
+    gamma: f32,
+    eps2: f32,
+    penalty: Penalty,
+}
+
+impl DataTerm<'_> {
+    /// The data term's 2×2 blocks and right-hand sides of the pixels from `o` on (one row).
+    #[inline(never)]
+    fn row(
+        &self,
+        o: usize,
+        a11: &mut [f32],
+        a12: &mut [f32],
+        a22: &mut [f32],
+        b1: &mut [f32],
+        b2: &mut [f32],
+    ) {
+        let (d, n, nc, gamma, eps2, penalty) =
+            (self.d, self.n, self.nc, self.gamma, self.eps2, self.penalty);
+        for x in 0..a11.len() {
+            let i = o + x;
+            let mw = if self.outside[i] != 0 {
+                0.0
+            } else {
+                self.mask.map_or(1.0, |m| m[i]) * self.tmask.map_or(1.0, |m| m[i])
+            };
+            if mw <= 0.0 {
+                a11[x] = 0.0;
+                a12[x] = 0.0;
+                a22[x] = 0.0;
+                b1[x] = 0.0;
+                b2[x] = 0.0;
+                continue;
+            }
+            let (dui, dvi) = (self.du[i], self.dv[i]);
+            let (mut s0, mut s1) = (0.0f32, 0.0f32);
+            for c in 0..nc {
+                let o = 8 * n * c + i;
+                let (ix, iy, iz) = (d[o], d[o + n], d[o + 2 * n]);
+                let r = iz + ix * dui + iy * dvi;
+                s0 += r * r;
+                if gamma > 0.0 {
+                    let [ixx, ixy, iyy, ixz, iyz] = grad_terms(d, o, n);
+                    let rx = ixz + ixx * dui + ixy * dvi;
+                    let ry = iyz + ixy * dui + iyy * dvi;
+                    s1 += rx * rx + ry * ry;
+                }
+            }
+            let pd = mw * psi_deriv(s0, eps2, penalty);
+            let pg = if gamma > 0.0 {
+                mw * gamma * psi_deriv(s1, eps2, penalty)
+            } else {
+                0.0
+            };
+            let (mut c11, mut c12, mut c22, mut c1, mut c2) = (0.0f32, 0.0, 0.0, 0.0, 0.0);
+            for c in 0..nc {
+                let o = 8 * n * c + i;
+                let (ix, iy, iz) = (d[o], d[o + n], d[o + 2 * n]);
+                c11 += pd * ix * ix;
+                c12 += pd * ix * iy;
+                c22 += pd * iy * iy;
+                c1 -= pd * ix * iz;
+                c2 -= pd * iy * iz;
+                if pg > 0.0 {
+                    let [ixx, ixy, iyy, ixz, iyz] = grad_terms(d, o, n);
+                    c11 += pg * (ixx * ixx + ixy * ixy);
+                    c12 += pg * (ixx * ixy + ixy * iyy);
+                    c22 += pg * (ixy * ixy + iyy * iyy);
+                    c1 -= pg * (ixx * ixz + ixy * iyz);
+                    c2 -= pg * (ixy * ixz + iyy * iyz);
+                }
+            }
+            a11[x] = c11;
+            a12[x] = c12;
+            a22[x] = c22;
+            b1[x] = c1;
+            b2[x] = c2;
+        }
+    }
+}
+
+/// Row `y` of the smoothness weights α ψ'(|∇(u + du)|² + |∇(v + dv)|²) (forward
+/// differences, zero across the last column and row).
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn smoothness_row(
+    u: &[f32],
+    v: &[f32],
+    du: &[f32],
+    dv: &[f32],
+    w: usize,
+    h: usize,
+    y: usize,
+    alpha: f32,
+    eps2: f32,
+    penalty: Penalty,
+    out: &mut [f32],
+) {
+    let o = y * w;
+    let r = o..o + w;
+    let (u0, v0, du0, dv0) = (&u[r.clone()], &v[r.clone()], &du[r.clone()], &dv[r]);
+    // x differences
+    for x in 0..w - 1 {
+        let ux = u0[x + 1] + du0[x + 1] - u0[x] - du0[x];
+        let vx = v0[x + 1] + dv0[x + 1] - v0[x] - dv0[x];
+        out[x] = ux * ux + vx * vx;
+    }
+    out[w - 1] = 0.0;
+    if y + 1 < h {
+        let r1 = o + w..o + 2 * w;
+        let (u1, v1, du1, dv1) = (&u[r1.clone()], &v[r1.clone()], &du[r1.clone()], &dv[r1]);
+        for x in 0..w {
+            let uy = u1[x] + du1[x] - u0[x] - du0[x];
+            let vy = v1[x] + dv1[x] - v0[x] - dv0[x];
+            out[x] += uy * uy + vy * vy;
+        }
+    }
+    match penalty {
+        Penalty::Charbonnier => out
+            .iter_mut()
+            .for_each(|t| *t = alpha * 0.5 / (*t + eps2).sqrt()),
+        Penalty::Quadratic => out.iter_mut().for_each(|t| *t = alpha),
+    }
+}
+
+/// Row `y` of the edge weights: the mean of the two pixels' weights, 0 across the borders.
+#[inline(never)]
+fn edge_weights_row(phi: &[f32], w: usize, h: usize, y: usize, wx: &mut [f32], wy: &mut [f32]) {
+    let o = y * w;
+    let p0 = &phi[o..o + w];
+    for x in 0..w - 1 {
+        wx[x] = 0.5 * (p0[x] + p0[x + 1]);
+    }
+    wx[w - 1] = 0.0;
+    if y + 1 < h {
+        let p1 = &phi[o + w..o + 2 * w];
+        for x in 0..w {
+            wy[x] = 0.5 * (p0[x] + p1[x]);
+        }
+    } else {
+        wy.iter_mut().for_each(|e| *e = 0.0);
+    }
+}
+
+/// Adds row `y` of the smoothness term's pull on the current flow component `f`,
+/// Σ_n w_n (f_n − f), to `b`.
+#[inline(never)]
+fn smoothness_rhs_row(
+    f: &[f32],
+    wx: &[f32],
+    wy: &[f32],
+    w: usize,
+    h: usize,
+    y: usize,
+    b: &mut [f32],
+) {
+    let o = y * w;
+    let f0 = &f[o..o + w];
+    let wx0 = &wx[o..o + w];
+    for x in 0..w - 1 {
+        b[x] += wx0[x] * (f0[x + 1] - f0[x]);
+    }
+    for x in 1..w {
+        b[x] += wx0[x - 1] * (f0[x - 1] - f0[x]);
+    }
+    if y + 1 < h {
+        let (f1, wy0) = (&f[o + w..o + 2 * w], &wy[o..o + w]);
+        for x in 0..w {
+            b[x] += wy0[x] * (f1[x] - f0[x]);
+        }
+    }
+    if y > 0 {
+        let (fm, wym) = (&f[o - w..o], &wy[o - w..o]);
+        for x in 0..w {
+            b[x] += wym[x] * (fm[x] - f0[x]);
+        }
     }
 }
 
@@ -445,6 +649,9 @@ struct LevelSolver<'a> {
     median: MedianScratch,
     /// The packed red-black solver of each warp's linear system.
     rb: RedBlack,
+    /// Packed indices ([`RedBlack::flat`]) of the mesh operator's columns and support.
+    pcols: Vec<u32>,
+    psupport: Vec<u32>,
 }
 
 /// The gradient-constancy planes (Ixx, Ixy, Iyy, Ixz, Iyz) of one channel at pixel offset
@@ -513,6 +720,8 @@ impl<'a> LevelSolver<'a> {
             cm: Vec::new(),
             median: MedianScratch::default(),
             rb: RedBlack::new(w, h, rl.mesh.is_some()),
+            pcols: Vec::new(),
+            psupport: Vec::new(),
         }
     }
 
@@ -549,6 +758,9 @@ impl<'a> LevelSolver<'a> {
             };
             self.du.iter_mut().for_each(|x| *x = 0.0);
             self.dv.iter_mut().for_each(|x| *x = 0.0);
+            if let Some(op) = op {
+                self.pack_operator(op);
+            }
             for _ in 0..self.p.inner {
                 self.build_system(u, v, op);
                 self.rb.load(&System {
@@ -665,145 +877,54 @@ impl<'a> LevelSolver<'a> {
         let gamma = p.gamma;
         let penalty = p.penalty;
         // data term
+        let dt = DataTerm {
+            d,
+            n,
+            nc,
+            du,
+            dv,
+            outside,
+            mask,
+            tmask,
+            gamma,
+            eps2,
+            penalty,
+        };
         (
-            self.a11.par_iter_mut(),
-            self.a12.par_iter_mut(),
-            self.a22.par_iter_mut(),
-            self.b1.par_iter_mut(),
-            self.b2.par_iter_mut(),
+            self.a11.par_chunks_mut(w),
+            self.a12.par_chunks_mut(w),
+            self.a22.par_chunks_mut(w),
+            self.b1.par_chunks_mut(w),
+            self.b2.par_chunks_mut(w),
         )
             .into_par_iter()
             .enumerate()
-            .for_each(|(i, (a11, a12, a22, b1, b2))| {
-                let mw = if outside[i] != 0 {
-                    0.0
-                } else {
-                    mask.map_or(1.0, |m| m[i]) * tmask.map_or(1.0, |m| m[i])
-                };
-                if mw <= 0.0 {
-                    *a11 = 0.0;
-                    *a12 = 0.0;
-                    *a22 = 0.0;
-                    *b1 = 0.0;
-                    *b2 = 0.0;
-                    return;
-                }
-                let (dui, dvi) = (du[i], dv[i]);
-                let (mut s0, mut s1) = (0.0f32, 0.0f32);
-                for c in 0..nc {
-                    let o = 8 * n * c + i;
-                    let (ix, iy, iz) = (d[o], d[o + n], d[o + 2 * n]);
-                    let r = iz + ix * dui + iy * dvi;
-                    s0 += r * r;
-                    if gamma > 0.0 {
-                        let [ixx, ixy, iyy, ixz, iyz] = grad_terms(d, o, n);
-                        let rx = ixz + ixx * dui + ixy * dvi;
-                        let ry = iyz + ixy * dui + iyy * dvi;
-                        s1 += rx * rx + ry * ry;
-                    }
-                }
-                let pd = mw * psi_deriv(s0, eps2, penalty);
-                let pg = if gamma > 0.0 {
-                    mw * gamma * psi_deriv(s1, eps2, penalty)
-                } else {
-                    0.0
-                };
-                let (mut c11, mut c12, mut c22, mut c1, mut c2) = (0.0f32, 0.0, 0.0, 0.0, 0.0);
-                for c in 0..nc {
-                    let o = 8 * n * c + i;
-                    let (ix, iy, iz) = (d[o], d[o + n], d[o + 2 * n]);
-                    c11 += pd * ix * ix;
-                    c12 += pd * ix * iy;
-                    c22 += pd * iy * iy;
-                    c1 -= pd * ix * iz;
-                    c2 -= pd * iy * iz;
-                    if pg > 0.0 {
-                        let [ixx, ixy, iyy, ixz, iyz] = grad_terms(d, o, n);
-                        c11 += pg * (ixx * ixx + ixy * ixy);
-                        c12 += pg * (ixx * ixy + ixy * iyy);
-                        c22 += pg * (ixy * ixy + iyy * iyy);
-                        c1 -= pg * (ixx * ixz + ixy * iyz);
-                        c2 -= pg * (ixy * ixz + iyy * iyz);
-                    }
-                }
-                *a11 = c11;
-                *a12 = c12;
-                *a22 = c22;
-                *b1 = c1;
-                *b2 = c2;
-            });
+            .with_min_len((ROW_TASK_PIXELS / w.max(1)).max(1))
+            .for_each(|(y, (a11, a12, a22, b1, b2))| dt.row(y * w, a11, a12, a22, b1, b2));
         // smoothness weights: α ψ'(|∇(u+du)|² + |∇(v+dv)|²) per pixel (forward differences),
         // averaged onto the edges to the right (wx) and below (wy).
         let alpha = p.alpha;
-        self.tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-            for (x, t) in row.iter_mut().enumerate() {
-                let i = y * w + x;
-                let (ux, vx) = if x + 1 < w {
-                    (
-                        u[i + 1] + du[i + 1] - u[i] - du[i],
-                        v[i + 1] + dv[i + 1] - v[i] - dv[i],
-                    )
-                } else {
-                    (0.0, 0.0)
-                };
-                let (uy, vy) = if y + 1 < h {
-                    (
-                        u[i + w] + du[i + w] - u[i] - du[i],
-                        v[i + w] + dv[i + w] - v[i] - dv[i],
-                    )
-                } else {
-                    (0.0, 0.0)
-                };
-                *t = alpha * psi_deriv(ux * ux + uy * uy + vx * vx + vy * vy, eps2, penalty);
-            }
-        });
+        let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
+        self.tmp
+            .par_chunks_mut(w)
+            .enumerate()
+            .with_min_len(rows)
+            .for_each(|(y, row)| smoothness_row(u, v, du, dv, w, h, y, alpha, eps2, penalty, row));
         let phi = &self.tmp;
         (self.wx.par_chunks_mut(w), self.wy.par_chunks_mut(w))
             .into_par_iter()
             .enumerate()
-            .for_each(|(y, (wxr, wyr))| {
-                for x in 0..w {
-                    let i = y * w + x;
-                    wxr[x] = if x + 1 < w {
-                        0.5 * (phi[i] + phi[i + 1])
-                    } else {
-                        0.0
-                    };
-                    wyr[x] = if y + 1 < h {
-                        0.5 * (phi[i] + phi[i + w])
-                    } else {
-                        0.0
-                    };
-                }
-            });
+            .with_min_len(rows)
+            .for_each(|(y, (wxr, wyr))| edge_weights_row(phi, w, h, y, wxr, wyr));
         // right-hand side: subtract the smoothness gradient of the current flow u
         let (wx, wy) = (&self.wx, &self.wy);
         (self.b1.par_chunks_mut(w), self.b2.par_chunks_mut(w))
             .into_par_iter()
             .enumerate()
+            .with_min_len(rows)
             .for_each(|(y, (b1r, b2r))| {
-                for x in 0..w {
-                    let i = y * w + x;
-                    let (mut su, mut sv) = (0.0, 0.0);
-                    if x + 1 < w {
-                        su += wx[i] * (u[i + 1] - u[i]);
-                        sv += wx[i] * (v[i + 1] - v[i]);
-                    }
-                    if x > 0 {
-                        su += wx[i - 1] * (u[i - 1] - u[i]);
-                        sv += wx[i - 1] * (v[i - 1] - v[i]);
-                    }
-                    if y + 1 < h {
-                        su += wy[i] * (u[i + w] - u[i]);
-                        sv += wy[i] * (v[i + w] - v[i]);
-                    }
-                    if y > 0 {
-                        su += wy[i - w] * (u[i - w] - u[i]);
-                        sv += wy[i - w] * (v[i - w] - v[i]);
-                    }
-                    b1r[x] += su;
-                    b2r[x] += sv;
-                }
+                smoothness_rhs_row(u, wx, wy, w, h, y, b1r);
+                smoothness_rhs_row(v, wx, wy, w, h, y, b2r);
             });
         // match term: β ρ b ψ'(|u + du − d|²) on the diagonal, and its pull towards d
         if !self.matches.is_empty() {
@@ -860,22 +981,23 @@ impl<'a> LevelSolver<'a> {
     /// treatment of the mesh coupling inside each SOR sweep), into the packed solver's
     /// explicit term.
     fn mesh_residual(&mut self, u: &[f32], v: &[f32], op: &MeshOperator) {
-        let w = self.w;
         for &c in &op.support {
             self.gu[c as usize] = 0.0;
             self.gv[c as usize] = 0.0;
         }
         let rb = &self.rb;
+        let pcols = &self.pcols;
         for k in 0..op.rows() {
             let ck = self.cm[k];
             if ck == 0.0 {
                 continue;
             }
-            let (cols, vals) = op.row(k);
+            let (a, b) = (op.row_start[k] as usize, op.row_start[k + 1] as usize);
+            let (cols, vals, pc) = (&op.cols[a..b], &op.vals[a..b], &pcols[a..b]);
             let (mut mu, mut mv) = (0.0f32, 0.0f32);
-            for (&c, &x) in cols.iter().zip(vals) {
+            for ((&c, &x), &f) in cols.iter().zip(vals).zip(pc) {
                 let c = c as usize;
-                let (du, dv) = rb.get(c % w, c / w);
+                let (du, dv) = rb.get_flat(f);
                 mu += x * (u[c] + du);
                 mv += x * (v[c] + dv);
             }
@@ -884,16 +1006,29 @@ impl<'a> LevelSolver<'a> {
                 self.gv[c as usize] += ck * x * mv;
             }
         }
-        for &c in &op.support {
+        for (&c, &f) in op.support.iter().zip(&self.psupport) {
             let c = c as usize;
-            let (x, y) = (c % w, c / w);
-            let (du, dv) = self.rb.get(x, y);
+            let (du, dv) = self.rb.get_flat(f);
             // remove the diagonal part acting on du (it is treated implicitly)
             let (gu, gv) = (self.gu[c] - self.dm[c] * du, self.gv[c] - self.dm[c] * dv);
-            let (col, j) = self.rb.index(x, y);
-            let (pu, pv) = self.rb.explicit_mut(col);
-            pu[j] = gu;
-            pv[j] = gv;
+            self.rb.set_explicit_flat(f, gu, gv);
         }
+    }
+
+    /// The packed indices of the mesh operator's columns and support.
+    fn pack_operator(&mut self, op: &MeshOperator) {
+        let (w, rb) = (self.w, &self.rb);
+        self.pcols.clear();
+        self.pcols.extend(
+            op.cols
+                .iter()
+                .map(|&c| rb.flat(c as usize % w, c as usize / w)),
+        );
+        self.psupport.clear();
+        self.psupport.extend(
+            op.support
+                .iter()
+                .map(|&c| rb.flat(c as usize % w, c as usize / w)),
+        );
     }
 }

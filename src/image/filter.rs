@@ -29,68 +29,129 @@ pub fn gaussian_blur_into(img: &Image, sigma: f32, out: &mut Image) {
         return;
     }
     let k = gaussian_kernel(sigma);
-    let r = (k.len() / 2) as isize;
     let (w, h) = (img.width, img.height);
     let mut tmp = vec![0.0f32; img.data.len()];
+    let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
     // Horizontal pass.
     tmp.par_chunks_mut(w)
         .zip(img.data.par_chunks(w))
-        .for_each(|(dst, src)| {
-            for x in 0..w {
-                let mut s = 0.0;
-                for (i, kv) in k.iter().enumerate() {
-                    let xx = (x as isize + i as isize - r).clamp(0, w as isize - 1) as usize;
-                    s += kv * src[xx];
-                }
-                dst[x] = s;
-            }
-        });
+        .with_min_len(rows)
+        .for_each(|(dst, src)| blur_row_h(src, &k, dst));
     // Vertical pass.
     let n = w * h;
     out.data
         .par_chunks_mut(w)
         .enumerate()
+        .with_min_len(rows)
         .for_each(|(row, dst)| {
             let c = row / h;
-            let y = row % h;
-            let plane = &tmp[c * n..(c + 1) * n];
-            dst.iter_mut().for_each(|d| *d = 0.0);
-            for (i, kv) in k.iter().enumerate() {
-                let yy = (y as isize + i as isize - r).clamp(0, h as isize - 1) as usize;
-                let srow = &plane[yy * w..(yy + 1) * w];
-                for (d, s) in dst.iter_mut().zip(srow) {
-                    *d += kv * s;
-                }
-            }
+            blur_row_v(&tmp[c * n..(c + 1) * n], w, h, row % h, &k, dst)
         });
+}
+
+/// Fewest pixels one rayon task of a row-wise filter takes.
+const ROW_TASK_PIXELS: usize = 8192;
+
+/// One row of the horizontal pass of a separable filter with the odd kernel `k`, border
+/// clamped: the interior as one multiply-add sweep per tap (vectorised), the borders with
+/// clamped indices.
+#[inline(never)]
+fn blur_row_h(src: &[f32], k: &[f32], dst: &mut [f32]) {
+    let w = src.len();
+    let r = k.len() / 2;
+    let clamped = |x: usize| {
+        let mut s = 0.0;
+        for (i, kv) in k.iter().enumerate() {
+            let xx = (x as isize + i as isize - r as isize).clamp(0, w as isize - 1) as usize;
+            s += kv * src[xx];
+        }
+        s
+    };
+    if w <= 2 * r {
+        for (x, d) in dst.iter_mut().enumerate() {
+            *d = clamped(x);
+        }
+        return;
+    }
+    let inner = &mut dst[r..w - r];
+    inner.iter_mut().for_each(|d| *d = 0.0);
+    for (i, kv) in k.iter().enumerate() {
+        for (d, s) in inner.iter_mut().zip(&src[i..i + w - 2 * r]) {
+            *d += kv * s;
+        }
+    }
+    for x in (0..r).chain(w - r..w) {
+        dst[x] = clamped(x);
+    }
+}
+
+/// Row `y` of the vertical pass over the plane `src` (border clamped).
+#[inline(never)]
+fn blur_row_v(src: &[f32], w: usize, h: usize, y: usize, k: &[f32], dst: &mut [f32]) {
+    let r = (k.len() / 2) as isize;
+    dst.iter_mut().for_each(|d| *d = 0.0);
+    for (i, kv) in k.iter().enumerate() {
+        let yy = (y as isize + i as isize - r).clamp(0, h as isize - 1) as usize;
+        for (d, s) in dst.iter_mut().zip(&src[yy * w..(yy + 1) * w]) {
+            *d += kv * s;
+        }
+    }
 }
 
 /// x-derivative of one plane with the 5-point stencil (1, −8, 0, 8, −1)/12, border clamped.
 pub fn deriv_x(src: &[f32], w: usize, dst: &mut [f32]) {
     dst.par_chunks_mut(w)
         .zip(src.par_chunks(w))
-        .for_each(|(d, s)| {
-            let at = |x: isize| s[x.clamp(0, w as isize - 1) as usize];
-            for x in 0..w {
-                let xi = x as isize;
-                d[x] = (at(xi - 2) - 8.0 * at(xi - 1) + 8.0 * at(xi + 1) - at(xi + 2)) / 12.0;
-            }
-        });
+        .with_min_len((ROW_TASK_PIXELS / w.max(1)).max(1))
+        .for_each(|(d, s)| deriv_x_row(s, d));
+}
+
+/// One row of [`deriv_x`]: the interior from shifted slices (vectorised), two pixels at
+/// each end with clamped indices.
+#[inline(never)]
+fn deriv_x_row(s: &[f32], d: &mut [f32]) {
+    let w = s.len();
+    let at = |x: isize| s[x.clamp(0, w as isize - 1) as usize];
+    let ends = |x: usize| {
+        let xi = x as isize;
+        (at(xi - 2) - 8.0 * at(xi - 1) + 8.0 * at(xi + 1) - at(xi + 2)) / 12.0
+    };
+    if w <= 4 {
+        for (x, v) in d.iter_mut().enumerate() {
+            *v = ends(x);
+        }
+        return;
+    }
+    let m = w - 4;
+    let (a, b, c, e) = (&s[..m], &s[1..1 + m], &s[3..3 + m], &s[4..4 + m]);
+    for (i, v) in d[2..2 + m].iter_mut().enumerate() {
+        *v = (a[i] - 8.0 * b[i] + 8.0 * c[i] - e[i]) / 12.0;
+    }
+    for x in [0, 1, w - 2, w - 1] {
+        d[x] = ends(x);
+    }
 }
 
 /// y-derivative of one plane with the 5-point stencil, border clamped.
 pub fn deriv_y(src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
-    dst.par_chunks_mut(w).enumerate().for_each(|(y, d)| {
-        let row = |yy: isize| {
-            let yy = yy.clamp(0, h as isize - 1) as usize;
-            &src[yy * w..(yy + 1) * w]
-        };
-        let yi = y as isize;
-        let (a, b, c, e) = (row(yi - 2), row(yi - 1), row(yi + 1), row(yi + 2));
-        for x in 0..w {
-            d[x] = (a[x] - 8.0 * b[x] + 8.0 * c[x] - e[x]) / 12.0;
-        }
-    });
+    dst.par_chunks_mut(w)
+        .enumerate()
+        .with_min_len((ROW_TASK_PIXELS / w.max(1)).max(1))
+        .for_each(|(y, d)| deriv_y_row(src, w, h, y, d));
+}
+
+/// Row `y` of [`deriv_y`].
+#[inline(never)]
+fn deriv_y_row(src: &[f32], w: usize, h: usize, y: usize, d: &mut [f32]) {
+    let row = |yy: isize| {
+        let yy = yy.clamp(0, h as isize - 1) as usize;
+        &src[yy * w..(yy + 1) * w]
+    };
+    let yi = y as isize;
+    let (a, b, c, e) = (row(yi - 2), row(yi - 1), row(yi + 1), row(yi + 2));
+    for (x, v) in d.iter_mut().enumerate() {
+        *v = (a[x] - 8.0 * b[x] + 8.0 * c[x] - e[x]) / 12.0;
+    }
 }
 
 /// A Gaussian pyramid, finest level first.
@@ -146,6 +207,48 @@ mod tests {
             for x in 2..w - 2 {
                 assert!((dx[y * w + x] - 0.5).abs() < 1e-5);
                 assert!((dy[y * w + x] + 0.25).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn fast_paths_equal_the_clamped_stencils_at_every_pixel() {
+        for (w, h) in [(1, 3), (3, 2), (5, 5), (6, 4), (19, 7)] {
+            let img: Vec<f32> = (0..w * h)
+                .map(|i| ((i * 7919) % 101) as f32 * 0.01)
+                .collect();
+            let at = |x: isize, y: isize| {
+                img[y.clamp(0, h as isize - 1) as usize * w + x.clamp(0, w as isize - 1) as usize]
+            };
+            let mut dx = vec![0.0; w * h];
+            deriv_x(&img, w, &mut dx);
+            let mut dy = vec![0.0; w * h];
+            deriv_y(&img, w, h, &mut dy);
+            let sigma = 1.1;
+            let k = gaussian_kernel(sigma);
+            let r = (k.len() / 2) as isize;
+            let b = gaussian_blur(&Image::from_planes(w, h, 1, img.clone()), sigma);
+            for y in 0..h as isize {
+                for x in 0..w as isize {
+                    let i = y as usize * w + x as usize;
+                    let sx = (at(x - 2, y) - 8.0 * at(x - 1, y) + 8.0 * at(x + 1, y)
+                        - at(x + 2, y))
+                        / 12.0;
+                    let sy = (at(x, y - 2) - 8.0 * at(x, y - 1) + 8.0 * at(x, y + 1)
+                        - at(x, y + 2))
+                        / 12.0;
+                    assert!((dx[i] - sx).abs() < 1e-6, "{w}×{h} dx ({x}, {y})");
+                    assert!((dy[i] - sy).abs() < 1e-6, "{w}×{h} dy ({x}, {y})");
+                    let mut want = 0.0;
+                    for (j, kj) in k.iter().enumerate() {
+                        let mut row = 0.0;
+                        for (i2, ki) in k.iter().enumerate() {
+                            row += ki * at(x + i2 as isize - r, y + j as isize - r);
+                        }
+                        want += kj * row;
+                    }
+                    assert!((b.data[i] - want).abs() < 1e-5, "{w}×{h} blur ({x}, {y})");
+                }
             }
         }
     }

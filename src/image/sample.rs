@@ -122,53 +122,68 @@ pub fn warp_into(img: &Image, u: &[f32], v: &[f32], out: &mut Image, outside: Op
         RowWriter(m.as_mut_ptr())
     });
     let src = &img.data[..];
-    (0..h).into_par_iter().for_each(move |y| {
-        let (dst, flag) = (dst, flag);
-        for x in 0..w {
-            let i = y * w + x;
-            let (tx, ty) = (x as f32 + u[i], y as f32 + v[i]);
-            if let Some(f) = flag {
-                let out_of = tx < 0.0 || ty < 0.0 || tx > (w - 1) as f32 || ty > (h - 1) as f32;
-                // SAFETY: row y's flags are written by this worker only; i < n = m.len().
-                unsafe { *f.0.add(i) = out_of as u8 };
-            }
-            let px = tx.clamp(0.0, (w - 1) as f32);
-            let py = ty.clamp(0.0, (h - 1) as f32);
-            // px, py ≥ 0: truncation is the floor
-            let xi = px as usize;
-            let yi = py as usize;
-            let wx = cubic_weights(px - xi as f32);
-            let wy = cubic_weights(py - yi as f32);
-            let inside = xi >= 1 && xi + 2 < w && yi >= 1 && yi + 2 < h;
-            for c in 0..nc {
-                let plane = &src[c * n..(c + 1) * n];
-                let mut s = 0.0f32;
-                if inside {
-                    let base = (yi - 1) * w + xi - 1;
-                    for (j, wyj) in wy.iter().enumerate() {
-                        let row = &plane[base + j * w..base + j * w + 4];
-                        let r = wx[0] * row[0] + wx[1] * row[1] + wx[2] * row[2] + wx[3] * row[3];
-                        s += wyj * r;
-                    }
-                } else {
-                    for (j, wyj) in wy.iter().enumerate() {
-                        let yy = (yi as isize + j as isize - 1).clamp(0, h as isize - 1) as usize;
-                        let row = &plane[yy * w..(yy + 1) * w];
-                        let mut r = 0.0;
-                        for (k, wxk) in wx.iter().enumerate() {
-                            let xx =
-                                (xi as isize + k as isize - 1).clamp(0, w as isize - 1) as usize;
-                            r += wxk * row[xx];
-                        }
-                        s += wyj * r;
-                    }
-                }
-                // SAFETY: each row y is written by one worker only, at its own pixels of
-                // each plane; c·n + i < nc·n = out.data.len().
-                unsafe { *dst.0.add(c * n + i) = s };
-            }
+    let rows = (4096 / w).max(1);
+    (0..h)
+        .into_par_iter()
+        .with_min_len(rows)
+        .for_each(move |y| warp_row(src, (w, h, nc), u, v, y, dst, flag));
+}
+
+/// Row `y` of [`warp_into`].
+#[inline(never)]
+fn warp_row(
+    src: &[f32],
+    (w, h, nc): (usize, usize, usize),
+    u: &[f32],
+    v: &[f32],
+    y: usize,
+    dst: RowWriter<f32>,
+    flag: Option<RowWriter<u8>>,
+) {
+    let n = w * h;
+    for x in 0..w {
+        let i = y * w + x;
+        let (tx, ty) = (x as f32 + u[i], y as f32 + v[i]);
+        if let Some(f) = flag {
+            let out_of = tx < 0.0 || ty < 0.0 || tx > (w - 1) as f32 || ty > (h - 1) as f32;
+            // SAFETY: row y's flags are written by this worker only; i < n = m.len().
+            unsafe { *f.0.add(i) = out_of as u8 };
         }
-    });
+        let px = tx.clamp(0.0, (w - 1) as f32);
+        let py = ty.clamp(0.0, (h - 1) as f32);
+        // px, py ≥ 0: truncation is the floor
+        let xi = px as usize;
+        let yi = py as usize;
+        let wx = cubic_weights(px - xi as f32);
+        let wy = cubic_weights(py - yi as f32);
+        let inside = xi >= 1 && xi + 2 < w && yi >= 1 && yi + 2 < h;
+        for c in 0..nc {
+            let plane = &src[c * n..(c + 1) * n];
+            let mut s = 0.0f32;
+            if inside {
+                let base = (yi - 1) * w + xi - 1;
+                for (j, wyj) in wy.iter().enumerate() {
+                    let row = &plane[base + j * w..base + j * w + 4];
+                    let r = wx[0] * row[0] + wx[1] * row[1] + wx[2] * row[2] + wx[3] * row[3];
+                    s += wyj * r;
+                }
+            } else {
+                for (j, wyj) in wy.iter().enumerate() {
+                    let yy = (yi as isize + j as isize - 1).clamp(0, h as isize - 1) as usize;
+                    let row = &plane[yy * w..(yy + 1) * w];
+                    let mut r = 0.0;
+                    for (k, wxk) in wx.iter().enumerate() {
+                        let xx = (xi as isize + k as isize - 1).clamp(0, w as isize - 1) as usize;
+                        r += wxk * row[xx];
+                    }
+                    s += wyj * r;
+                }
+            }
+            // SAFETY: each row y is written by one worker only, at its own pixels of
+            // each plane; c·n + i < nc·n = out.data.len().
+            unsafe { *dst.0.add(c * n + i) = s };
+        }
+    }
 }
 
 /// An output of [`warp_into`] (the warped planes, the out-of-image flags), shared by the
