@@ -119,8 +119,11 @@ pub fn filter_flow(
         s.edge.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
             let y0 = y.saturating_sub(wr);
             let y1 = (y + wr).min(h - 1);
-            for (x, e) in row.iter_mut().enumerate() {
-                *e = (y0..=y1).any(|yy| near[yy * w + x] != 0) as u8;
+            row.iter_mut().for_each(|e| *e = 0);
+            for yy in y0..=y1 {
+                for (e, n) in row.iter_mut().zip(&near[yy * w..(yy + 1) * w]) {
+                    *e |= *n;
+                }
             }
         });
     } else {
@@ -167,20 +170,26 @@ pub fn filter_flow(
                 }
                 pu.clear();
                 pv.clear();
-                let rr = wr as isize;
-                let mut k = 0;
-                for dy in -rr..=rr {
-                    let yy = y as isize + dy;
-                    for dx in -rr..=rr {
-                        let xx = x as isize + dx;
-                        let ks = k;
-                        k += 1;
-                        if yy < 0 || yy >= h as isize || xx < 0 || xx >= w as isize {
-                            continue;
-                        }
-                        let j = yy as usize * w + xx as usize;
+                // the window clipped to the image; k indexes the full window's spatial table
+                let side = 2 * wr + 1;
+                let (x0, x1) = (x.saturating_sub(wr), (x + wr).min(w - 1));
+                let (y0, y1) = (y.saturating_sub(wr), (y + wr).min(h - 1));
+                let mut centre = [0.0f32; 4];
+                let nch = guide.channels.min(4);
+                for (c, g) in centre.iter_mut().enumerate().take(nch) {
+                    *g = guide.data[c * n + i];
+                }
+                for yy in y0..=y1 {
+                    let krow = (yy + wr - y) * side;
+                    for xx in x0..=x1 {
+                        let ks = krow + xx + wr - x;
+                        let j = yy * w + xx;
                         let mut d2 = 0.0;
-                        for c in 0..guide.channels {
+                        for (c, g0) in centre.iter().enumerate().take(nch) {
+                            let g = g0 - guide.data[c * n + j];
+                            d2 += g * g;
+                        }
+                        for c in nch..guide.channels {
                             let g = guide.data[c * n + i] - guide.data[c * n + j];
                             d2 += g * g;
                         }

@@ -77,9 +77,9 @@ pub const DEFAULT_GRID_SPACING: f32 = 10.0;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
-    /// About ten times faster than `balanced`: the pyramid halves from level to level, one
-    /// warp per level with fewer SOR sweeps, the plain median only, and the finest level is
-    /// skipped (the flow of half the resolution, interpolated). A preview.
+    /// About ten times faster than `balanced`: a coarser pyramid (factor 0.6), two warps per
+    /// level, the plain median only, and the finest level is skipped (the flow of 0.6 times
+    /// the resolution, interpolated). A preview.
     Fast,
     /// The documented defaults of each method.
     Balanced,
@@ -105,9 +105,8 @@ impl Preset {
         match self {
             Preset::Balanced => {}
             Preset::Fast => {
-                p.ratio = 0.5;
-                p.warps = 1;
-                p.sor_iters = 10;
+                p.ratio = 0.6;
+                p.warps = 2;
                 p.median.weighted_radius = 0;
                 p.mesh_levels = p.mesh_levels.max(1);
                 p.finest_level = 1;
@@ -216,4 +215,60 @@ pub fn estimate(
         levels: reference.num_levels(),
         filled: None,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A smooth texture and the same texture moved by (du, dv): `a(x) = b(x + (du, dv))`.
+    fn shifted_pair(w: usize, h: usize, du: f32, dv: f32) -> (Image, Image) {
+        let f = |x: f32, y: f32| {
+            0.5 + 0.2 * (0.31 * x + 0.1 * y).sin() * (0.23 * y - 0.05 * x).cos()
+                + 0.1 * (0.17 * x * 0.7 + 0.29 * y).sin()
+        };
+        let mut a = Image::new(w, h, 1);
+        let mut b = Image::new(w, h, 1);
+        for y in 0..h {
+            for x in 0..w {
+                a.data[y * w + x] = f(x as f32 + du, y as f32 + dv);
+                b.data[y * w + x] = f(x as f32, y as f32);
+            }
+        }
+        (a, b)
+    }
+
+    #[test]
+    fn every_preset_recovers_a_known_translation() {
+        let (w, h) = (96, 80);
+        let (a, b) = shifted_pair(w, h, 2.5, -1.25);
+        for preset in [Preset::Fast, Preset::Balanced, Preset::Accurate] {
+            let cfg = FlowConfig::preset(Method::Laplacian, preset);
+            let out = estimate(&a, &b, &cfg, &mut |_, _| {}).unwrap();
+            let (mut err, mut n) = (0.0f32, 0);
+            for y in 8..h - 8 {
+                for x in 8..w - 8 {
+                    let i = y * w + x;
+                    err += (out.flow.u[i] - 2.5).hypot(out.flow.v[i] + 1.25);
+                    n += 1;
+                }
+            }
+            let mean = err / n as f32;
+            assert!(mean < 0.1, "{}: mean endpoint error {mean}", preset.name());
+        }
+    }
+
+    #[test]
+    fn balanced_is_the_default_and_fast_skips_the_finest_level() {
+        for m in [Method::Laplacian, Method::Brox, Method::Hs] {
+            let d = FlowConfig::new(m).variational;
+            let b = FlowConfig::preset(m, Preset::Balanced).variational;
+            assert_eq!(format!("{d:?}"), format!("{b:?}"));
+            let f = FlowConfig::preset(m, Preset::Fast).variational;
+            assert_eq!(f.finest_level, 1);
+            assert!(f.warps < d.warps && f.ratio < d.ratio);
+            let a = FlowConfig::preset(m, Preset::Accurate).variational;
+            assert!(a.warps > d.warps && a.ratio > d.ratio && a.sor_iters > d.sor_iters);
+        }
+    }
 }

@@ -16,6 +16,7 @@ use crate::image::{
     deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, resize, warp_into, Image, Pyramid,
 };
 use rayon::prelude::*;
+use wide::f32x8;
 
 /// Robust penalty ψ(s²).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -423,6 +424,14 @@ impl Reference {
 /// Fewest pixels one rayon task of a row-wise pass takes.
 const ROW_TASK_PIXELS: usize = 8192;
 
+/// Eight consecutive values of `s` from `at`.
+#[inline(always)]
+fn load8(s: &[f32], at: usize) -> f32x8 {
+    let mut a = [0.0f32; 8];
+    a.copy_from_slice(&s[at..at + 8]);
+    f32x8::from(a)
+}
+
 /// The data term's inputs: the derivative planes and robust-penalty parameters.
 struct DataTerm<'a> {
     d: &'a [f32],
@@ -452,7 +461,85 @@ impl DataTerm<'_> {
     ) {
         let (d, n, nc, gamma, eps2, penalty) =
             (self.d, self.n, self.nc, self.gamma, self.eps2, self.penalty);
-        for x in 0..a11.len() {
+        let len = a11.len();
+        let full = len / 8 * 8;
+        let (e2, half, g) = (f32x8::splat(eps2), f32x8::splat(0.5), f32x8::splat(gamma));
+        let psi = |s: f32x8| match penalty {
+            Penalty::Charbonnier => half / (s + e2).sqrt(),
+            Penalty::Quadratic => f32x8::splat(1.0),
+        };
+        // eight pixels at a time; a zero data weight gives zero blocks (ψ' is finite)
+        for x in (0..full).step_by(8) {
+            let i = o + x;
+            let mut mw = f32x8::from(std::array::from_fn::<f32, 8, _>(|l| {
+                (self.outside[i + l] == 0) as u8 as f32
+            }));
+            if let Some(m) = self.mask {
+                mw *= load8(m, i);
+            }
+            if let Some(m) = self.tmask {
+                mw *= load8(m, i);
+            }
+            let (dui, dvi) = (load8(self.du, i), load8(self.dv, i));
+            let (mut s0, mut s1) = (f32x8::ZERO, f32x8::ZERO);
+            for c in 0..nc {
+                let o = 8 * n * c + i;
+                let (ix, iy, iz) = (load8(d, o), load8(d, o + n), load8(d, o + 2 * n));
+                let r = iz + ix * dui + iy * dvi;
+                s0 += r * r;
+                if gamma > 0.0 {
+                    let (ixx, ixy, iyy) = (
+                        load8(d, o + 3 * n),
+                        load8(d, o + 4 * n),
+                        load8(d, o + 5 * n),
+                    );
+                    let (ixz, iyz) = (load8(d, o + 6 * n), load8(d, o + 7 * n));
+                    let rx = ixz + ixx * dui + ixy * dvi;
+                    let ry = iyz + ixy * dui + iyy * dvi;
+                    s1 += rx * rx + ry * ry;
+                }
+            }
+            let pd = mw * psi(s0);
+            let (mut c11, mut c12, mut c22, mut c1, mut c2) = (
+                f32x8::ZERO,
+                f32x8::ZERO,
+                f32x8::ZERO,
+                f32x8::ZERO,
+                f32x8::ZERO,
+            );
+            for c in 0..nc {
+                let o = 8 * n * c + i;
+                let (ix, iy, iz) = (load8(d, o), load8(d, o + n), load8(d, o + 2 * n));
+                c11 += pd * ix * ix;
+                c12 += pd * ix * iy;
+                c22 += pd * iy * iy;
+                c1 -= pd * ix * iz;
+                c2 -= pd * iy * iz;
+            }
+            if gamma > 0.0 {
+                let pg = mw * g * psi(s1);
+                for c in 0..nc {
+                    let o = 8 * n * c + i;
+                    let (ixx, ixy, iyy) = (
+                        load8(d, o + 3 * n),
+                        load8(d, o + 4 * n),
+                        load8(d, o + 5 * n),
+                    );
+                    let (ixz, iyz) = (load8(d, o + 6 * n), load8(d, o + 7 * n));
+                    c11 += pg * (ixx * ixx + ixy * ixy);
+                    c12 += pg * (ixx * ixy + ixy * iyy);
+                    c22 += pg * (ixy * ixy + iyy * iyy);
+                    c1 -= pg * (ixx * ixz + ixy * iyz);
+                    c2 -= pg * (ixy * ixz + iyy * iyz);
+                }
+            }
+            a11[x..x + 8].copy_from_slice(c11.as_array_ref());
+            a12[x..x + 8].copy_from_slice(c12.as_array_ref());
+            a22[x..x + 8].copy_from_slice(c22.as_array_ref());
+            b1[x..x + 8].copy_from_slice(c1.as_array_ref());
+            b2[x..x + 8].copy_from_slice(c2.as_array_ref());
+        }
+        for x in full..len {
             let i = o + x;
             let mw = if self.outside[i] != 0 {
                 0.0
