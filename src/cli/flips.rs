@@ -88,16 +88,7 @@ pub fn run(args: FlipsArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
             .with_context(|| format!("writing the UV picture {}", out.display()))?;
     }
     if args.json {
-        let mut v = serde_json::to_value(&report)?;
-        if let Some(tiles) = v["tiles"].as_array_mut() {
-            for (t, r) in tiles.iter_mut().zip(&report.tiles) {
-                if let Some(name) = group_name(r.group) {
-                    t["material"] = name.into();
-                }
-            }
-        }
-        v["mesh"] = args.mesh.display().to_string().into();
-        v["vertices"] = scan.positions().len().into();
+        let v = uvtrack::uv::flips_json(&report, &args.mesh, &scan)?;
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!("{}", args.mesh.display());

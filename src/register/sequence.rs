@@ -171,6 +171,20 @@ pub fn register_sequence(
     opts: &SequenceOptions,
     on_done: &mut dyn FnMut(&ScanResult),
 ) -> Result<Vec<ScanResult>> {
+    register_sequence_until(reference, scans, opts, on_done, &mut || false)
+}
+
+/// [`register_sequence`] that asks `stop` before each scan and before the temporal
+/// post-pass: once it answers true, no further scan is started and the results of the
+/// scans finished so far are returned (their outputs are complete; the caller knows that
+/// it asked to stop). The Python bindings stop on Ctrl-C this way.
+pub fn register_sequence_until(
+    reference: &PreparedReference,
+    scans: &[PathBuf],
+    opts: &SequenceOptions,
+    on_done: &mut dyn FnMut(&ScanResult),
+    stop: &mut dyn FnMut() -> bool,
+) -> Result<Vec<ScanResult>> {
     if let Some((i, n)) = opts.shard {
         if n == 0 || i >= n {
             return Err(Error::invalid(format!("--shard {i}/{n}: need 0 ≤ I < N")));
@@ -218,6 +232,9 @@ pub fn register_sequence(
     let mut prev_flow: Option<Flow> = None;
     let mut prev_scan: Option<PreparedScan> = None;
     for path in &scans {
+        if stop() {
+            return Ok(results);
+        }
         let name = stem_of(path);
         let t0 = Instant::now();
         let r = (|| -> Result<ScanResult> {
@@ -423,7 +440,7 @@ pub fn register_sequence(
         on_done(&res);
         results.push(res);
     }
-    if let Some(tp) = &opts.temporal {
+    if let Some(tp) = opts.temporal.as_ref().filter(|_| !stop()) {
         smooth_outputs(reference, &mut results, &opts.out_dir, tp)?;
     }
     Ok(results)

@@ -82,6 +82,27 @@ pub struct FlipReport {
     pub groups: Option<Vec<u32>>,
 }
 
+/// The document `uvtrack flips --json` prints for the mesh file `mesh` (loaded as `scan`):
+/// the report's fields, each tile's material name (when the report was made by material),
+/// the mesh's path and its vertex count.
+pub fn flips_json(
+    report: &FlipReport,
+    mesh: &std::path::Path,
+    scan: &crate::mesh::Scan,
+) -> Result<serde_json::Value> {
+    let mut v = serde_json::to_value(report).map_err(|e| Error::invalid(e.to_string()))?;
+    if let Some(tiles) = v["tiles"].as_array_mut() {
+        for (t, r) in tiles.iter_mut().zip(&report.tiles) {
+            if let Some(name) = r.group.and_then(|g| scan.material_names().get(g as usize)) {
+                t["material"] = if name.is_empty() { "(none)" } else { name }.into();
+            }
+        }
+    }
+    v["mesh"] = mesh.display().to_string().into();
+    v["vertices"] = scan.positions().len().into();
+    Ok(v)
+}
+
 /// Twice the signed area of UV triangle `t` (positive counter-clockwise with v up), in f64.
 pub fn uv_signed_area2(uvs: &[[f32; 2]], t: [u32; 3]) -> f64 {
     let p = t.map(|i| {

@@ -12,8 +12,8 @@ mod raster;
 
 pub use draw::draw_uv_layout;
 pub use flips::{
-    analyse_flips, analyse_flips_by_group, tile_of_triangle, uv_signed_area2, FlipParams,
-    FlipReport, TileReport, MAX_TILES,
+    analyse_flips, analyse_flips_by_group, flips_json, tile_of_triangle, uv_signed_area2,
+    FlipParams, FlipReport, TileReport, MAX_TILES,
 };
 pub use locate::{UvLocation, UvLocator};
 pub use raster::{
