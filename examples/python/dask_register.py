@@ -32,7 +32,7 @@ import numpy as np
 import uvtrack
 
 
-def _register_one(reference, scan, out, threads, options):
+def _register_one(scan, reference, out, threads, options):
     """One task: register `scan` on this worker. Returns the Registration and the worker."""
     from distributed import get_worker
 

@@ -252,7 +252,7 @@ pub fn model_from_state(
     uvs: &Bound<'_, PyAny>,
     uv_faces: &Bound<'_, PyAny>,
 ) -> PyResult<Model> {
-    if dim == 0 || mean.len() != dim || components.len() % dim != 0 {
+    if dim == 0 || mean.len() != dim || !components.len().is_multiple_of(dim) {
         return Err(PyValueError::new_err("model state: inconsistent sizes"));
     }
     Ok(Model {

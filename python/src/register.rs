@@ -217,12 +217,15 @@ fn to_stderr(line: &str) {
     });
 }
 
+/// A skipped scan's vertices and confidence, read back from its outputs.
+type ReadBack = (Vec<[f32; 3]>, Option<Vec<f32>>);
+
 /// What a run gives back to Python: per scan its result and, for scans that were up to date
 /// (skipped), the vertices and confidence read back from their outputs.
 struct Done {
     faces: Vec<[u32; 3]>,
     results: Vec<ScanResult>,
-    read_back: Vec<Option<(Vec<[f32; 3]>, Option<Vec<f32>>)>>,
+    read_back: Vec<Option<ReadBack>>,
     smoothed: Vec<Option<Vec<[f32; 3]>>>,
     temporary: bool,
 }

@@ -9,18 +9,21 @@ import uvtrack
 from conftest import REFERENCE
 
 
-def synthetic(n=6, v=50, seed=0):
-    """n meshes = base + a_i * mode1 + b_i * mode2, each moved by a random rigid motion."""
+def synthetic(n=6, v=50, posed=False, seed=0):
+    """n meshes = base + a_i * mode1 + b_i * mode2; `posed`: each moved by a rigid motion."""
     rng = np.random.default_rng(seed)
     base = rng.normal(size=(v, 3))
     m1, m2 = rng.normal(size=(v, 3)), rng.normal(size=(v, 3))
     meshes = []
     for _ in range(n):
         a, b = rng.normal(scale=[1.0, 0.3])
-        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-        if np.linalg.det(q) < 0:
-            q[:, 0] *= -1
-        meshes.append((base + a * m1 + b * m2) @ q.T + rng.normal(size=3) * 5)
+        mesh = base + a * m1 + b * m2
+        if posed:
+            q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+            if np.linalg.det(q) < 0:
+                q[:, 0] *= -1
+            mesh = mesh @ q.T + rng.normal(size=3) * 5
+        meshes.append(mesh)
     return meshes
 
 
@@ -36,23 +39,37 @@ def rigid_rms(a, b):
 
 def test_known_modes():
     meshes = synthetic()
-    m = uvtrack.build_model(meshes, align="rigid")
-    # two modes of variation (rigid motion removed): two components hold everything
+    m = uvtrack.build_model(meshes, align="none")
+    # two modes of variation: two components hold all of it
     assert m.components.shape[0] == 2
     assert m.mean.dtype == np.float32 and m.mean.shape == (50, 3)
+    np.testing.assert_allclose(m.mean, np.mean(meshes, axis=0), atol=1e-5)
     assert m.components.dtype == np.float32 and m.components.shape == (2, 50, 3)
     assert m.stddev.dtype == np.float32 and m.stddev.shape == (2,)
     assert m.stddev[0] > m.stddev[1] > 0
     assert m.explained.sum() == pytest.approx(1.0, abs=1e-6)
     flat = m.components.reshape(2, -1).astype(np.float64)
     np.testing.assert_allclose(flat @ flat.T, np.eye(2), atol=1e-5)
-    # every training mesh is reconstructed by its projection, up to its rigid motion
+    # the total variance is that of the meshes
+    total = np.var(np.reshape(meshes, (6, -1)), axis=0, ddof=1).sum()
+    assert (m.stddev.astype(np.float64) ** 2).sum() == pytest.approx(total, rel=1e-4)
     for mesh in meshes:
         c = m.project(mesh)
         assert c.shape == (2,) and c.dtype == np.float64
-        assert rigid_rms(m.sample(c), mesh) < 1e-4 * np.abs(mesh).max()
+        np.testing.assert_allclose(m.sample(c), mesh, atol=1e-4)
+
+
+def test_rigid_motion_is_removed():
+    meshes = synthetic(posed=True)
+    m = uvtrack.build_model(meshes, align="rigid", components=5)
+    assert m.align == "rigid"
+    # with every mode, each training mesh is reconstructed up to its rigid motion
+    for mesh in meshes:
+        assert rigid_rms(m.sample(m.project(mesh)), mesh) < 1e-3
     # while the mean alone is far from them
     assert max(rigid_rms(m.mean, mesh) for mesh in meshes) > 0.1
+    # and the first two modes carry almost all the variance
+    assert m.explained[:2].sum() > 0.95
 
 
 def test_sample_and_project(sample_run):

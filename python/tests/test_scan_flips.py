@@ -32,7 +32,7 @@ def test_load_obj_with_texture():
     # the OBJ's first vertex line, parsed here
     with open(REFERENCE) as f:
         first = next(line for line in f if line.startswith("v "))
-    np.testing.assert_allclose(s.vertices[0], [float(x) for x in first.split()[1:4]], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(s.vertices[0], [float(x) for x in first.split()[1:4]], rtol=1e-7)
     s2 = pickle.loads(pickle.dumps(s))
     np.testing.assert_array_equal(s2.vertices, s.vertices)
     assert s2.texture_path == s.texture_path
@@ -97,8 +97,8 @@ def test_flips_known_counts(tmp_path):
     assert clean["overlapping_texels"] == 0
     one = uvtrack.flips(grid_obj(tmp_path / "one.obj", flip=13))
     assert one["flipped"] == 1 and one["flipped_faces"] == [13]
-    # a flipped triangle overlaps its neighbours in UV space
-    assert one["overlapping_texels"] > 0
+    # reversed in order only: still one island, covering the same texels once
+    assert (one["islands"], one["degenerate"], one["overlapping_texels"]) == (1, 0, 0)
 
 
 def test_flips_same_as_cli(tmp_path):
