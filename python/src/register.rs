@@ -255,19 +255,16 @@ fn run(
             Some(uvtrack::image::load_with_limit(m, cfg.max_texture_pixels).map_err(py_err)?);
     }
     let prepared = PreparedReference::new(reference, &cfg).map_err(py_err)?;
-    let tmp = match out {
-        Some(_) => None,
-        None => Some(
-            tempfile::Builder::new()
+    // without `out`, a temporary folder (removed when `tmp` drops) takes the outputs
+    let (out_dir, tmp) = match out {
+        Some(o) => (o.to_path_buf(), None),
+        None => {
+            let t = tempfile::Builder::new()
                 .prefix("uvtrack-register-")
                 .tempdir()
-                .map_err(|e| Error::new_err(format!("cannot make a temporary folder: {e}")))?,
-        ),
-    };
-    let out_dir = match (out, &tmp) {
-        (Some(o), _) => o.to_path_buf(),
-        (None, Some(t)) => t.path().to_path_buf(),
-        (None, None) => unreachable!("a temporary folder is made when there is no out"),
+                .map_err(|e| Error::new_err(format!("cannot make a temporary folder: {e}")))?;
+            (t.path().to_path_buf(), Some(t))
+        }
     };
     let opts = SequenceOptions {
         mode: s.mode,
