@@ -8,8 +8,7 @@ use uvtrack::flow::parametric::Motion;
 use uvtrack::flow::Method;
 use uvtrack::image::Lighting;
 use uvtrack::register::reference::Registration;
-use uvtrack::register::report::{write_html, write_json, RunInfo};
-use uvtrack::register::report3d::write_views;
+use uvtrack::register::report::{write_run_reports, RunSettings};
 use uvtrack::register::sequence::{
     register_sequence, select_shard, LandmarkInputs, SequenceOptions,
 };
@@ -226,8 +225,6 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         .map(uvtrack::register::truth::Truth::read)
         .transpose()?;
     let reg = Registration::new(&a.reference, &cfg)?;
-    let reference = reg.prepared();
-    let hidden = reference.hidden.iter().filter(|h| **h).count();
     if let (Some(t), Some(tp)) = (&truth, &a.truth) {
         let nv = reg.reference.positions().len();
         if let Some((name, p)) = t.scans.iter().find(|(_, p)| p.len() != nv) {
@@ -264,25 +261,7 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         }),
     };
     let results = register_sequence(&reg, &a.scans, &opts, &mut |r| {
-        let line = match r.status.as_str() {
-            "ok" => format!(
-                "{}: {:.2} s, {} UV space, rigid {:.2} (inliers {:.0} %), fit {:.2} ({:.0} % matched), NCC {:.3} → {:.3}, folds {}, fit kept at {} vertices{}",
-                r.name,
-                r.seconds,
-                r.uv_space,
-                r.rigid.as_ref().map_or(0.0, |g| g.rms),
-                r.rigid.as_ref().map_or(0.0, |g| 100.0 * g.inlier_fraction),
-                r.fit.as_ref().map_or(0.0, |f| f.residual_mean),
-                r.fit.as_ref().map_or(0.0, |f| 100.0 * f.matched_fraction),
-                r.before.ncc,
-                r.after.ncc,
-                r.folds,
-                r.geometric_fallback,
-                r.flags.iter().map(|f| format!("; {f}")).collect::<String>()
-            ),
-            "skipped" => format!("{}: up to date, skipped (--force to recompute)", r.name),
-            _ => format!("{}: FAILED: {}", r.name, r.error.as_deref().unwrap_or("")),
-        };
+        let line = r.summary_line();
         if !quiet {
             if pb.is_hidden() {
                 eprintln!("{line}");
@@ -293,37 +272,18 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         pb.inc(1);
     })?;
     pb.finish_and_clear();
-    let info = RunInfo {
-        reference: a.reference.display().to_string(),
-        mode: format!("{:?}", a.mode).to_lowercase(),
-        method: a.method.name().into(),
-        prealign: a.prealign.motion().map_or("none", |m| m.name()).into(),
-        lighting: a.lighting.name().into(),
-        width: reference.width,
-        height: reference.height,
-        reference_vertices: reg.reference.positions().len(),
-        hidden_reference_vertices: hidden,
-        uv_space: cfg.uv_space.name().into(),
-        space_layout: format!("{:?}", reg.space.space.kind).to_lowercase(),
-        space_area_share: reg.space.space.area_share,
-        own_chart_share: reg.space.space.own_chart_share,
-        space_frame: reg.space.space.frame,
-        reference_seconds: reg.seconds,
-        seconds: t0.elapsed().as_secs_f64(),
-    };
-    let views = write_views(
+    let info = write_run_reports(
         &a.out,
-        reg.reference.tris(),
-        reg.reference.positions().len(),
+        &reg,
+        &RunSettings {
+            reference: &a.reference,
+            mode: a.mode,
+            method: a.method.name(),
+            started: t0,
+        },
         &results,
         truth.as_ref(),
-        &uvtrack::mesh::LoadOptions {
-            max_vertices: limits.max_vertices,
-            ..uvtrack::mesh::LoadOptions::geometry_only()
-        },
     )?;
-    write_json(&a.out, &info, &results, Some(&views))?;
-    write_html(&a.out, &info, &results, Some(&views))?;
     let failed = results.iter().filter(|r| r.status == "failed").count();
     if !quiet {
         eprintln!(

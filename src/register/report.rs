@@ -230,3 +230,59 @@ pub fn write_html(
     h.push_str("</body></html>\n");
     write_bytes_atomic(&dir.join("report.html"), h.as_bytes())
 }
+
+/// The settings of a run as the report names them.
+pub struct RunSettings<'a> {
+    pub reference: &'a Path,
+    pub mode: super::Mode,
+    /// The method's name (a flow method, or "geometry").
+    pub method: &'a str,
+    /// When the run started (for its total time).
+    pub started: std::time::Instant,
+}
+
+/// Writes a run's reports into `out_dir`: the 3D view's files, report.json and
+/// report.html, with distances to `truth` where given. The CLI and the Python binding
+/// share it.
+pub fn write_run_reports(
+    out_dir: &Path,
+    reg: &super::reference::Registration,
+    settings: &RunSettings,
+    results: &[ScanResult],
+    truth: Option<&super::truth::Truth>,
+) -> Result<RunInfo> {
+    let cfg = &reg.config;
+    let prepared = reg.prepared();
+    let info = RunInfo {
+        reference: settings.reference.display().to_string(),
+        mode: format!("{:?}", settings.mode).to_lowercase(),
+        method: settings.method.to_string(),
+        prealign: cfg.prealign.map_or("none", |m| m.name()).into(),
+        lighting: cfg.lighting.name().into(),
+        width: prepared.width,
+        height: prepared.height,
+        reference_vertices: reg.reference.positions().len(),
+        hidden_reference_vertices: prepared.hidden.iter().filter(|h| **h).count(),
+        uv_space: cfg.uv_space.name().into(),
+        space_layout: format!("{:?}", reg.space.space.kind).to_lowercase(),
+        space_area_share: reg.space.space.area_share,
+        own_chart_share: reg.space.space.own_chart_share,
+        space_frame: reg.space.space.frame,
+        reference_seconds: reg.seconds,
+        seconds: settings.started.elapsed().as_secs_f64(),
+    };
+    let views = super::report3d::write_views(
+        out_dir,
+        reg.reference.tris(),
+        reg.reference.positions().len(),
+        results,
+        truth,
+        &crate::mesh::LoadOptions {
+            max_vertices: cfg.max_vertices,
+            ..crate::mesh::LoadOptions::geometry_only()
+        },
+    )?;
+    write_json(out_dir, &info, results, Some(&views))?;
+    write_html(out_dir, &info, results, Some(&views))?;
+    Ok(info)
+}

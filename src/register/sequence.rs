@@ -125,6 +125,29 @@ pub struct ScanResult {
 }
 
 impl ScanResult {
+    /// The one line a run prints for this scan.
+    pub fn summary_line(&self) -> String {
+        match self.status.as_str() {
+            "ok" => format!(
+                "{}: {:.2} s, {} UV space, rigid {:.2} (inliers {:.0} %), fit {:.2} ({:.0} % matched), NCC {:.3} → {:.3}, folds {}, fit kept at {} vertices{}",
+                self.name,
+                self.seconds,
+                self.uv_space,
+                self.rigid.as_ref().map_or(0.0, |g| g.rms),
+                self.rigid.as_ref().map_or(0.0, |g| 100.0 * g.inlier_fraction),
+                self.fit.as_ref().map_or(0.0, |f| f.residual_mean),
+                self.fit.as_ref().map_or(0.0, |f| 100.0 * f.matched_fraction),
+                self.before.ncc,
+                self.after.ncc,
+                self.folds,
+                self.geometric_fallback,
+                self.flags.iter().map(|f| format!("; {f}")).collect::<String>()
+            ),
+            "skipped" => format!("{}: up to date, skipped (force to recompute)", self.name),
+            _ => format!("{}: FAILED: {}", self.name, self.error.as_deref().unwrap_or("")),
+        }
+    }
+
     /// A failed scan's result with error `e` and every figure empty.
     pub fn failed(name: String, input: PathBuf, e: String) -> Self {
         ScanResult {
@@ -198,9 +221,10 @@ pub fn register_sequence(
     register_sequence_until(reg, scans, opts, on_done, &mut || false)
 }
 
-/// [`register_sequence`] that stops before the next scan once `stop` returns true (a
-/// caller's interrupt: every output written so far is complete). The scans not begun are
-/// left out of the results.
+/// [`register_sequence`] that asks `stop` before each scan and before the temporal
+/// post-pass: once it answers true, no further scan is started and the results of the
+/// scans finished so far are returned (their outputs are complete; the caller knows that
+/// it asked to stop). The Python bindings stop on Ctrl-C this way.
 pub fn register_sequence_until(
     reg: &Registration,
     scans: &[PathBuf],
@@ -254,7 +278,7 @@ pub fn register_sequence_until(
     let mut track = Track::default();
     for path in &scans {
         if stop() {
-            break;
+            return Ok(results);
         }
         let name = stem_of(path);
         let t0 = Instant::now();
@@ -271,7 +295,7 @@ pub fn register_sequence_until(
         on_done(&res);
         results.push(res);
     }
-    if let Some(tp) = &opts.temporal {
+    if let Some(tp) = opts.temporal.as_ref().filter(|_| !stop()) {
         smooth_outputs(reg, &mut results, &opts.out_dir, tp)?;
     }
     Ok(results)
