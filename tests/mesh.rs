@@ -653,3 +653,131 @@ fn absurd_tile_spread_is_refused() {
         .to_string();
     assert!(e.contains("tiles"), "{e}");
 }
+
+// ---- UDIM texture sets ----
+
+/// A `w × h` RGB image of one colour.
+fn solid(w: usize, h: usize, c: [f32; 3]) -> uvtrack::image::Image {
+    let mut img = uvtrack::image::Image::new(w, h, 3);
+    for (k, &ck) in c.iter().enumerate() {
+        img.plane_mut(k).iter_mut().for_each(|v| *v = ck);
+    }
+    img
+}
+
+/// The colour of `scan`'s texture at the centroid of UV triangle `f` (bilinear, texel
+/// centres at (i + ½) / W, v up).
+fn colour_at(scan: &Scan, f: usize) -> [f32; 3] {
+    let t = scan.texture().unwrap();
+    let tv = scan.uv_tris()[f];
+    let (mut u, mut v) = (0.0, 0.0);
+    for &k in &tv {
+        u += scan.uvs()[k as usize][0] / 3.0;
+        v += scan.uvs()[k as usize][1] / 3.0;
+    }
+    let x = u * t.width as f32 - 0.5;
+    let y = (1.0 - v) * t.height as f32 - 0.5;
+    [0, 1, 2].map(|c| uvtrack::image::sample_bilinear(t.plane(c), t.width, t.height, x, y))
+}
+
+/// Two triangles, the first in UDIM tile 1001, the second in 1002; tiles red and blue.
+fn two_tile_obj(d: &Path) -> PathBuf {
+    uvtrack::image::save_png(&solid(8, 8, [1.0, 0.0, 0.0]), &d.join("skin.1001.png")).unwrap();
+    uvtrack::image::save_png(&solid(8, 8, [0.0, 0.0, 1.0]), &d.join("skin.1002.png")).unwrap();
+    write(d, "skin.mtl", b"newmtl skin\nmap_Kd skin.<UDIM>.png\n");
+    write(
+        d,
+        "two.obj",
+        b"mtllib skin.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\n\
+          vt 0.1 0.1\nvt 0.9 0.1\nvt 0.1 0.9\nvt 1.1 0.1\nvt 1.9 0.1\nvt 1.9 0.9\n\
+          usemtl skin\nf 1/1 2/2 3/3\nf 2/4 4/5 3/6\n",
+    )
+}
+
+fn assert_two_tiles(s: &Scan, what: &str) {
+    let g = s
+        .tile_grid()
+        .unwrap_or_else(|| panic!("{what}: no tile grid"));
+    assert_eq!((g.columns, g.rows), (2, 1), "{what}");
+    let tiles: Vec<u32> = g.tiles.iter().map(|t| t.0).collect();
+    assert_eq!(tiles, [1001, 1002], "{what}");
+    let t = s.texture().unwrap();
+    assert_eq!((t.width, t.height), (16, 8), "{what}: tiles side by side");
+    // the UVs address the packed image: u / 2
+    let f1 = s.uv_tris()[1];
+    let q = s.uvs()[f1[0] as usize];
+    assert!(
+        (q[0] - 0.55).abs() < 1e-6 && (q[1] - 0.1).abs() < 1e-6,
+        "{what}: {q:?}"
+    );
+    let back = s.file_uvs()[f1[0] as usize];
+    assert!((back[0] - 1.1).abs() < 1e-6, "{what}: {back:?}");
+    // sampling the texture at a UV finds each triangle's own tile
+    let (a, b) = (colour_at(s, 0), colour_at(s, 1));
+    assert!(
+        a[0] > 0.99 && a[2] < 0.01,
+        "{what}: tile 1001 should be red: {a:?}"
+    );
+    assert!(
+        b[2] > 0.99 && b[0] < 0.01,
+        "{what}: tile 1002 should be blue: {b:?}"
+    );
+}
+
+#[test]
+fn udim_obj_with_two_tiles_reads_and_round_trips() {
+    let d = tempfile::tempdir().unwrap();
+    let d = d.path();
+    let p = two_tile_obj(d);
+    let s = load_scan(&p, &LoadOptions::default()).unwrap();
+    assert_two_tiles(&s, "obj");
+    // geometry only: no texture, the file's UVs
+    let g = load_scan(&p, &LoadOptions::geometry_only()).unwrap();
+    assert!(g.tile_grid().is_none() && g.texture().is_none());
+    assert_eq!(g.uvs()[3], [1.1, 0.1]);
+    // OBJ written as a tile set again, read back
+    let out = d.join("out");
+    std::fs::create_dir(&out).unwrap();
+    write_obj(&s, &out.join("o.obj")).unwrap();
+    let mtl = std::fs::read_to_string(out.join("o.mtl")).unwrap();
+    assert!(mtl.contains("map_Kd o.<UDIM>.png"), "{mtl}");
+    assert!(out.join("o.1001.png").is_file() && out.join("o.1002.png").is_file());
+    assert!(!out.join("o.png").exists());
+    let r = load_scan(&out.join("o.obj"), &LoadOptions::default()).unwrap();
+    assert_two_tiles(&r, "obj written and read back");
+    // binary glTF: one primitive per tile sharing the vertices, read back as a tile set
+    write_glb(&s, &out.join("o.glb")).unwrap();
+    let r = load_scan(&out.join("o.glb"), &LoadOptions::default()).unwrap();
+    assert_two_tiles(&r, "glb written and read back");
+    assert_eq!(
+        &r.positions()[..4],
+        s.positions(),
+        "the scan's vertices first, in order"
+    );
+    assert_eq!(r.tris().len(), 2);
+}
+
+#[test]
+fn udim_missing_tile_is_named() {
+    let d = tempfile::tempdir().unwrap();
+    let d = d.path();
+    let p = two_tile_obj(d);
+    std::fs::remove_file(d.join("skin.1002.png")).unwrap();
+    let e = err(&p, &LoadOptions::default());
+    assert!(
+        e.contains("two.obj") && e.contains("skin.1002.png") && e.contains("UDIM tile 1002"),
+        "{e}"
+    );
+    // a triangle left of tile 1001 belongs to no tile
+    two_tile_obj(d);
+    let q = write(
+        d,
+        "neg.obj",
+        b"mtllib skin.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt -0.9 0.1\nvt -0.1 0.1\nvt -0.5 0.9\nusemtl skin\nf 1/1 2/2 3/3\n",
+    );
+    let e = err(&q, &LoadOptions::default());
+    assert!(
+        e.contains("neg.obj") && e.contains("outside the UDIM tiles"),
+        "{e}"
+    );
+}

@@ -51,6 +51,7 @@ fn cylinder() -> Scan {
         texture_path: None,
         source: None,
         source_vertex: None,
+        tiles: None,
     })
     .unwrap()
 }

@@ -11,7 +11,14 @@
 //!
 //! Each primitive's material becomes the scan's per-triangle material
 //! ([`super::Scan::face_materials`]); the writer makes one primitive with one material, so
-//! material groups do not survive a glb round trip.
+//! material groups do not survive a glb round trip. Primitives of one node that share their
+//! vertex accessors share their vertices.
+//!
+//! UDIM: primitives with different base-colour images, each image's triangles inside one
+//! UDIM tile of its own (not all in 1001), are read as a tile set and packed into one
+//! texture (see [`super::TileGrid`]); the writer writes a scan with a packed UDIM texture
+//! as one primitive per tile, all sharing the vertex buffers, each with its tile's image
+//! (a repeating sampler), the UVs in UDIM space.
 //!
 //! Writing ([`write_glb`]): glTF cannot give one vertex several UVs, so vertices on UV seams
 //! are split. The first `N` vertices of the written file are the scan's `N` vertices in
@@ -74,7 +81,11 @@ fn parse_gltf_with_base(
         source: Some(path.to_path_buf()),
         ..Default::default()
     };
-    let mut image_of: Option<(usize, String)> = None;
+    // Per textured primitive: its base-colour image, its material's name, its triangles.
+    let mut images: Vec<(usize, String, std::ops::Range<usize>)> = Vec::new();
+    // Vertex buffers already read, per node: (node, POSITION, TEXCOORD_0, NORMAL accessors)
+    // -> first vertex. Primitives that share them share their vertices.
+    let mut shared: HashMap<(usize, usize, usize, Option<usize>), u32> = HashMap::new();
     let mut seam_info: Option<(usize, Vec<u32>)> = None;
     let mut all_have_normals = true;
     let mut mat_index: HashMap<Option<usize>, u32> = HashMap::new();
@@ -161,7 +172,14 @@ fn parse_gltf_with_base(
                     return Err(fmt(super::too_many("triangles", Some(total), limit)));
                 }
                 let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
-                let base_v = parts.positions.len() as u32;
+                let key = (
+                    node.index(),
+                    pos_acc.index(),
+                    uv_acc.index(),
+                    prim.get(&gltf::Semantic::Normals).map(|a| a.index()),
+                );
+                let reused = shared.get(&key).copied();
+                let base_v = reused.unwrap_or(parts.positions.len() as u32);
                 let pos: Vec<[f32; 3]> = reader
                     .read_positions()
                     .ok_or_else(|| Error::format(path, format!("{what} has no POSITION data")))?
@@ -205,6 +223,7 @@ fn parse_gltf_with_base(
                     ));
                 }
                 match reader.read_normals() {
+                    _ if reused.is_some() => {}
                     Some(n) if all_have_normals => {
                         parts.normals.extend(n.map(|n| {
                             let v = normal_m * Vector3::from(n);
@@ -218,11 +237,15 @@ fn parse_gltf_with_base(
                     }
                     _ => all_have_normals = false,
                 }
-                parts.positions.extend(pos.iter().map(|p| {
-                    let w = world * Vector4::new(p[0], p[1], p[2], 1.0);
-                    [w.x, w.y, w.z]
-                }));
-                parts.uvs.extend(uv.iter().map(|t| [t[0], 1.0 - t[1]]));
+                if reused.is_none() {
+                    shared.insert(key, base_v);
+                    parts.positions.extend(pos.iter().map(|p| {
+                        let w = world * Vector4::new(p[0], p[1], p[2], 1.0);
+                        [w.x, w.y, w.z]
+                    }));
+                    parts.uvs.extend(uv.iter().map(|t| [t[0], 1.0 - t[1]]));
+                }
+                let first_tri = parts.tris.len();
                 for t in idx.chunks_exact(3) {
                     parts
                         .tris
@@ -252,17 +275,7 @@ fn parse_gltf_with_base(
                         .name()
                         .map(str::to_string)
                         .unwrap_or_else(|| format!("material {:?}", prim.material().index()));
-                    match &image_of {
-                        Some((i, other)) if *i != img => {
-                            return Err(Error::format(
-                                path,
-                                format!(
-                                    "primitives use several base-colour textures, only one is supported: {other} (image {i}), {mat} (image {img})"
-                                ),
-                            ))
-                        }
-                        _ => image_of = Some((img, mat)),
-                    }
+                    images.push((img, mat, first_tri..parts.tris.len()));
                 }
             }
         }
@@ -277,7 +290,6 @@ fn parse_gltf_with_base(
         parts.face_material.clear();
         parts.material_names.clear();
     }
-    parts.uv_tris = parts.tris.clone();
     if all_have_normals && parts.normals.len() == parts.positions.len() {
         parts.normal_tris = parts.tris.clone();
     } else {
@@ -290,19 +302,98 @@ fn parse_gltf_with_base(
             parts.source_vertex = Some((0..n as u32).chain(copies).collect());
         }
     }
-    if let Some((img, _)) = image_of {
-        let source = image_source(doc, img).map_err(|m| Error::format(path, m))?;
-        if opts.wants_texture() && opts.texture_override.is_none() {
-            let (tex, tex_path) = load_gltf_image(path, base, img, source, &buffers, opts)?;
-            parts.texture = Some(tex);
-            parts.texture_path = tex_path;
-        } else if let (ImageSource::Uri(uri), Some(base)) = (source, base) {
-            if !uri.is_empty() && !uri.starts_with("data:") {
-                parts.texture_path = Some(base.join(percent_decode(uri)));
+    parts.uv_tris = parts.tris.clone();
+    match texture_plan(&images, &parts).map_err(|m| Error::format(path, m))? {
+        TexturePlan::None => {}
+        TexturePlan::One(img) => {
+            let source = image_source(doc, img).map_err(|m| Error::format(path, m))?;
+            if opts.wants_texture() && opts.texture_override.is_none() {
+                let (tex, tex_path) = load_gltf_image(path, base, img, source, &buffers, opts)?;
+                parts.texture = Some(tex);
+                parts.texture_path = tex_path;
+            } else if let (ImageSource::Uri(uri), Some(base)) = (source, base) {
+                if !uri.is_empty() && !uri.starts_with("data:") {
+                    parts.texture_path = Some(base.join(percent_decode(uri)));
+                }
+            }
+        }
+        TexturePlan::Tiles(tiles) => {
+            if opts.wants_texture() && opts.texture_override.is_none() {
+                let mut read = Vec::with_capacity(tiles.len());
+                for (udim, img) in tiles {
+                    let source = image_source(doc, img).map_err(|m| Error::format(path, m))?;
+                    let external = matches!(source, ImageSource::Uri(u) if !u.starts_with("data:"));
+                    let (tex, tex_path) = load_gltf_image(path, base, img, source, &buffers, opts)?;
+                    read.push((udim, tex, tex_path.filter(|_| external)));
+                }
+                let (tex, grid) = super::pack_tiles(read, opts.max_texture_pixels)
+                    .map_err(|m| Error::format(path, m))?;
+                for q in &mut parts.uvs {
+                    *q = grid.packed_uv(*q);
+                }
+                parts.texture = Some(tex);
+                parts.texture_path = Some(path.to_path_buf());
+                parts.tiles = Some(grid);
             }
         }
     }
     Scan::new(parts)
+}
+
+/// Which texture a glTF's primitives give the scan.
+enum TexturePlan {
+    None,
+    /// One image for every textured primitive.
+    One(usize),
+    /// A UDIM set: per tile (UDIM number, ascending) its image.
+    Tiles(Vec<(u32, usize)>),
+}
+
+/// One base-colour image for all textured primitives, or a UDIM set: several images, each
+/// of whose primitives' UV triangles lie in one tile of its own (not all in 1001), as
+/// [`write_glb`] writes a tiled scan. Anything else (several images over one tile, an
+/// image over several tiles) is an error naming the materials.
+fn texture_plan(
+    images: &[(usize, String, std::ops::Range<usize>)],
+    parts: &ScanParts,
+) -> std::result::Result<TexturePlan, String> {
+    let Some(first) = images.first() else {
+        return Ok(TexturePlan::None);
+    };
+    if images.iter().all(|i| i.0 == first.0) {
+        return Ok(TexturePlan::One(first.0));
+    }
+    let several = || {
+        let mut names: Vec<String> = Vec::new();
+        for (img, mat, _) in images {
+            let n = format!("{mat} (image {img})");
+            if !names.contains(&n) {
+                names.push(n);
+            }
+        }
+        format!(
+            "primitives use several base-colour textures, only one is supported (or one per UDIM tile, each primitive's UVs inside its tile): {}",
+            names.join(", ")
+        )
+    };
+    // image -> tile, tile -> image: both one to one.
+    let mut tile_of: HashMap<usize, u32> = HashMap::new();
+    let mut image_of: std::collections::BTreeMap<u32, usize> = Default::default();
+    for (img, _, tris) in images {
+        for f in tris.clone() {
+            let (c, r) = super::udim_cell(&parts.uvs, parts.uv_tris[f]).map_err(|_| several())?;
+            let udim = super::TileGrid::udim(c, r);
+            if *tile_of.entry(*img).or_insert(udim) != udim
+                || *image_of.entry(udim).or_insert(*img) != *img
+            {
+                return Err(several());
+            }
+        }
+    }
+    if image_of.keys().all(|&u| u == 1001) {
+        return Err(several());
+    }
+    Ok(TexturePlan::Tiles(image_of.into_iter().collect()))
 }
 
 fn parse_seam_extras(raw: &str) -> Option<(usize, Vec<u32>)> {
@@ -718,11 +809,18 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
     let mut pos: Vec<[f32; 3]> = Vec::with_capacity(total);
     let mut uv: Vec<[f32; 2]> = Vec::with_capacity(total);
     let mut nor: Vec<[f32; 3]> = Vec::with_capacity(if has_n { total } else { 0 });
+    // A packed UDIM texture goes out as a tile set: one primitive per tile (all sharing
+    // the vertex buffers), each with its tile's image, the UVs in UDIM space.
+    let tiles = tile_groups(scan);
+    let file_uv = |t: [f32; 2]| match (&tiles, scan.tile_grid()) {
+        (Some(_), Some(g)) => g.file_uv(t),
+        _ => t,
+    };
     let push =
         |v: u32, t: Option<(u32, u32)>, pos: &mut Vec<_>, uv: &mut Vec<_>, nor: &mut Vec<_>| {
             pos.push(scan.positions()[v as usize]);
             let (ti, ni) = t.unwrap_or((u32::MAX, u32::MAX));
-            let t = scan.uvs().get(ti as usize).copied().unwrap_or([0.0, 0.0]);
+            let t = file_uv(scan.uvs().get(ti as usize).copied().unwrap_or([0.0, 0.0]));
             uv.push([t[0], 1.0 - t[1]]);
             if has_n {
                 nor.push(
@@ -739,16 +837,39 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
     for &(v, a) in &copies {
         push(v, Some(a), &mut pos, &mut uv, &mut nor);
     }
-    let png = match scan.texture() {
-        Some(t) => Some(match source_texture_bytes(scan, t) {
-            Some(x) => x,
-            None => (
-                encode_png(t).map_err(|m| Error::format(path, m))?,
-                "image/png",
-            ),
-        }),
-        None => None,
-    };
+    // Per primitive: its triangles and its image's bytes and MIME type.
+    let mut groups: Vec<(Vec<u32>, Option<ImageBytes>)> = Vec::new();
+    match (scan.texture(), &tiles, scan.tile_grid()) {
+        (Some(t), Some(tg), Some(g)) => {
+            for (udim, tris) in tg {
+                let tile = g.tile_image(t, *udim);
+                let file = g
+                    .tiles
+                    .iter()
+                    .find(|x| x.0 == *udim)
+                    .and_then(|x| x.1.clone());
+                let bytes = match file.and_then(|f| image_file_bytes(&f, &tile)) {
+                    Some(x) => x,
+                    None => (
+                        encode_png(&tile).map_err(|m| Error::format(path, m))?,
+                        "image/png",
+                    ),
+                };
+                groups.push((tris.clone(), Some(bytes)));
+            }
+        }
+        (Some(t), _, _) => {
+            let bytes = match source_texture_bytes(scan, t) {
+                Some(x) => x,
+                None => (
+                    encode_png(t).map_err(|m| Error::format(path, m))?,
+                    "image/png",
+                ),
+            };
+            groups.push(((0..out_tris.len() as u32).collect(), Some(bytes)));
+        }
+        (None, _, _) => groups.push(((0..out_tris.len() as u32).collect(), None)),
+    }
 
     let mut bin: Vec<u8> = Vec::new();
     let mut views = Vec::new();
@@ -786,14 +907,19 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
     } else {
         None
     };
-    let idx_bytes: Vec<u8> = out_tris
+    let mut index_views = Vec::with_capacity(groups.len());
+    for (tris, _) in &groups {
+        let idx_bytes: Vec<u8> = tris
+            .iter()
+            .flat_map(|&f| out_tris[f as usize])
+            .flat_map(|i| i.to_le_bytes())
+            .collect();
+        index_views.push((add_view(&mut bin, &idx_bytes, Some(34963)), tris.len() * 3));
+    }
+    let image_views: Vec<Option<(usize, &'static str)>> = groups
         .iter()
-        .flatten()
-        .flat_map(|i| i.to_le_bytes())
+        .map(|(_, img)| img.as_ref().map(|p| (add_view(&mut bin, &p.0, None), p.1)))
         .collect();
-    let iv = add_view(&mut bin, &idx_bytes, Some(34963));
-    let imv = png.as_ref().map(|p| add_view(&mut bin, &p.0, None));
-    let mime = png.as_ref().map_or("image/png", |p| p.1);
     while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
@@ -808,14 +934,33 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
     let mut accessors = vec![
         serde_json::json!({"bufferView": pv, "componentType": 5126, "count": total, "type": "VEC3", "min": lo, "max": hi}),
         serde_json::json!({"bufferView": tv, "componentType": 5126, "count": total, "type": "VEC2"}),
-        serde_json::json!({"bufferView": iv, "componentType": 5125, "count": out_tris.len() * 3, "type": "SCALAR"}),
     ];
     let mut attributes = serde_json::json!({"POSITION": 0, "TEXCOORD_0": 1});
     if let Some(nv) = nv {
         accessors.push(serde_json::json!({"bufferView": nv, "componentType": 5126, "count": total, "type": "VEC3"}));
-        attributes["NORMAL"] = 3.into();
+        attributes["NORMAL"] = 2.into();
     }
-    let mut prim = serde_json::json!({"attributes": attributes, "indices": 2, "mode": 4});
+    let mut prims = Vec::with_capacity(groups.len());
+    let (mut materials, mut textures, mut images) = (Vec::new(), Vec::new(), Vec::new());
+    let tiled = tiles.is_some();
+    for (k, &(iv, count)) in index_views.iter().enumerate() {
+        accessors.push(serde_json::json!({"bufferView": iv, "componentType": 5125, "count": count, "type": "SCALAR"}));
+        let mut prim = serde_json::json!({"attributes": attributes, "indices": accessors.len() - 1, "mode": 4});
+        if let Some((imv, mime)) = image_views[k] {
+            prim["material"] = materials.len().into();
+            let name = match &tiles {
+                Some(tg) => format!("tile {}", tg[k].0),
+                None => "texture".to_string(),
+            };
+            materials.push(serde_json::json!({
+                "name": name,
+                "pbrMetallicRoughness": {"baseColorTexture": {"index": textures.len()}, "metallicFactor": 0.0, "roughnessFactor": 1.0}
+            }));
+            textures.push(serde_json::json!({"sampler": 0, "source": images.len()}));
+            images.push(serde_json::json!({"bufferView": imv, "mimeType": mime}));
+        }
+        prims.push(prim);
+    }
     let mut root = serde_json::json!({
         "asset": {"version": "2.0", "generator": "uvtrack"},
         "scene": 0,
@@ -824,19 +969,20 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
         "buffers": [{"byteLength": bin.len()}],
         "accessors": accessors,
     });
-    if let Some(imv) = imv {
-        prim["material"] = 0.into();
-        root["materials"] = serde_json::json!([{
-            "name": "texture",
-            "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0, "roughnessFactor": 1.0}
-        }]);
-        root["samplers"] = serde_json::json!([{}]);
-        root["textures"] = serde_json::json!([{"sampler": 0, "source": 0}]);
-        root["images"] = serde_json::json!([{"bufferView": imv, "mimeType": mime}]);
+    if !materials.is_empty() {
+        root["materials"] = serde_json::Value::Array(materials);
+        // UDIM tiles: texture coordinates beyond [0, 1] wrap into their tile's image.
+        root["samplers"] = if tiled {
+            serde_json::json!([{"wrapS": 10497, "wrapT": 10497}])
+        } else {
+            serde_json::json!([{}])
+        };
+        root["textures"] = serde_json::Value::Array(textures);
+        root["images"] = serde_json::Value::Array(images);
     }
     let seam: Vec<u32> = copies.iter().map(|c| c.0).collect();
     root["meshes"] = serde_json::json!([{
-        "primitives": [prim],
+        "primitives": prims,
         "extras": {"uvtrack": {"source_vertex_count": n, "seam_copies": seam}}
     }]);
     root["bufferViews"] = serde_json::Value::Array(views);
@@ -865,11 +1011,31 @@ pub fn write_glb(scan: &Scan, path: &Path) -> Result<()> {
     })
 }
 
-/// The bytes of the file the scan's texture was read from, with their MIME type, when it is
-/// a PNG or JPEG file of the texture's size: embedded as they are, a JPEG stays a JPEG
-/// (a tenth of the size of the same texture re-encoded as PNG) and nothing is re-compressed.
-fn source_texture_bytes(scan: &Scan, tex: &crate::image::Image) -> Option<(Vec<u8>, &'static str)> {
-    let p = scan.texture_path()?;
+/// For a scan with a packed UDIM texture whose every UV triangle lies in a tile of its
+/// grid: per tile used (ascending UDIM number) its triangles. `None` otherwise.
+fn tile_groups(scan: &Scan) -> Option<Vec<(u32, Vec<u32>)>> {
+    let g = scan.tile_grid()?;
+    scan.texture()?;
+    let file = scan.file_uvs();
+    let mut by: std::collections::BTreeMap<u32, Vec<u32>> = Default::default();
+    for (f, t) in scan.uv_tris().iter().enumerate() {
+        let (c, r) = super::udim_cell(&file, *t).ok()?;
+        if c >= g.columns || r >= g.rows {
+            return None;
+        }
+        by.entry(super::TileGrid::udim(c, r))
+            .or_default()
+            .push(f as u32);
+    }
+    Some(by.into_iter().collect())
+}
+
+/// An encoded image and its MIME type.
+type ImageBytes = (Vec<u8>, &'static str);
+
+/// The bytes of an image file, with their MIME type, when it is a PNG or JPEG of `img`'s
+/// size.
+fn image_file_bytes(p: &Path, img: &crate::image::Image) -> Option<ImageBytes> {
     let bytes = std::fs::read(p).ok()?;
     let mime = if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
         "image/jpeg"
@@ -883,5 +1049,12 @@ fn source_texture_bytes(scan: &Scan, tex: &crate::image::Image) -> Option<(Vec<u
         .ok()?
         .into_dimensions()
         .ok()?;
-    (dims == (tex.width as u32, tex.height as u32)).then_some((bytes, mime))
+    (dims == (img.width as u32, img.height as u32)).then_some((bytes, mime))
+}
+
+/// The bytes of the file the scan's texture was read from, with their MIME type, when it is
+/// a PNG or JPEG file of the texture's size: embedded as they are, a JPEG stays a JPEG
+/// (a tenth of the size of the same texture re-encoded as PNG) and nothing is re-compressed.
+fn source_texture_bytes(scan: &Scan, tex: &crate::image::Image) -> Option<ImageBytes> {
+    image_file_bytes(scan.texture_path()?, tex)
 }

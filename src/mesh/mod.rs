@@ -5,6 +5,17 @@
 //! A [`Scan`] is only built through [`Scan::new`], which validates it (indices in range,
 //! finite values, at least one triangle), so the rest of the crate can trust its contents.
 //!
+//! **UDIM texture sets** (an OBJ whose `map_Kd` names `skin.<UDIM>.png`, files
+//! `skin.1001.png`, `skin.1002.png`, … in the Blender/Mari convention; a glTF whose
+//! primitives' base-colour textures each cover one UDIM tile, as [`write_glb`] writes them):
+//! the tiles are packed side by side into the scan's one texture image, in the tile grid's
+//! own arrangement (tile 1001 + c + 10 r at column c, row r counted from the bottom), and
+//! the scan's [`Scan::uvs`] are mapped into that image ([`TileGrid::packed_uv`]: u / columns,
+//! v / rows), so that everything that samples the texture at a UV works unchanged.
+//! [`Scan::tile_grid`] records the grid; [`TileGrid::file_uv`] gives back the file's UDIM
+//! coordinates, and the writers write tile sets again. Without a texture (geometry-only
+//! loads, `texture_override`) the UVs are the file's.
+//!
 //! Vertex order is the file's: vertex `i` of a scan read from OBJ is the `i`-th `v` line;
 //! read from glTF it is vertex `i` of the (single) mesh's vertex buffers, primitives
 //! concatenated in order. Quads and larger polygons are fan-triangulated from their first
@@ -64,6 +75,158 @@ pub struct ScanParts {
     /// For scans whose vertices were split at UV seams (a glb written by [`write_glb`]):
     /// for every vertex, the index of the original vertex it copies. `None` otherwise.
     pub source_vertex: Option<Vec<u32>>,
+    /// The UDIM tile grid of a texture packed from a tile set; `uvs` are then in the packed
+    /// texture's space. See the [module docs](self).
+    pub tiles: Option<TileGrid>,
+}
+
+/// The largest UDIM tile column plus one: UDIM numbers tiles 1001 + u + 10 v, so u spans
+/// ten tiles.
+pub const UDIM_COLUMNS: u32 = 10;
+
+/// A UDIM tile set packed into one texture: `columns × rows` tiles of `tile_width ×
+/// tile_height` pixels each, tile 1001 + c + 10 r at column c and row r (rows counted from
+/// the bottom, as v). Tiles of the grid that no file gave are mid grey.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TileGrid {
+    pub columns: u32,
+    pub rows: u32,
+    pub tile_width: usize,
+    pub tile_height: usize,
+    /// The tiles read, ascending by UDIM number, with their files (glTF: the image's file,
+    /// `None` when embedded).
+    pub tiles: Vec<(u32, Option<PathBuf>)>,
+}
+
+impl TileGrid {
+    /// The UDIM number of tile column `c`, row `r`.
+    pub fn udim(c: u32, r: u32) -> u32 {
+        1001 + c + UDIM_COLUMNS * r
+    }
+    /// The tile column and row of a UDIM number (1001 ..= 1000 + 10 rows).
+    pub fn cell(udim: u32) -> (u32, u32) {
+        let k = udim.saturating_sub(1001);
+        (k % UDIM_COLUMNS, k / UDIM_COLUMNS)
+    }
+    /// The file's (UDIM) texture coordinates of a point of the packed texture.
+    pub fn file_uv(&self, uv: [f32; 2]) -> [f32; 2] {
+        [uv[0] * self.columns as f32, uv[1] * self.rows as f32]
+    }
+    /// The packed texture's coordinates of a file (UDIM) texture coordinate.
+    pub fn packed_uv(&self, uv: [f32; 2]) -> [f32; 2] {
+        [uv[0] / self.columns as f32, uv[1] / self.rows as f32]
+    }
+    /// The packed image's size.
+    pub fn image_size(&self) -> (usize, usize) {
+        (
+            self.columns as usize * self.tile_width,
+            self.rows as usize * self.tile_height,
+        )
+    }
+    /// The pixel offset (left, top) of a tile in the packed image.
+    pub fn tile_origin(&self, udim: u32) -> (usize, usize) {
+        let (c, r) = Self::cell(udim);
+        (
+            c as usize * self.tile_width,
+            (self.rows - 1 - r) as usize * self.tile_height,
+        )
+    }
+    /// One tile cut out of the packed image `img`.
+    pub fn tile_image(&self, img: &Image, udim: u32) -> Image {
+        let (x0, y0) = self.tile_origin(udim);
+        let (w, h) = (self.tile_width, self.tile_height);
+        let mut out = Image::new(w, h, img.channels);
+        for c in 0..img.channels {
+            for y in 0..h {
+                let src = &img.plane(c)[(y0 + y) * img.width + x0..][..w];
+                out.plane_mut(c)[y * w..(y + 1) * w].copy_from_slice(src);
+            }
+        }
+        out
+    }
+}
+
+/// The UDIM tile (column, row) of a UV triangle of the file: the tile of its centroid.
+/// Errors for a triangle outside the tile grid (u or v below 0, u beyond 10 tiles).
+pub(crate) fn udim_cell(uvs: &[[f32; 2]], t: [u32; 3]) -> std::result::Result<(u32, u32), String> {
+    let (mut cu, mut cv) = (0.0f64, 0.0f64);
+    for &k in &t {
+        let q = uvs[k as usize];
+        cu += q[0] as f64 / 3.0;
+        cv += q[1] as f64 / 3.0;
+    }
+    if cu < 0.0 || cv < 0.0 {
+        return Err(format!(
+            "lies outside the UDIM tiles (texture-coordinate centroid ({cu:.4}, {cv:.4}); tile 1001 is [0,1)², no tile has u or v below 0)"
+        ));
+    }
+    let (c, r) = (cu.floor(), cv.floor());
+    if c >= UDIM_COLUMNS as f64 || r >= 100.0 {
+        return Err(format!(
+            "lies outside the UDIM tiles (texture-coordinate centroid ({cu:.4}, {cv:.4}); UDIM has {UDIM_COLUMNS} tiles along u)"
+        ));
+    }
+    Ok((c as u32, r as u32))
+}
+
+/// Packs UDIM tiles into one image (see [`TileGrid`]): the grid spans tile 1001 to the
+/// highest column and row given; tiles of other sizes are resized to the largest; grey
+/// tiles are expanded to RGB when another tile has colour. Refuses a packed image above
+/// `max_pixels`.
+pub(crate) fn pack_tiles(
+    tiles: Vec<(u32, Image, Option<PathBuf>)>,
+    max_pixels: u64,
+) -> std::result::Result<(Image, TileGrid), String> {
+    let columns = tiles
+        .iter()
+        .map(|t| TileGrid::cell(t.0).0 + 1)
+        .max()
+        .unwrap_or(1);
+    let rows = tiles
+        .iter()
+        .map(|t| TileGrid::cell(t.0).1 + 1)
+        .max()
+        .unwrap_or(1);
+    let tw = tiles.iter().map(|t| t.1.width).max().unwrap_or(1);
+    let th = tiles.iter().map(|t| t.1.height).max().unwrap_or(1);
+    let channels = if tiles.iter().any(|t| t.1.channels == 3) {
+        3
+    } else {
+        1
+    };
+    let (w, h) = (columns as usize * tw, rows as usize * th);
+    if (w as u64) * (h as u64) > max_pixels {
+        return Err(format!(
+            "the UDIM tiles packed into one texture ({columns}×{rows} tiles of {tw}×{th}) would be {w}×{h} pixels, above the limit of {max_pixels}"
+        ));
+    }
+    let mut grid = TileGrid {
+        columns,
+        rows,
+        tile_width: tw,
+        tile_height: th,
+        tiles: Vec::with_capacity(tiles.len()),
+    };
+    let mut img = Image::new(w, h, channels);
+    img.data.iter_mut().for_each(|v| *v = 0.5);
+    for (udim, tile, path) in tiles {
+        let tile = if tile.width != tw || tile.height != th {
+            crate::image::resize(&tile, tw, th)
+        } else {
+            tile
+        };
+        let (x0, y0) = grid.tile_origin(udim);
+        for c in 0..channels {
+            let sc = c.min(tile.channels - 1);
+            for y in 0..th {
+                let src = &tile.plane(sc)[y * tw..(y + 1) * tw];
+                img.plane_mut(c)[(y0 + y) * w + x0..][..tw].copy_from_slice(src);
+            }
+        }
+        grid.tiles.push((udim, path));
+    }
+    grid.tiles.sort_by_key(|t| t.0);
+    Ok((img, grid))
 }
 
 /// A validated textured triangle mesh. See the [module docs](self).
@@ -151,12 +314,32 @@ impl Scan {
     pub fn source_vertex(&self) -> Option<&[u32]> {
         self.parts.source_vertex.as_deref()
     }
+    /// The UDIM tile grid when the texture was packed from a tile set (the UVs are then in
+    /// the packed texture's space; see the [module docs](self)).
+    pub fn tile_grid(&self) -> Option<&TileGrid> {
+        self.parts.tiles.as_ref()
+    }
+    /// The texture coordinates as the file has them: [`Scan::uvs`], mapped back to UDIM
+    /// space when the texture is a packed tile set.
+    pub fn file_uvs(&self) -> Vec<[f32; 2]> {
+        match &self.parts.tiles {
+            Some(g) => self.parts.uvs.iter().map(|&q| g.file_uv(q)).collect(),
+            None => self.parts.uvs.clone(),
+        }
+    }
     /// Number of triangles with a repeated vertex or zero `world` area.
     pub fn degenerate_triangles(&self) -> usize {
         self.degenerate
     }
-    /// Replaces the texture (e.g. after loading one given on the command line).
+    /// Replaces the texture (e.g. after loading one given on the command line). A scan
+    /// whose texture was a packed UDIM tile set gets its file's UVs back (the new texture
+    /// is one image).
     pub fn set_texture(&mut self, texture: Option<Image>, path: Option<PathBuf>) {
+        if let Some(g) = self.parts.tiles.take() {
+            for q in &mut self.parts.uvs {
+                *q = g.file_uv(*q);
+            }
+        }
         self.parts.texture = texture;
         self.parts.texture_path = path;
     }
@@ -256,6 +439,19 @@ fn validate(p: &ScanParts) -> std::result::Result<(), String> {
                 "source-vertex map has {} entries for {} vertices",
                 sv.len(),
                 p.positions.len()
+            ));
+        }
+    }
+    if let Some(g) = &p.tiles {
+        let size = p.texture.as_ref().map(|t| (t.width, t.height));
+        if size != Some(g.image_size()) {
+            return Err(format!(
+                "UDIM tile grid {}×{} of {}×{} pixels needs a packed texture of {:?}, the texture is {size:?}",
+                g.columns,
+                g.rows,
+                g.tile_width,
+                g.tile_height,
+                g.image_size()
             ));
         }
     }
@@ -401,6 +597,9 @@ pub(crate) fn ensure_not_scan_input(scan: &Scan, outs: &[&Path]) -> Result<()> {
     }
     if let Some(t) = scan.texture_path() {
         inputs.push(t);
+    }
+    if let Some(g) = scan.tile_grid() {
+        inputs.extend(g.tiles.iter().filter_map(|t| t.1.as_deref()));
     }
     for o in outs {
         crate::fsutil::ensure_not_input(o, &inputs)?;

@@ -14,6 +14,11 @@
 //! indices), `mtllib`, `usemtl`. Ignored: `o`, `g`, `s`, `l`, `p`, comments and other
 //! statements. Faces with more than three corners are fan-triangulated from their first
 //! corner: `(0,1,2), (0,2,3), …`. Every face must have texture coordinates.
+//!
+//! A `map_Kd` whose file name holds `<UDIM>` (any case; `skin.<UDIM>.png`) names a UDIM
+//! tile set: the reader loads the tile of every UV triangle (`skin.1001.png`, …; a missing
+//! one is an error naming its file) and packs them into one texture (see
+//! [`super::TileGrid`]). The writer writes such a scan as a tile set again.
 
 use super::{ensure_not_scan_input, LoadOptions, Scan, ScanParts};
 use crate::error::{Error, Result};
@@ -53,7 +58,15 @@ pub fn read_obj(path: &Path, opts: &LoadOptions) -> Result<Scan> {
             .cloned()
             .collect();
         let tex = pick_texture(path, &used, &materials)?;
-        if let Some(t) = tex {
+        if let Some(t) = tex.as_ref().filter(|t| udim_template(t).is_some()) {
+            let (img, grid) = read_udim_set(path, t, &parts, opts.max_texture_pixels)?;
+            for q in &mut parts.uvs {
+                *q = grid.packed_uv(*q);
+            }
+            parts.texture = Some(img);
+            parts.texture_path = Some(t.clone());
+            parts.tiles = Some(grid);
+        } else if let Some(t) = tex {
             if !t.is_file() {
                 return Err(Error::format(
                     path,
@@ -66,6 +79,65 @@ pub fn read_obj(path: &Path, opts: &LoadOptions) -> Result<Scan> {
         }
     }
     Scan::new(parts)
+}
+
+/// The `<UDIM>` marker of a texture file name (any case): its byte range in the path's
+/// file name, when it names a UDIM tile set.
+fn udim_template(t: &Path) -> Option<std::ops::Range<usize>> {
+    let name = t.file_name()?.to_str()?;
+    let i = name.to_ascii_lowercase().find("<udim>")?;
+    Some(i..i + 6)
+}
+
+/// The file of one tile of a UDIM set: the `<UDIM>` marker replaced by its number.
+fn udim_file(template: &Path, udim: u32) -> PathBuf {
+    let name = template
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or_default();
+    let r = udim_template(template).unwrap_or(0..0);
+    let file = format!("{}{udim}{}", &name[..r.start], &name[r.end..]);
+    template.with_file_name(file)
+}
+
+/// Reads the tiles of a UDIM set that the OBJ's UV triangles use and packs them.
+fn read_udim_set(
+    path: &Path,
+    template: &Path,
+    parts: &ScanParts,
+    max_pixels: u64,
+) -> Result<(crate::image::Image, super::TileGrid)> {
+    // Per used tile, the first triangle in it.
+    let mut used: BTreeMap<u32, usize> = BTreeMap::new();
+    for (f, t) in parts.uv_tris.iter().enumerate() {
+        let (c, r) = super::udim_cell(&parts.uvs, *t).map_err(|m| {
+            Error::format(
+                path,
+                format!(
+                    "triangle {f} {m}, but map_Kd names the UDIM set {}",
+                    template.display()
+                ),
+            )
+        })?;
+        used.entry(super::TileGrid::udim(c, r)).or_insert(f);
+    }
+    let mut tiles = Vec::with_capacity(used.len());
+    for (&udim, &f) in &used {
+        let file = udim_file(template, udim);
+        if !file.is_file() {
+            return Err(Error::format(
+                path,
+                format!(
+                    "UDIM tile {udim} of the texture set {} (map_Kd): {} does not exist (triangle {f} lies in that tile)",
+                    template.display(),
+                    file.display()
+                ),
+            ));
+        }
+        let img = crate::image::load_with_limit(&file, max_pixels)?;
+        tiles.push((udim, img, Some(file)));
+    }
+    super::pack_tiles(tiles, max_pixels).map_err(|m| Error::format(path, m))
 }
 
 /// Parses OBJ text held in memory into a validated scan, geometry only (material
@@ -461,7 +533,8 @@ fn resolve(raw: i64, n: usize) -> std::result::Result<u32, String> {
 /// Writes `scan` as OBJ: `v` lines in the scan's vertex order, `vt`, `vn` (if any), faces
 /// `f v/vt[/vn]` (one triangle each) with `usemtl` lines for the scan's materials (all
 /// given the one texture), `mtllib <stem>.mtl` when the scan has a texture, which is written
-/// as `<stem>.png` next to the OBJ. All files are written
+/// as `<stem>.png` next to the OBJ (a packed UDIM texture as its tiles `<stem>.1001.png`, …,
+/// `map_Kd <stem>.<UDIM>.png`, and the `vt` in UDIM space). All files are written
 /// atomically; none may be one of the scan's inputs.
 pub fn write_obj(scan: &Scan, path: &Path) -> Result<()> {
     write_obj_impl(scan, path, None)
@@ -489,9 +562,24 @@ fn write_obj_impl(scan: &Scan, path: &Path, texture_ref: Option<&str>) -> Result
     let mtl_path = path.with_file_name(format!("{stem}.mtl"));
     let png_path = path.with_file_name(format!("{stem}.png"));
     let textured = scan.texture().is_some() || texture_ref.is_some();
-    let map_name = match texture_ref {
-        Some(t) => t.to_string(),
-        None => format!("{stem}.png"),
+    // A packed UDIM texture is written as a tile set again (and the UVs in UDIM space); a
+    // texture reference keeps the UVs in UDIM space when it names a tile set.
+    let grid = scan.tile_grid().filter(|_| match texture_ref {
+        None => scan.texture().is_some(),
+        Some(t) => t.to_ascii_lowercase().contains("<udim>"),
+    });
+    let tile_paths: Vec<(u32, PathBuf)> = match (grid, texture_ref) {
+        (Some(g), None) => g
+            .tiles
+            .iter()
+            .map(|t| (t.0, path.with_file_name(format!("{stem}.{}.png", t.0))))
+            .collect(),
+        _ => Vec::new(),
+    };
+    let map_name = match (texture_ref, grid) {
+        (Some(t), _) => t.to_string(),
+        (None, Some(_)) => format!("{stem}.<UDIM>.png"),
+        (None, None) => format!("{stem}.png"),
     };
     // Material names to write: the scan's (an empty name becomes "default"), or one
     // "texture" material for a textured scan without materials.
@@ -513,16 +601,25 @@ fn write_obj_impl(scan: &Scan, path: &Path, texture_ref: Option<&str>) -> Result
             })
             .collect()
     };
-    let outs: Vec<&Path> = match (textured, texture_ref) {
+    let mut outs: Vec<&Path> = match (textured, texture_ref) {
+        (true, None) if grid.is_some() => vec![path, &mtl_path],
         (true, None) => vec![path, &mtl_path, &png_path],
         (true, Some(_)) => vec![path, &mtl_path],
         (false, _) => vec![path],
     };
+    outs.extend(tile_paths.iter().map(|t| t.1.as_path()));
     ensure_not_scan_input(scan, &outs)?;
     if textured {
         if texture_ref.is_none() {
             if let Some(tex) = scan.texture() {
-                crate::image::save_png(tex, &png_path)?;
+                match grid {
+                    Some(g) => {
+                        for (udim, p) in &tile_paths {
+                            crate::image::save_png(&g.tile_image(tex, *udim), p)?;
+                        }
+                    }
+                    None => crate::image::save_png(tex, &png_path)?,
+                }
             }
         }
         fsutil::write_atomic(&mtl_path, |w| {
@@ -544,7 +641,8 @@ fn write_obj_impl(scan: &Scan, path: &Path, texture_ref: Option<&str>) -> Result
         for p in scan.positions() {
             writeln!(w, "v {} {} {}", p[0], p[1], p[2]).map_err(io)?;
         }
-        for t in scan.uvs() {
+        for &t in scan.uvs() {
+            let t = grid.map_or(t, |g| g.file_uv(t));
             writeln!(w, "vt {} {}", t[0], t[1]).map_err(io)?;
         }
         if has_n {

@@ -911,6 +911,8 @@ impl PreparedReference {
             texture_path: None,
             source: Some(source.to_path_buf()),
             source_vertex: None,
+            // one texture image, the UVs of the reference's texture (packed for a UDIM set)
+            tiles: None,
         })
     }
 }
