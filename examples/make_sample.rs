@@ -3,8 +3,8 @@
 //!
 //! `cargo run --release --example make_sample -- --head H --texture T --out meshes/sample`
 //! writes the reference `neutral.obj`, expression scans (own triangulation, own vertex
-//! order, own cylindrical UV layout, own baked texture), `truth.json`, landmark files
-//! (`neutral.landmarks.json` with exact `face` + `bary`, `<scan>.landmarks.json` with noisy
+//! order, own UV layout (`--layout`, cylindrical by default), own baked texture),
+//! `truth.json`, landmark files (`neutral.landmarks.json` with exact `face` + `bary`, `<scan>.landmarks.json` with noisy
 //! 3-D positions, `landmarks_truth.json` with the true positions) and a README.
 //!
 //! Presets (`--preset`):
@@ -27,10 +27,25 @@
 //! vertex's own material point); it lies off the scan's triangles by the chordal error,
 //! reported per scan.
 //!
+//! Layouts (`--layout`, for every mesh of any preset, the reference included):
+//!
+//! - `cylindrical` (default; the presets above, byte for byte as before the option).
+//! - `spherical`: longitude / latitude about the head's centre (`layout.rs`); a scan holds
+//!   what that projection sees.
+//! - `atlas`: per mesh its own packed chart atlas (`atlas.rs`: segmentation by normal cone,
+//!   60–150 charts by seed, planar projections without flips or overlaps, random rotations,
+//!   a fifth mirrored, packed with gutters of more than 4 texels). A scan holds what the
+//!   cylindrical scanner sees, so geometry, truth and landmarks are the cylindrical
+//!   sample's. `cargo run --release --example make_sample -- --layout atlas` makes the
+//!   committed `meshes/atlas`.
+//! - `udim`: the atlas spread over 2–4 UDIM tiles (`NAME.<UDIM>.jpg`, one JPEG per tile).
+//!
 //! `--landmark-noise MM` (default 0.5) is the standard deviation per tangent axis of the
 //! Gaussian noise added to the scans' landmark positions (seeded by `--seed`).
 //! `--verify --out DIR` checks an existing output folder of any preset (see `verify.rs`).
 
+#[path = "make_sample/atlas.rs"]
+mod atlas;
 #[path = "make_sample/bake.rs"]
 mod bake;
 #[path = "make_sample/face.rs"]
@@ -64,7 +79,14 @@ pub struct Args {
     /// Number of frames of the `sequence` preset.
     #[arg(long, default_value_t = 30)]
     frames: usize,
-    /// Output folder [default: meshes/sample for `standard`, target/samples/PRESET else].
+    /// UV layout of every mesh, the reference included: `cylindrical` (the shipped
+    /// sample's), `spherical`, `atlas` (a packed chart atlas per mesh) or `udim` (a packed
+    /// atlas over 2–4 UDIM tiles).
+    #[arg(long, value_enum, default_value_t = Layout::Cylindrical)]
+    layout: Layout,
+    /// Output folder [default: meshes/sample for `standard`, meshes/atlas for `standard
+    /// --layout atlas`, target/samples/PRESET (cylindrical) or target/samples/PRESET_LAYOUT
+    /// else].
     #[arg(long)]
     out: Option<PathBuf>,
     /// Base seed for triangulations, vertex orders, head motions, lighting and landmark noise.
@@ -94,6 +116,25 @@ pub enum Preset {
     Standard,
     Hard,
     Sequence,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Layout {
+    Cylindrical,
+    Spherical,
+    Atlas,
+    Udim,
+}
+
+impl Layout {
+    pub fn name(self) -> &'static str {
+        match self {
+            Layout::Cylindrical => "cylindrical",
+            Layout::Spherical => "spherical",
+            Layout::Atlas => "atlas",
+            Layout::Udim => "udim",
+        }
+    }
 }
 
 impl Preset {
@@ -474,6 +515,8 @@ pub struct ScanInfo {
     /// Landmarks written for this scan (visible in it) of all.
     pub landmarks: (usize, usize),
     pub secs: f64,
+    /// The atlas's figures (packed layouts).
+    pub charts: Option<ChartStats>,
 }
 
 /// The chordal error the remeshing aims below (mm).
@@ -676,14 +719,21 @@ fn remesh(
 
 fn main() -> Result<()> {
     let mut args = Args::parse();
-    args.dir = args.out.clone().unwrap_or_else(|| match args.preset {
-        Preset::Standard => PathBuf::from("meshes/sample"),
-        p => PathBuf::from(format!("target/samples/{}", p.name())),
-    });
+    args.dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| match (args.preset, args.layout) {
+            (Preset::Standard, Layout::Cylindrical) => PathBuf::from("meshes/sample"),
+            (Preset::Standard, Layout::Atlas) => PathBuf::from("meshes/atlas"),
+            (p, Layout::Cylindrical) => PathBuf::from(format!("target/samples/{}", p.name())),
+            (p, l) => PathBuf::from(format!("target/samples/{}_{}", p.name(), l.name())),
+        });
     if args.verify {
         let preview = args.preview.clone().unwrap_or_else(|| {
             if args.dir == Path::new("meshes/sample") {
                 PathBuf::from("docs/sample_textures.png")
+            } else if args.dir == Path::new("meshes/atlas") {
+                PathBuf::from("docs/atlas_layouts.png")
             } else {
                 args.dir.join("preview_textures.png")
             }
@@ -1072,6 +1122,7 @@ fn main() -> Result<()> {
             moved: moved_stats,
             landmarks: (lout.len(), named.len()),
             secs: ts.elapsed().as_secs_f64(),
+            charts: fl.charts,
         };
         println!(
             "{} ({}): {} vertices, {} triangles (split {:.0} %), rot ({:.2}, {:.2}, {:.2}) deg, trans ({:.2}, {:.2}, {:.2}) mm, skin max {:.2} mean {:.2} mm, with head motion max {:.2} mean {:.2} mm, {} folded UV triangles, {} reference vertices visible in both",
@@ -1092,7 +1143,14 @@ fn main() -> Result<()> {
         }
         infos.push(info);
     }
-    write::truth(&dir.join("truth.json"), &infos, &truth, &vis0, &masks)?;
+    write::truth(
+        &dir.join("truth.json"),
+        args.layout,
+        &infos,
+        &truth,
+        &vis0,
+        &masks,
+    )?;
     write::landmark_truth(
         &dir.join("landmarks_truth.json"),
         args.landmark_noise,
@@ -1108,8 +1166,13 @@ fn main() -> Result<()> {
         let scan = uvtrack::mesh::load_scan(&obj, &uvtrack::mesh::LoadOptions::default())
             .with_context(|| format!("reading {}", obj.display()))?;
         uvtrack::mesh::write_glb(&scan, &dir.join(format!("{name}.glb")))?;
-        for ext in ["obj", "mtl", "jpg"] {
-            let p = dir.join(format!("{name}.{ext}"));
+        let mut made: Vec<String> = ["obj", "mtl"].map(|e| format!("{name}.{e}")).to_vec();
+        match info.charts.filter(|c| c.tiles > 1) {
+            Some(c) => made.extend((0..c.tiles).map(|t| format!("{name}.{}.jpg", 1001 + t))),
+            None => made.push(format!("{name}.jpg")),
+        }
+        for f in made {
+            let p = dir.join(f);
             std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
         }
     }
@@ -1128,6 +1191,7 @@ fn main() -> Result<()> {
         n,
         neutral.tris.len(),
         (nf.folded, nvis),
+        nf.charts,
         &infos,
     )?;
     println!("done in {secs:.1} s");
@@ -1194,6 +1258,13 @@ fn bbox(p: &[V3]) -> (V3, V3) {
 /// Lays out, bakes and writes one mesh; returns its folded UV triangle count and, per
 /// vertex, whether it is on the outermost surface seen from the axis (visible in its own
 /// texture: its radius within 1 mm of the winning surface's at its texel).
+///
+/// What a scan holds is decided by a single-chart projection: the cylindrical one, or the
+/// spherical one for `--layout spherical` (a scanner seeing the head from all around that
+/// axis or centre keeps the outermost surface). The cylindrical and spherical layouts are
+/// that projection itself; `atlas` and `udim` lay the kept triangles out afresh as a packed
+/// chart atlas (`atlas.rs`), so that those scans hold the same surface as the cylindrical
+/// ones.
 fn emit(
     args: &Args,
     src: &Source,
@@ -1202,7 +1273,10 @@ fn emit(
     m: &Scan,
     light: Option<&Light>,
 ) -> Result<Emitted> {
-    let lay = layout::cylindrical(&m.pos, &m.tris);
+    let lay = match args.layout {
+        Layout::Spherical => layout::spherical(&m.pos, &m.tris),
+        _ => layout::cylindrical(&m.pos, &m.tris),
+    };
     let written;
     let (tw, th) = (tex.width, tex.height);
     let at = |ti: usize, b: [f64; 3]| -> V3 {
@@ -1213,9 +1287,9 @@ fn emit(
         }
         q
     };
-    let prio = |ti: usize, b: [f64; 3]| lay.cyl.radius(at(ti, b));
-    eprintln!("  axis at x {:.2}, z {:.2} mm", lay.cyl.cx, lay.cyl.cz);
-    let (img, best) = bake::bake(&lay.vt, &lay.tri_vt, args.size, prio, |ti, b| {
+    let prio = |ti: usize, b: [f64; 3]| lay.proj.radius(at(ti, b));
+    eprintln!("  {}", lay.proj.describe());
+    let color = |ti: usize, b: [f64; 3]| {
         // The original triangle and barycentric coordinates there.
         let (ot, ob) = m.parent.source(ti, b, &m.tris, p0, &src.tris);
         let tt = src.tri_tex[ot as usize];
@@ -1239,15 +1313,23 @@ fn emit(
             }
         }
         c
-    });
-    write::jpeg(&args.dir.join(format!("{}.jpg", m.name)), &img)?;
+    };
+    let packed = matches!(args.layout, Layout::Atlas | Layout::Udim);
+    let best = if packed {
+        // Only what the projection sees; the texture is baked into the atlas below.
+        bake::raster(&lay.vt, &lay.tri_vt, args.size, prio).best
+    } else {
+        let (img, best) = bake::bake(&lay.vt, &lay.tri_vt, args.size, prio, color);
+        write::jpeg(&args.dir.join(format!("{}.jpg", m.name)), &img)?;
+        best
+    };
     let sz = args.size;
     let mut vis: Vec<bool> = (0..m.pos.len())
         .map(|j| {
             let p = lay.vt[j];
             let x = ((p[0] * sz as f64 - 0.5).round().max(0.0) as usize).min(sz - 1);
             let y = (((1.0 - p[1]) * sz as f64 - 0.5).round().max(0.0) as usize).min(sz - 1);
-            lay.cyl.radius(m.pos[j]) >= best[y * sz + x] - 1.0
+            lay.proj.radius(m.pos[j]) >= best[y * sz + x] - 1.0
         })
         .collect();
     // Triangles on the outermost surface: all corners visible from the axis, not folded
@@ -1265,13 +1347,107 @@ fn emit(
             area > 0.0 && t.iter().all(|&v| vis[v as usize])
         })
         .collect();
-    if light.is_some() {
-        // A scan holds what a cylindrical scanner sees: only triangles on the outermost
-        // surface. The reference keeps its whole topology, pockets included.
-        let keep: Vec<usize> = (0..m.tris.len()).filter(|&f| good[f]).collect();
-        let tris: Vec<[u32; 3]> = keep.iter().map(|&f| m.tris[f]).collect();
+    // A scan holds what the scanner sees: only triangles on the outermost surface. The
+    // reference keeps its whole topology, pockets included.
+    let keep: Vec<usize> = if light.is_some() {
+        (0..m.tris.len()).filter(|&f| good[f]).collect()
+    } else {
+        (0..m.tris.len()).collect()
+    };
+    let tris: Vec<[u32; 3]> = keep.iter().map(|&f| m.tris[f]).collect();
+    let mut folded = lay.folded;
+    let mut chart_stats = None;
+    if packed {
+        let mut r = Rng::new(
+            args.seed.wrapping_mul(0x0A71_A5ED)
+                ^ m.name.bytes().fold(0xCBF2_9CE4_8422_2325u64, |h, c| {
+                    (h ^ c as u64).wrapping_mul(0x0100_0000_01B3)
+                }),
+        );
+        let mut params = atlas::Params {
+            size: args.size,
+            tiles: if args.layout == Layout::Udim {
+                2 + r.below(3)
+            } else {
+                1
+            },
+            seeds: 0,
+            charts: 60 + r.below(91),
+            cone_deg: 60.0,
+            gutter: 4.0,
+            mirror_share: 0.2,
+            seed: r.next_u64(),
+        };
+        params.seeds = (params.charts as f64 * 0.6) as usize;
+        let ta = std::time::Instant::now();
+        let at_ = atlas::build(&m.pos, &tris, &params);
+        folded = at_.flipped;
+        let udim = params.tiles > 1;
+        for t in 0..params.tiles {
+            let sel: Vec<usize> = (0..tris.len())
+                .filter(|&i| at_.tile[at_.chart[i] as usize] as usize == t)
+                .collect();
+            let vt: Vec<[f64; 2]> = at_.vt.iter().map(|q| [q[0] - t as f64, q[1]]).collect();
+            let tv: Vec<[u32; 3]> = sel.iter().map(|&i| at_.tri_vt[i]).collect();
+            let img = bake::shade(&bake::raster(&vt, &tv, args.size, |_, _| 0.0), |li, b| {
+                color(keep[sel[li]], b)
+            });
+            let file = if udim {
+                format!("{}.{}.jpg", m.name, 1001 + t)
+            } else {
+                format!("{}.jpg", m.name)
+            };
+            write::jpeg(&args.dir.join(file), &img)?;
+        }
+        let map = if udim {
+            format!("{}.<UDIM>.jpg", m.name)
+        } else {
+            format!("{}.jpg", m.name)
+        };
+        written = write::obj(
+            &args.dir,
+            &m.name,
+            &m.pos,
+            &tris,
+            &at_.vt,
+            &at_.tri_vt,
+            &map,
+            6,
+        )?;
+        let off_axis = at_
+            .rot_deg
+            .iter()
+            .filter(|&&d| {
+                let r = d.rem_euclid(90.0);
+                r.min(90.0 - r) > 5.0
+            })
+            .count();
+        let st = ChartStats {
+            charts: at_.charts,
+            mirrored: at_.mirrored,
+            off_axis,
+            tiles: params.tiles,
+            efficiency: at_.efficiency,
+            texels_per_mm: at_.texels_per_mm,
+            cone_charts: at_.cone_charts,
+            overlap_splits: at_.overlap_splits,
+            max_stretch: at_.max_stretch,
+            seed_charts: params.seeds,
+            segmented: at_.segmented,
+            target: params.charts,
+        };
+        println!(
+            "  atlas: {} charts ({} seeds, {} after segmenting, merged towards {}; {} from overlap splits), {} mirrored, {} rotated more than 5° off a quarter turn, {} tile(s), packing efficiency {:.1} %, {:.3} texels/mm, projection stretch at most {:.2}, {} flipped, {} degenerate; {:.1} s",
+            st.charts, st.seed_charts, st.segmented, st.target, st.overlap_splits, st.mirrored, st.off_axis, st.tiles,
+            100.0 * st.efficiency, st.texels_per_mm, st.max_stretch, folded, at_.degenerate, ta.elapsed().as_secs_f64()
+        );
+        chart_stats = Some(st);
+    } else {
         let tri_vt: Vec<[u32; 3]> = keep.iter().map(|&f| lay.tri_vt[f]).collect();
-        written = write::obj(&args.dir, &m.name, &m.pos, &tris, &lay.vt, &tri_vt)?;
+        let map = format!("{}.jpg", m.name);
+        written = write::obj(&args.dir, &m.name, &m.pos, &tris, &lay.vt, &tri_vt, &map, 5)?;
+    }
+    if light.is_some() {
         // A vertex is in the scan only if a kept triangle has it (the others are not
         // written): visible means on the scan's surface.
         let mut on_surface = vec![false; m.pos.len()];
@@ -1283,15 +1459,33 @@ fn emit(
         for (v, s) in vis.iter_mut().zip(on_surface) {
             *v &= s;
         }
-    } else {
-        written = write::obj(&args.dir, &m.name, &m.pos, &m.tris, &lay.vt, &lay.tri_vt)?;
     }
     Ok(Emitted {
-        folded: lay.folded,
+        folded,
         vis,
         written,
         keep: good,
+        charts: chart_stats,
     })
+}
+
+/// A packed atlas's figures, for the log and the README.
+#[derive(Clone, Copy, Debug)]
+pub struct ChartStats {
+    pub charts: usize,
+    pub seed_charts: usize,
+    pub mirrored: usize,
+    /// Charts rotated more than 5° away from every multiple of 90°.
+    pub off_axis: usize,
+    pub tiles: usize,
+    pub efficiency: f64,
+    pub texels_per_mm: f64,
+    pub cone_charts: usize,
+    pub overlap_splits: usize,
+    pub max_stretch: f64,
+    /// Charts after the segmentation and the count the merging aimed at.
+    pub segmented: usize,
+    pub target: usize,
 }
 
 /// What [`emit`] made of a mesh.
@@ -1305,4 +1499,6 @@ struct Emitted {
     /// Per triangle: on the outermost surface (kept in a scan; for the reference, the
     /// triangles inside the UV charts that landmarks may use).
     keep: Vec<bool>,
+    /// The atlas's figures (packed layouts).
+    charts: Option<ChartStats>,
 }

@@ -6,6 +6,17 @@ use uvtrack::image::Image;
 
 const NONE: u32 = u32::MAX;
 
+/// The rasterised UV layout: per texel (row-major, row 0 at the top) the winning triangle
+/// (`u32::MAX` where uncovered), the texel centre's barycentric coordinates in it and its
+/// priority (−∞ where uncovered).
+pub struct Raster {
+    pub w: usize,
+    pub h: usize,
+    pub owner: Vec<u32>,
+    pub bary: Vec<[f64; 3]>,
+    pub best: Vec<f64>,
+}
+
 /// Bakes a `size × size` RGB texture. `color(tri, bary)` gives the colour of the surface
 /// point with barycentric coordinates `bary` in triangle `tri`. Where UV triangles
 /// overlap, the highest `prio(tri, bary)` wins (the outermost surface), ties to the lower
@@ -20,6 +31,17 @@ pub fn bake<P, F>(
 where
     P: Fn(usize, [f64; 3]) -> f64,
     F: Fn(usize, [f64; 3]) -> [f32; 3] + Sync,
+{
+    let r = raster(vt, tri_vt, size, prio);
+    let img = shade(&r, color);
+    (img, r.best)
+}
+
+/// Rasterises the UV triangles at texel centres (tiny tolerance); where several cover a
+/// texel, the highest `prio` wins, ties to the lower triangle index.
+pub fn raster<P>(vt: &[[f64; 2]], tri_vt: &[[u32; 3]], size: usize, prio: P) -> Raster
+where
+    P: Fn(usize, [f64; 3]) -> f64,
 {
     let (w, h) = (size, size);
     let mut owner = vec![NONE; w * h];
@@ -90,6 +112,23 @@ where
             }
         }
     }
+    Raster {
+        w,
+        h,
+        owner,
+        bary,
+        best,
+    }
+}
+
+/// Colours the covered texels of a raster (`color(tri, bary)`), dilates the colours 4 texels
+/// outward (each uncovered texel next to covered ones takes their mean, 4 rounds) and fills
+/// the rest with flat grey.
+pub fn shade<F>(r: &Raster, color: F) -> Image
+where
+    F: Fn(usize, [f64; 3]) -> [f32; 3] + Sync,
+{
+    let (w, h, owner, bary) = (r.w, r.h, &r.owner, &r.bary);
     let rgb: Vec<[f32; 3]> = (0..w * h)
         .into_par_iter()
         .map(|i| {
@@ -154,7 +193,7 @@ where
             img.data[k * w * h + i] = if cov { ck.clamp(0.0, 1.0) } else { 0.5 };
         }
     }
-    (img, best)
+    img
 }
 
 /// Interleaved 8-bit RGB of a planar image.

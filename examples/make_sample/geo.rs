@@ -143,6 +143,71 @@ impl Cylinder {
     }
 }
 
+/// The centre of a spherical unwrap: on the cylinder axis ([`Cylinder::fit`]), at 30 % of
+/// the mesh's height below its top (about the ears' and eyes' height: the centre of the head,
+/// not of the bust).
+#[derive(Clone, Copy, Debug)]
+pub struct Sphere {
+    pub c: V3,
+}
+
+impl Sphere {
+    pub fn fit(pos: &[V3]) -> Sphere {
+        let cyl = Cylinder::fit(pos);
+        Sphere {
+            c: [cyl.cx, cyl.ymax - 0.3 * (cyl.ymax - cyl.ymin), cyl.cz],
+        }
+    }
+
+    /// Longitude in [−π, π] (0 = face front, growing towards +x; seam at the back) and
+    /// latitude mapped to [0, 1] (0 = the south pole, under the bust; 1 = above the skull).
+    pub fn raw(&self, p: V3) -> [f64; 2] {
+        let d = sub(p, self.c);
+        let lon = d[0].atan2(d[2]);
+        let lat = d[1].atan2(d[0].hypot(d[2]));
+        [lon, lat / std::f64::consts::PI + 0.5]
+    }
+
+    /// Distance from the centre.
+    pub fn radius(&self, p: V3) -> f64 {
+        norm(sub(p, self.c))
+    }
+}
+
+/// A single-chart projection of the whole head: the scanner-like cylindrical unwrap or a
+/// spherical one. Where the projection puts several surfaces on one point, the outermost
+/// (largest [`Projection::radius`]) is the one seen.
+#[derive(Clone, Copy, Debug)]
+pub enum Projection {
+    Cylinder(Cylinder),
+    Sphere(Sphere),
+}
+
+impl Projection {
+    /// Periodic angle in [−π, π] and the second coordinate in [0, 1].
+    pub fn raw(&self, p: V3) -> [f64; 2] {
+        match self {
+            Projection::Cylinder(c) => c.raw(p),
+            Projection::Sphere(s) => s.raw(p),
+        }
+    }
+    /// Distance from the axis (cylinder) or the centre (sphere).
+    pub fn radius(&self, p: V3) -> f64 {
+        match self {
+            Projection::Cylinder(c) => c.radius(p),
+            Projection::Sphere(s) => s.radius(p),
+        }
+    }
+    pub fn describe(&self) -> String {
+        match self {
+            Projection::Cylinder(c) => format!("axis at x {:.2}, z {:.2} mm", c.cx, c.cz),
+            Projection::Sphere(s) => {
+                format!("centre at ({:.2}, {:.2}, {:.2}) mm", s.c[0], s.c[1], s.c[2])
+            }
+        }
+    }
+}
+
 /// Standard normal deviate (Box–Muller on two uniforms).
 pub fn gauss01(rng: &mut Rng) -> f64 {
     let u1 = rng.f64().max(1e-300);

@@ -1,4 +1,6 @@
-//! The scanner-like cylindrical UV layout of a mesh, computed from its own shape:
+//! Single-chart projections of a mesh, computed from its own shape: the spherical one
+//! ([`spherical`]: longitude and latitude about the head's centre) and the scanner-like
+//! cylindrical one, described here:
 //! u = angle around the vertical axis through the cranium's centre (u = 0.5 at the face
 //! front, growing towards +x, seam at the back of the head), v = height normalised to the
 //! mesh's own vertical range. Triangles across the seam get their own texture coordinates
@@ -10,7 +12,7 @@
 //! and fold over in this projection; they are surfaces a cylindrical scanner would not
 //! see, and the baker lets the outermost surface win where UV triangles overlap.
 
-use super::geo::{Cylinder, V3};
+use super::geo::{Cylinder, Projection, Sphere, V3};
 
 /// A per-corner UV layout: `vt` coordinates in [0, 1]² (v up, OBJ convention) and, per
 /// triangle, the three `vt` indices. Vertex i's own (unshifted) `vt` is i.
@@ -19,19 +21,30 @@ pub struct UvLayout {
     pub tri_vt: Vec<[u32; 3]>,
     /// Triangles facing the axis (clockwise in UV): folded over.
     pub folded: usize,
-    /// The axis used (for the radius that decides overlaps).
-    pub cyl: Cylinder,
+    /// The axis or centre used (for the radius that decides overlaps).
+    pub proj: Projection,
 }
 
-/// Builds the layout of a mesh from its own shape.
+/// Builds the cylindrical layout of a mesh from its own shape.
 pub fn cylindrical(pos: &[V3], tris: &[[u32; 3]]) -> UvLayout {
-    let cyl = Cylinder::fit(pos);
+    projected(pos, tris, Projection::Cylinder(Cylinder::fit(pos)))
+}
+
+/// Builds the spherical layout of a mesh from its own shape: u = longitude about the
+/// vertical line through the head's centre ([`Sphere::fit`]; u = 0.5 at the face front,
+/// seam at the back), v = latitude (poles under the bust and above the skull), both with
+/// the cylindrical layout's margins, seam and pole handling.
+pub fn spherical(pos: &[V3], tris: &[[u32; 3]]) -> UvLayout {
+    projected(pos, tris, Projection::Sphere(Sphere::fit(pos)))
+}
+
+fn projected(pos: &[V3], tris: &[[u32; 3]], proj: Projection) -> UvLayout {
     let pi = std::f64::consts::PI;
     // Periodic u in [0, 1) (0 and 1 at the back) and v in [0, 1].
     let uv: Vec<[f64; 2]> = pos
         .iter()
         .map(|&p| {
-            let r = cyl.raw(p);
+            let r = proj.raw(p);
             [((r[0] + pi) / (2.0 * pi)).rem_euclid(1.0), r[1]]
         })
         .collect();
@@ -114,6 +127,6 @@ pub fn cylindrical(pos: &[V3], tris: &[[u32; 3]]) -> UvLayout {
         vt,
         tri_vt,
         folded,
-        cyl,
+        proj,
     }
 }

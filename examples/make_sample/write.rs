@@ -11,8 +11,10 @@ use uvtrack::fsutil::{write_atomic, write_bytes_atomic};
 use uvtrack::Error;
 
 /// Writes `name`.obj and .mtl with the vertices and texture coordinates that the faces use
-/// (in their order; unused ones are left out, as a scanner writes no loose points). Returns
+/// (in their order; unused ones are left out, as a scanner writes no loose points), the
+/// texture coordinates with `decimals` decimals and `map` as the MTL's `map_Kd`. Returns
 /// the numbers of vertices and triangles written.
+#[allow(clippy::too_many_arguments)]
 pub fn obj(
     dir: &Path,
     name: &str,
@@ -20,6 +22,8 @@ pub fn obj(
     tris: &[[u32; 3]],
     vt: &[[f64; 2]],
     tri_vt: &[[u32; 3]],
+    map: &str,
+    decimals: usize,
 ) -> Result<(usize, usize)> {
     let compact = |n: usize, idx: &[[u32; 3]]| {
         let mut new = vec![u32::MAX; n];
@@ -65,7 +69,7 @@ pub fn obj(
         let _ = writeln!(s, "v {:.3} {:.3} {:.3}", p[0], p[1], p[2]);
     }
     for t in vt {
-        let _ = writeln!(s, "vt {:.5} {:.5}", t[0], t[1]);
+        let _ = writeln!(s, "vt {:.d$} {:.d$}", t[0], t[1], d = decimals);
     }
     let _ = writeln!(s, "usemtl skin");
     for (t, tv) in tris.iter().zip(tri_vt) {
@@ -81,8 +85,7 @@ pub fn obj(
         );
     }
     write_bytes_atomic(&dir.join(format!("{name}.obj")), s.as_bytes())?;
-    let mtl =
-        format!("newmtl skin\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {name}.jpg\n");
+    let mtl = format!("newmtl skin\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {map}\n");
     write_bytes_atomic(&dir.join(format!("{name}.mtl")), mtl.as_bytes())?;
     Ok((pos.len(), tris.len()))
 }
@@ -105,13 +108,19 @@ pub fn jpeg(path: &Path, img: &uvtrack::image::Image) -> Result<()> {
 
 pub fn truth(
     path: &Path,
+    layout: super::Layout,
     infos: &[ScanInfo],
     pts: &[Vec<V3>],
     vis0: &[bool],
     masks: &[Vec<bool>],
 ) -> Result<()> {
     let mut s = String::new();
-    s.push_str("{\n  \"units\": \"mm\",\n  \"reference\": \"neutral.obj\",\n  \"scans\": {\n");
+    s.push_str("{\n  \"units\": \"mm\",\n  \"reference\": \"neutral.obj\",\n");
+    if layout != super::Layout::Cylindrical {
+        // The cylindrical sample's file predates the field; it is the default.
+        let _ = writeln!(s, "  \"layout\": \"{}\",", layout.name());
+    }
+    s.push_str("  \"scans\": {\n");
     for (k, (info, p)) in infos.iter().zip(pts).enumerate() {
         let _ = write!(s, "    \"{}\": [", info.name);
         for (i, q) in p.iter().enumerate() {
@@ -246,9 +255,18 @@ pub fn readme(
     n: usize,
     ntris: usize,
     nf: (usize, usize),
+    neutral_charts: Option<super::ChartStats>,
     infos: &[ScanInfo],
 ) -> Result<()> {
     let mut r = String::new();
+    let layout = args.layout;
+    let cyl = layout == super::Layout::Cylindrical;
+    let layout_what = match layout {
+        super::Layout::Cylindrical => "cylindrical UV layout",
+        super::Layout::Spherical => "spherical UV layout",
+        super::Layout::Atlas => "packed chart atlas (UV layout)",
+        super::Layout::Udim => "packed chart atlas over UDIM tiles",
+    };
     let _ = writeln!(r, "# Synthetic capture sequence with exact ground truth\n");
     let preset = args.preset;
     let remesh = infos.iter().any(|i| i.remesh);
@@ -259,9 +277,12 @@ pub fn readme(
     };
     let _ = writeln!(
         r,
-        "Preset **{}**: a reference scan and {what} of one real head, each with its own triangulation,\nvertex order, cylindrical UV layout and baked colour texture, plus the true position of every\nreference vertex on every scan and facial landmark files. Made for testing registration (UV\noptical flow + resampling).\n",
+        "Preset **{}**: a reference scan and {what} of one real head, each with its own triangulation,\nvertex order, {layout_what} and baked colour texture, plus the true position of every\nreference vertex on every scan and facial landmark files. Made for testing registration (UV\noptical flow + resampling).\n",
         preset.name()
     );
+    if !cyl {
+        let _ = writeln!(r, "{}\n", layout_intro(layout));
+    }
     let out = args.dir.display();
     let extra = match preset {
         super::Preset::Standard => String::new(),
@@ -278,17 +299,30 @@ pub fn readme(
     } else {
         format!(" --size {}", args.size)
     };
+    let size = if cyl {
+        size
+    } else {
+        format!(" --layout {}{size}", layout.name())
+    };
     let _ = writeln!(r, "## Regenerate\n\n```\ncargo run --release --example make_sample -- --head {} --texture {} --out {out} --seed {}{extra}{size}{noise}\n```\n", args.head.display(), args.texture.display(), args.seed);
     let _ = writeln!(r, "With the source scan in `meshes/lee_perry_smith/`, the presets are:\n\n- `cargo run --release --example make_sample` (`standard`, the shipped `meshes/sample`)\n- `cargo run --release --example make_sample -- --preset hard --out target/samples/hard`\n- `cargo run --release --example make_sample -- --preset sequence --out target/samples/sequence` (`--frames N`, default 30)\n\nCheck a folder with `cargo run --release --example make_sample -- --verify --out {out}`.\nOnly `meshes/sample` is committed; the other folders are made on demand (made in {:.0} s\nof wall-clock, all scans together).\n", infos.iter().map(|i| i.secs).sum::<f64>());
+    if !cyl {
+        let _ = writeln!(r, "Every preset takes `--layout cylindrical|spherical|atlas|udim` (default cylindrical). The\nshipped atlas sample `meshes/atlas` is `--preset standard --layout atlas --out meshes/atlas`;\nthe others are made on demand, e.g. `--preset hard --layout atlas --out\ntarget/samples/hard_atlas`. `--verify` also checks the charts of packed layouts: UV charts\n30–400, no UV triangle pair overlapping (separating-axis test, between or within charts), none\nflipped against its chart, none degenerate, at least 2 texels between charts, UDIM tiles\n1001… in a row (2–4, no triangle across a tile edge); it writes the layouts picture\n(`docs/atlas_layouts.png` for `meshes/atlas`).\n");
+    }
     let _ = writeln!(r, "Deterministic: the same command gives the same bytes. `--verify` checks an existing folder\n(vertex counts, truth on the scan surfaces, UV orientation and range, no-flow baseline: each\nreference vertex's neutral UV looked up in the scan's UV layout and compared with the truth)\nlandmarks: the reference's faces and barycentric coordinates, the scans' landmarks snapped onto\ntheir surfaces within the noise of the truth; the chordal error) and writes\n`docs/sample_textures.png` (`--preview` elsewhere).\n");
     let _ = writeln!(r, "## Files\n");
     let _ = writeln!(r, "| file | what |\n| --- | --- |");
-    let _ = writeln!(r, "| `neutral.obj` `.mtl` `.jpg` | the reference: the source head's own {n} vertices (same order) and {ntris} triangles, in mm; its own cylindrical UV layout; {sz}² texture baked from `Map-COL.jpg` |", sz = args.size);
+    let jpg = if layout == super::Layout::Udim {
+        "`.<UDIM>.jpg` (tiles `.1001.jpg`, `.1002.jpg`, …)"
+    } else {
+        "`.jpg`"
+    };
+    let _ = writeln!(r, "| `neutral.obj` `.mtl` {jpg} | the reference: the source head's own {n} vertices (same order) and {ntris} triangles, in mm; its own {layout_what}; {sz}² texture{} baked from `Map-COL.jpg` |", if layout == super::Layout::Udim { " per tile" } else { "" }, sz = args.size);
     for i in infos {
         let files = if i.glb {
             format!("`{}.glb` (binary glTF, texture embedded; written from the OBJ by uvtrack's GLB writer)", i.name)
         } else {
-            format!("`{}.obj` `.mtl` `.jpg`", i.name)
+            format!("`{}.obj` `.mtl` {jpg}", i.name)
         };
         let _ = writeln!(
             r,
@@ -360,7 +394,11 @@ pub fn readme(
         );
     }
     let _ = writeln!(r, "\n## How it was made\n");
-    let _ = writeln!(r, "- **UV layouts** (every mesh its own, computed from its own shape, as a scanner's cylindrical\n  unwrap): u = angle around a vertical axis (u = 0.5 at the face front, growing towards +x,\n  seam at the back of the head), v = height normalised to the mesh's own vertical range; both\n  mapped into [0.02, 0.98] × [0.01, 0.99]. The axis passes through the x-centre of the\n  cranium's bounding box (top 40 % of the height) and, in depth, halfway between the cranium's\n  centre and the neck's (slab at 25–30 % of the height): an axis through the cranium alone runs\n  about a centimetre from the front of the neck, which sits well behind the head. Triangles\n  across the seam get their own texture coordinates (duplicated `vt`, u shifted by one\n  period); the few triangles around the two poles (where the axis pierces the top of the skull\n  and the bottom cap) are clamped into [0, 1].\n- **Folds and visibility**: the source mesh is closed and has inward pockets (mouth, eye\n  sockets, nostrils, backs of the ears, the bottom cap under the shoulders). Their triangles\n  face the axis and fold over in the cylindrical projection ({} of {ntris} neutral triangles are\n  clockwise in UV) — surfaces a cylindrical scanner would not see. Where UV triangles overlap,\n  the baker keeps the outermost surface (largest distance from the axis). `truth.json` has\n  `visible_reference` (1 = reference vertex on the outermost surface of neutral.obj: {} of {n})\n  and, per scan, `visible` (1 = visible in neutral and in that scan). Registration can only\n  be expected to recover visible vertices; evaluate on those.\n- **What a scan holds**: like a cylindrical scanner, each scan keeps only the triangles of the\n  outermost surface (all corners visible from its axis, not folded in UV); the pockets are\n  dropped from the scans (faces, and the vertices only they used). The\n  reference keeps its whole topology, so registered outputs have every reference vertex.", nf.0, nf.1);
+    if cyl {
+        let _ = writeln!(r, "- **UV layouts** (every mesh its own, computed from its own shape, as a scanner's cylindrical\n  unwrap): u = angle around a vertical axis (u = 0.5 at the face front, growing towards +x,\n  seam at the back of the head), v = height normalised to the mesh's own vertical range; both\n  mapped into [0.02, 0.98] × [0.01, 0.99]. The axis passes through the x-centre of the\n  cranium's bounding box (top 40 % of the height) and, in depth, halfway between the cranium's\n  centre and the neck's (slab at 25–30 % of the height): an axis through the cranium alone runs\n  about a centimetre from the front of the neck, which sits well behind the head. Triangles\n  across the seam get their own texture coordinates (duplicated `vt`, u shifted by one\n  period); the few triangles around the two poles (where the axis pierces the top of the skull\n  and the bottom cap) are clamped into [0, 1].\n- **Folds and visibility**: the source mesh is closed and has inward pockets (mouth, eye\n  sockets, nostrils, backs of the ears, the bottom cap under the shoulders). Their triangles\n  face the axis and fold over in the cylindrical projection ({} of {ntris} neutral triangles are\n  clockwise in UV) — surfaces a cylindrical scanner would not see. Where UV triangles overlap,\n  the baker keeps the outermost surface (largest distance from the axis). `truth.json` has\n  `visible_reference` (1 = reference vertex on the outermost surface of neutral.obj: {} of {n})\n  and, per scan, `visible` (1 = visible in neutral and in that scan). Registration can only\n  be expected to recover visible vertices; evaluate on those.\n- **What a scan holds**: like a cylindrical scanner, each scan keeps only the triangles of the\n  outermost surface (all corners visible from its axis, not folded in UV); the pockets are\n  dropped from the scans (faces, and the vertices only they used). The\n  reference keeps its whole topology, so registered outputs have every reference vertex.", nf.0, nf.1);
+    } else {
+        let _ = writeln!(r, "{}", layout_how(layout, nf, ntris, n));
+    }
     let light = match args.preset {
         super::Preset::Standard => "a global gain of up to ±4 %, a ±1 % colour tint and a smooth multiplicative gain of up to ±5 % over the\n  (moved) surface",
         super::Preset::Hard => "a global gain of 7–10 % (either sign), a ±3 % colour tint and a smooth multiplicative\n  shading of up to ±10 % over the (moved) surface",
@@ -401,8 +439,51 @@ pub fn readme(
     if !remesh_lines.is_empty() {
         let _ = writeln!(r, "\nRemeshing:\n\n{}", remesh_lines.join("\n"));
     }
+    if let Some(nc) = neutral_charts {
+        let _ = writeln!(r, "\n## Atlases\n");
+        let _ = writeln!(r, "Per mesh: its charts (seed charts of the segmentation, charts after it, the count the merging\naimed at; charts added by splitting a self-overlapping projection), how many are mirrored and\nhow many are rotated more than 5° away from every quarter turn, its tiles, the packing efficiency\n(UV area of the charts over the tiles' area), the texel density and the largest area stretch of\na projected triangle (1 / cos of its angle to its chart's direction).\n");
+        let _ = writeln!(r, "| mesh | charts | seeds / segmented / aimed at / overlap splits | mirrored | rotated off a quarter turn | tiles | packing efficiency | texels per mm | largest stretch |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+        let row = |name: &str, c: &super::ChartStats| {
+            format!(
+                "| {name} | {} | {} / {} / {} / {} | {} ({:.0} %) | {} ({:.0} %) | {} | {:.1} % | {:.3} | {:.2} |",
+                c.charts, c.seed_charts, c.segmented, c.target, c.overlap_splits,
+                c.mirrored, 100.0 * c.mirrored as f64 / c.charts as f64,
+                c.off_axis, 100.0 * c.off_axis as f64 / c.charts as f64,
+                c.tiles, 100.0 * c.efficiency, c.texels_per_mm, c.max_stretch
+            )
+        };
+        let _ = writeln!(r, "{}", row("neutral", &nc));
+        for i in infos {
+            if let Some(c) = &i.charts {
+                let _ = writeln!(r, "{}", row(&i.name, c));
+            }
+        }
+    }
     let _ = writeln!(r, "\n## Licence and attribution\n");
     let _ = writeln!(r, "Derived from \"Infinite, 3D Head Scan by Lee Perry-Smith / Infinite-Realities, based on a work at\nwww.triplegangers.com, CC BY 3.0\" (Creative Commons Attribution 3.0 Unported). The meshes are\nthe scan's mesh, scaled, deformed and re-triangulated; the colour maps are derived from its\n`Map-COL.jpg` (re-baked into new UV layouts, with lighting changes on the scans). The licence\nnotice that came with the scan is in `Infinite-Scan_License.txt`. These derived files are\nunder the same CC BY 3.0 licence.");
     write_bytes_atomic(path, r.as_bytes())?;
     Ok(())
+}
+
+/// The paragraph after the README's first one for a non-cylindrical layout.
+fn layout_intro(layout: super::Layout) -> &'static str {
+    match layout {
+        super::Layout::Cylindrical => "",
+        super::Layout::Spherical => "Layout **spherical**: every mesh, the reference included, is unwrapped by longitude and\nlatitude about its own head centre (poles under the bust and above the skull) instead of the\nshipped sample's cylinder; a scan holds what that projection sees.",
+        super::Layout::Atlas => "Layout **atlas**: every mesh, the reference included, carries its own packed chart atlas, as\nphotogrammetry and structured-light software writes them (RealityCapture, Metashape, Artec):\n60–150 charts, each flattened on its own, rotated by any angle, about a fifth of them mirrored,\npacked in no surface order with gutters of at least 4 texels. Between two such layouts there\nis no smooth flow: this sample is for registration that works on any layout. The geometry,\nthe lighting, the truth and the landmarks are those of the cylindrical sample made with the\nsame preset and seed (`meshes/sample` for `standard`); only the UV layouts and textures differ.",
+        super::Layout::Udim => "Layout **udim**: every mesh, the reference included, carries its own packed chart atlas (as\n`--layout atlas`) spread over 2–4 UDIM tiles: u in [0, N), tile 1001 = [0,1)², 1002 =\n[1,2)×[0,1), …; the MTL's `map_Kd` names the set as `NAME.<UDIM>.jpg` (Blender/Mari\nconvention), one JPEG per tile. The geometry, the truth and the landmarks are those of the\ncylindrical sample made with the same preset and seed.",
+    }
+}
+
+/// The README's bullets on layouts, folds and visibility for a non-cylindrical layout.
+fn layout_how(layout: super::Layout, nf: (usize, usize), ntris: usize, n: usize) -> String {
+    if layout == super::Layout::Spherical {
+        return format!("- **UV layouts** (every mesh its own, computed from its own shape): u = longitude about the\n  vertical line through the head's centre (u = 0.5 at the face front, growing towards +x, seam\n  at the back), v = latitude (0 under the bust, 1 above the skull), both mapped into\n  [0.02, 0.98] × [0.01, 0.99]. The centre lies on the cylindrical sample's axis (x-centre of the\n  cranium, depth halfway between cranium and neck) at 30 % of the mesh's height below its top.\n  Triangles across the seam get their own texture coordinates (u shifted by one period); the\n  few around the two poles are clamped into [0, 1].\n- **Folds and visibility**: the pockets (mouth, eye sockets, nostrils, backs of the ears) and\n  surfaces hidden behind others as seen from the centre (the underside of the chin behind the\n  chest) fold over or overlap in the projection ({} of {ntris} neutral triangles are clockwise\n  in UV). Where UV triangles overlap, the baker keeps the outermost surface (largest distance\n  from the centre). `truth.json` has `visible_reference` (1 = reference vertex on the\n  outermost surface of neutral.obj seen from its centre: {} of {n}) and, per scan, `visible`\n  (1 = visible in neutral and in that scan). Evaluate on those.\n- **What a scan holds**: each scan keeps only the triangles of the outermost surface (all\n  corners visible from its centre, not folded in UV). The reference keeps its whole\n  topology, so registered outputs have every reference vertex.", nf.0, nf.1);
+    }
+    let tiles = if layout == super::Layout::Udim {
+        "\n- **UDIM tiles**: per mesh 2–4 tiles (drawn from its seed); every chart goes to the tile\n  where it ends lowest, so the tiles fill evenly; a texture per tile at the given size; u in\n  [0, N), tile 1001 + k = [k, k+1) × [0, 1)."
+    } else {
+        ""
+    };
+    format!("- **UV layouts** (every mesh its own, different for every scan; `atlas.rs`): the mesh's triangles\n  are cut into charts by variational shape approximation with a normal cone: seed triangles\n  drawn at random (area-weighted), six Lloyd rounds in which all charts grow at once across\n  edges, a triangle going to the chart that reaches it at the least cost |n − N|² + 0.6 |x −\n  X|² / L² (n, x its normal and centroid; N, X the chart's mean normal and centroid; L the\n  seed spacing) and never to one whose N is more than 60° from n; triangles no chart may take\n  start charts of their own. Then the smallest charts are merged into the neighbour nearest in\n  normal while the union keeps every normal within 60° of its mean, down to a count drawn per\n  mesh in 60–150. Each chart is projected onto the plane normal to its N (no triangle flips:\n  every normal is within 60° of N; area stretch at most 1 / cos 60° = 2); a chart whose\n  projection overlaps itself is split in two until none does. Every chart is mirrored with\n  probability 0.2, rotated by a uniform random angle (the packer may add a quarter turn) and\n  packed, largest first, onto per-column skylines at one texel density for all, its footprint\n  the texels within 2 + √½ texels of it, so that charts lie more than 4 texels apart; the\n  density is the largest at which all charts fit (bisection). Texture coordinates are written\n  with 6 decimals.{tiles}\n- **Folds and visibility**: no UV triangle folds or overlaps another. What a scan holds is decided\n  as in the cylindrical sample (a cylindrical scanner's view: the outermost surface seen from\n  the vertical axis), so `visible_reference` ({} of {n}) and `visible` are the cylindrical\n  sample's. The reference keeps its pockets (mouth, eye sockets, nostrils, backs of the ears, the\n  bottom cap), which get charts of their own. Evaluate on the visible vertices.\n- **What a scan holds**: each scan keeps only the triangles of the outermost surface seen from its\n  axis (as the cylindrical sample's scans); the reference keeps its whole topology, so\n  registered outputs have every reference vertex.", nf.1)
 }
