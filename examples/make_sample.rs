@@ -4,8 +4,9 @@
 //! `cargo run --release --example make_sample -- --head H --texture T --out meshes/sample`
 //! writes the reference `neutral.obj`, expression scans (own triangulation, own vertex
 //! order, own UV layout (`--layout`, cylindrical by default), own baked texture),
-//! `truth.json`, landmark files (`neutral.landmarks.json` with exact `face` + `bary`, `<scan>.landmarks.json` with noisy
-//! 3-D positions, `landmarks_truth.json` with the true positions) and a README.
+//! `truth.json`, landmark files (`neutral.landmarks.json` with exact `face` + `bary`,
+//! `<scan>.landmarks.json` with noisy 3-D positions, `landmarks_truth.json` with the true
+//! positions) and a README.
 //!
 //! Presets (`--preset`):
 //!

@@ -522,6 +522,30 @@ pub fn tri2_overlap(a: &[[f64; 2]; 3], b: &[[f64; 2]; 3], eps: f64) -> bool {
     true
 }
 
+/// How deep two 2-D triangles overlap: the least overlap of their projections over the six
+/// edge normals (≤ 0 when they are apart).
+pub fn tri2_depth(a: &[[f64; 2]; 3], b: &[[f64; 2]; 3]) -> f64 {
+    let mut depth = f64::INFINITY;
+    for t in [a, b] {
+        for k in 0..3 {
+            let (p, q) = (t[k], t[(k + 1) % 3]);
+            let (nx, ny) = (q[1] - p[1], p[0] - q[0]);
+            let l = nx.hypot(ny);
+            if l <= 0.0 {
+                continue;
+            }
+            let proj = |s: &[[f64; 2]; 3]| {
+                let v = s.map(|r| (r[0] * nx + r[1] * ny) / l);
+                (v[0].min(v[1]).min(v[2]), v[0].max(v[1]).max(v[2]))
+            };
+            let (a0, a1) = proj(a);
+            let (b0, b1) = proj(b);
+            depth = depth.min(a1.min(b1) - a0.max(b0));
+        }
+    }
+    depth
+}
+
 /// Distance from point p to the 2-D triangle t (0 inside).
 pub fn point_tri2_dist(p: [f64; 2], t: &[[f64; 2]; 3]) -> f64 {
     let cr =
@@ -546,8 +570,16 @@ pub fn point_tri2_dist(p: [f64; 2], t: &[[f64; 2]; 3]) -> f64 {
 }
 
 /// Pairs of triangles (indices into `tris2`) whose interiors overlap, found through a
-/// uniform grid of `cell`-sized cells over their bounding boxes.
-pub fn overlapping_pairs(tris2: &[[[f64; 2]; 3]], cell: f64, eps: f64) -> Vec<(u32, u32)> {
+/// uniform grid of `cell`-sized cells over their bounding boxes. With `clear = (corners,
+/// d)`, two triangles that share no corner index also count when they come closer than
+/// `d` (a margin for the rounding of written coordinates).
+pub fn overlapping_pairs(
+    tris2: &[[[f64; 2]; 3]],
+    cell: f64,
+    eps: f64,
+    clear: Option<(&[[u32; 3]], f64)>,
+) -> Vec<(u32, u32)> {
+    let pad = clear.map_or(0.0, |c| c.1);
     if tris2.is_empty() {
         return Vec::new();
     }
@@ -583,13 +615,25 @@ pub fn overlapping_pairs(tris2: &[[[f64; 2]; 3]], cell: f64, eps: f64) -> Vec<(u
         .flat_map_iter(|i| {
             let t = &tris2[i];
             let (x0, x1, y0, y1) = bbox(t);
+            let (x0, x1, y0, y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
             let mut found: Vec<(u32, u32)> = Vec::new();
             for y in cell_of(y0, 1)..=cell_of(y1, 1) {
                 for x in cell_of(x0, 0)..=cell_of(x1, 0) {
                     for &j in &cells[y * dims[0] + x] {
+                        let e = match clear {
+                            Some((ids, d)) => {
+                                let (a, b) = (ids[i], ids[j as usize]);
+                                if a.iter().any(|v| b.contains(v)) {
+                                    eps
+                                } else {
+                                    -d
+                                }
+                            }
+                            None => eps,
+                        };
                         if j as usize > i
                             && !found.iter().any(|p| p.1 == j)
-                            && tri2_overlap(t, &tris2[j as usize], eps)
+                            && tri2_overlap(t, &tris2[j as usize], e)
                         {
                             found.push((i as u32, j));
                         }
@@ -650,7 +694,9 @@ impl Flat {
         let t2: Vec<[[f64; 2]; 3]> = (0..self.faces.len()).map(|i| self.tri2(i)).collect();
         let a = self.area().max(1e-9);
         let cell = (a / t2.len().max(1) as f64).sqrt() * 2.0;
-        !overlapping_pairs(&t2, cell, 1e-9).is_empty()
+        // 0.005 mm (about 0.01 texel) clear between triangles without a common corner, so
+        // that no rounding of the written coordinates makes them overlap.
+        !overlapping_pairs(&t2, cell, 1e-9, Some((&self.local, 5e-3))).is_empty()
     }
 }
 

@@ -54,6 +54,8 @@ struct Charts {
     /// Pairs of UV triangles whose interiors overlap: in different charts, in one chart.
     overlap_between: usize,
     overlap_within: usize,
+    /// How deep the deepest pair of UV triangles overlaps (UV units), counted or not.
+    depth: f64,
     /// Least UV distance between triangles of different charts (UV units; ∞ for one chart).
     min_gap: f64,
     /// Total UV area of the triangles.
@@ -71,7 +73,7 @@ fn find(p: &mut [u32], mut x: u32) -> u32 {
     x
 }
 
-fn charts(m: &Mesh, gap_search: f64) -> Charts {
+fn charts(m: &Mesh, texels: f64, gap_search: f64) -> Charts {
     let nt = m.tri_vt.len();
     let mut parent: Vec<u32> = (0..m.vt.len() as u32).collect();
     for t in &m.tri_vt {
@@ -119,7 +121,21 @@ fn charts(m: &Mesh, gap_search: f64) -> Charts {
         .map(|t| t.map(|i| m.vt[i as usize]))
         .collect();
     let cell = (area / nt.max(1) as f64).sqrt() * 3.0;
-    let pairs = super::atlas::overlapping_pairs(&tri2, cell.max(1e-6), 1e-7);
+    // Overlaps shallower than a hundredth of a texel are the rounding of written
+    // coordinates (6 decimals in OBJ, f32 in glTF) of triangles that touch: reported as the
+    // deepest, not counted.
+    let found = super::atlas::overlapping_pairs(&tri2, cell.max(1e-6), 1e-12, None);
+    let depths: Vec<f64> = found
+        .iter()
+        .map(|&(a, b)| super::atlas::tri2_depth(&tri2[a as usize], &tri2[b as usize]))
+        .collect();
+    let depth = depths.iter().cloned().fold(0.0, f64::max);
+    let pairs: Vec<(u32, u32)> = found
+        .iter()
+        .zip(&depths)
+        .filter(|(_, &d)| d > 0.01 / texels)
+        .map(|(p, _)| *p)
+        .collect();
     let overlap_between = pairs
         .iter()
         .filter(|(a, b)| of[*a as usize] != of[*b as usize])
@@ -148,6 +164,7 @@ fn charts(m: &Mesh, gap_search: f64) -> Charts {
         degenerate,
         overlap_between,
         overlap_within,
+        depth,
         min_gap,
         area,
         straddling,
@@ -414,9 +431,9 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
         );
         ok &= in_range && wide <= 8;
         // (h) Charts: a packed atlas has tens to hundreds, none overlapping another or
-        // itself, no triangle flipped against its chart, gutters of a few texels, and (UDIM)
+        // itself (by more than 0.01 texel), no triangle flipped against its chart, gutters of a few texels, and (UDIM)
         // every triangle inside one tile, 2–4 tiles from 1001 on.
-        let ch = charts(m, 16.0 / texels);
+        let ch = charts(m, texels, 16.0 / texels);
         let nch = ch.orient.len();
         let mirrored = ch.orient.iter().filter(|&&o| o < 0.0).count();
         let tiles_ok = if layout == "udim" {
@@ -440,11 +457,12 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
             "none within 16 texels".into()
         };
         println!(
-            "(h) {name}: {nch} UV charts ({mirrored} mirrored), {} triangles flipped against their chart, {} degenerate; overlapping UV triangle pairs: {} between charts, {} within a chart; least gap between charts {gap}; tiles {:?} (UDIM {:?}), {} triangles across a tile edge; packing efficiency {:.1} %{}",
+            "(h) {name}: {nch} UV charts ({mirrored} mirrored), {} triangles flipped against their chart, {} degenerate; UV triangle pairs overlapping by more than 0.01 texel: {} between charts, {} within a chart (deepest overlap {:.1e} texels); least gap between charts {gap}; tiles {:?} (UDIM {:?}), {} triangles across a tile edge; packing efficiency {:.1} %{}",
             ch.flipped,
             ch.degenerate,
             ch.overlap_between,
             ch.overlap_within,
+            ch.depth * texels,
             ch.tiles,
             ch.tiles.iter().map(|t| 1001 + t).collect::<Vec<_>>(),
             ch.straddling,
@@ -592,7 +610,7 @@ pub fn run(dir: &Path, preview: &Path) -> Result<()> {
     // chart outlines over the textures of the reference and two scans.
     let out = if packed {
         let show: Vec<usize> = (0..meshes.len().min(3)).collect();
-        layouts_picture(dir, &meshes, &chart_info, &show, 420)?
+        layouts_picture(dir, &meshes, &chart_info, &show, 384)?
     } else {
         let a = uvtrack::image::load(&dir.join("neutral.jpg"))?;
         let first = scans.keys().next().context("truth.json: no scans")?;
