@@ -79,6 +79,8 @@ impl Registration {
             uv_tris: r.uv_tris().to_vec(),
             texture,
             source: Some(self.path.clone()),
+            // a UDIM reference's outputs are written as a tile set again
+            tiles: r.tile_grid().cloned(),
             ..Default::default()
         })
     }
