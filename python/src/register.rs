@@ -266,6 +266,10 @@ fn run(
         cfg.mask =
             Some(uvtrack::image::load_with_limit(m, cfg.max_texture_pixels).map_err(py_err)?);
     }
+    if s.mode == Mode::Chain && cfg.uv_space == uvtrack::register::UvSpace::Auto {
+        // chaining composes flows between the scans' own layouts
+        cfg.uv_space = uvtrack::register::UvSpace::Scan;
+    }
     let reg = Registration::new(reference, &cfg).map_err(py_err)?;
     // without `out`, a temporary folder (removed when `tmp` drops) takes the outputs
     let (out_dir, tmp) = match out {

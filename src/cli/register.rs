@@ -224,6 +224,10 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
         .as_deref()
         .map(uvtrack::register::truth::Truth::read)
         .transpose()?;
+    if a.mode == Mode::Chain && cfg.uv_space == UvSpace::Auto {
+        // chaining composes flows between the scans' own layouts
+        cfg.uv_space = UvSpace::Scan;
+    }
     let reg = Registration::new(&a.reference, &cfg)?;
     if let (Some(t), Some(tp)) = (&truth, &a.truth) {
         let nv = reg.reference.positions().len();

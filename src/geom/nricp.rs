@@ -29,8 +29,6 @@
 //! ends the schedule. Degenerate triangles are skipped; isolated vertices and components
 //! without any data keep their rigid pose (a tiny pull to it keeps the systems definite).
 
-#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::nonminimal_bool)] // snapshot of the geometry branch, replaced on merge
-
 use super::mesh3::{self, MeshRef};
 use super::sparse::{Pattern, SpdSolver};
 use super::surface::Surface;
@@ -40,8 +38,12 @@ use rayon::prelude::*;
 /// The pull of every vertex to its rigid pose (relative to a data pair's weight 1), which
 /// keeps the system definite where nothing else constrains a vertex.
 const ANCHOR: f64 = 1e-6;
-/// Cotangents are clamped to ± this (needle triangles).
+/// Cotangent edge weights are clamped to [MIN_EDGE_WEIGHT, MAX_COT] (needle triangles,
+/// obtuse angles).
 const MAX_COT: f64 = 100.0;
+const MIN_EDGE_WEIGHT: f64 = 0.01;
+/// Vertex areas (in squared mean spacings) are at least this.
+const MIN_MASS: f64 = 0.05;
 
 /// The regulariser of [`fit_nonrigid`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -186,8 +188,12 @@ pub struct NonRigidFit {
     pub levels: usize,
     /// Triangles whose normal turned by more than 90° from the input mesh.
     pub folds: usize,
-    /// Whether a stiffness level was undone because it folded triangles.
+    /// Whether a stiffness level was undone because it folded triangles that relaxing
+    /// could not unfold.
     pub stopped_for_folds: bool,
+    /// Vertices moved to unfold triangles (their displacement relaxed to their
+    /// neighbours'), summed over the levels.
+    pub relaxed_vertices: usize,
 }
 
 /// Fits `positions`/`tris` (the reference in its rigid pose on the surface) to `target`:
@@ -319,54 +325,77 @@ fn fit_welded(
     let bound = (p.max_distance * diag) as f32;
     let mut x = rest.clone();
     let mut world: Vec<[f32; 3]> = positions.to_vec();
-    let mut targets = vec![Target::default(); n];
+    let none = Target {
+        tri: u32::MAX,
+        ..Target::default()
+    };
+    let mut targets = vec![none; n];
+    let mut next_targets = Vec::with_capacity(n);
+    // per vertex, one proper triangle around it (the reciprocal search's guess)
+    let mut incident = vec![u32::MAX; n];
+    for (f, t) in tris.iter().enumerate() {
+        if mesh3::is_proper(*t, mesh.corners(f)) {
+            for &k in t {
+                incident[k as usize] = f as u32;
+            }
+        }
+    }
     let mut dists: Vec<f32> = Vec::with_capacity(n);
     let mut solves = 0;
     let mut levels = 0;
     let mut stopped_for_folds = false;
+    let mut weights = vec![0.0f64; n];
+    let mut goals = vec![[0.0f64; 3]; n];
+    let mut relaxed = 0usize;
+    let neighbours = vertex_neighbours(tris, n);
     for &s in &p.stiffness {
         let smoothing = s * diag / h;
         let before = x.clone();
-        for _ in 0..p.iterations {
+        for step in 0..p.iterations {
             let t_pair = std::time::Instant::now();
             (0..n)
                 .into_par_iter()
-                .map(|i| pairing.pair(&own, i, world[i], spacing[i], bound))
-                .collect_into_vec(&mut targets);
+                .map(|i| {
+                    // after a level's first step only the weighted vertices use a pair
+                    if step > 0 && weights[i] <= 0.0 {
+                        return Target {
+                            w: 0.0,
+                            ..targets[i]
+                        };
+                    }
+                    let guess = targets[i].tri;
+                    pairing.pair(&own, i, world[i], spacing[i], bound, guess, incident[i])
+                })
+                .collect_into_vec(&mut next_targets);
+            std::mem::swap(&mut targets, &mut next_targets);
             if p.trim > 0.0 {
-                dists.clear();
-                dists.extend(targets.iter().filter(|t| t.w > 0.0).map(|t| t.d));
-                if !dists.is_empty() {
-                    let keep = (((1.0 - p.trim) * dists.len() as f64).ceil() as usize)
-                        .clamp(1, dists.len());
-                    let (_, cut, _) = dists.select_nth_unstable_by(keep - 1, |a, b| a.total_cmp(b));
-                    let cut = *cut;
-                    for t in targets.iter_mut() {
-                        if t.d > cut {
-                            t.w = 0.0;
-                        }
-                    }
-                }
+                trim(&mut targets, &mut dists, p.trim);
             }
-            let data: Vec<(f64, [f64; 3])> = targets
-                .iter()
-                .zip(&x)
-                .map(|(t, xi)| {
-                    if t.w <= 0.0 {
-                        return (0.0, [0.0; 3]);
-                    }
+            // the pair's target: the closest point, or its tangent plane's foot
+            for (i, t) in targets.iter().enumerate() {
+                let xi = x[i];
+                goals[i] = if t.w > 0.0 {
                     let c = frame.to(t.q);
                     let nq = t.n.map(|v| v as f64);
                     let off =
                         (c[0] - xi[0]) * nq[0] + (c[1] - xi[1]) * nq[1] + (c[2] - xi[2]) * nq[2];
                     let m = p.tangential;
-                    let u = [0, 1, 2].map(|k| m * c[k] + (1.0 - m) * (xi[k] + off * nq[k]));
-                    (t.w as f64, u)
-                })
-                .collect();
+                    [0, 1, 2].map(|k| m * c[k] + (1.0 - m) * (xi[k] + off * nq[k]))
+                } else {
+                    // a vertex that lost its pair during the level stays where it is
+                    xi
+                };
+            }
             let t_pair = t_pair.elapsed().as_secs_f64() * 1e3;
             let t_solve = std::time::Instant::now();
-            let next = model.solve(smoothing, &data, &constraints)?;
+            if step == 0 {
+                // the pairs of the level's first step fix its weights and factorisation
+                for (w, t) in weights.iter_mut().zip(&targets) {
+                    *w = t.w as f64;
+                }
+                model.factorize(smoothing, &weights, &constraints)?;
+            }
+            let next = model.solve(&goals, &constraints)?;
             if std::env::var_os("UVT_TRACE").is_some() {
                 let mut why = [0usize; 5];
                 for t in targets.iter() {
@@ -374,7 +403,7 @@ fn fit_welded(
                 }
                 eprintln!(
                     "  level {s} (smoothing {smoothing:.2} spacings): pairs {} (rejected far/boundary/normal/reciprocal {:?}) pair {:.1} ms solve {:.1} ms",
-                    data.iter().filter(|d| d.0 > 0.0).count(),
+                    targets.iter().filter(|d| d.w > 0.0).count(),
                     &why[1..],
                     t_pair,
                     t_solve.elapsed().as_secs_f64() * 1e3
@@ -395,19 +424,43 @@ fn fit_welded(
                 break;
             }
         }
-        let folds = count_folds(tris, &x, &rest_normals);
+        let folded = folded_triangles(tris, &x, &rest_normals);
         if std::env::var_os("UVT_TRACE").is_some() {
-            eprintln!("  level {s}: folds {folds}");
+            eprintln!("  level {s}: folds {}", folded.len());
+            for &f in &folded {
+                let t = tris[f];
+                let [a, b, c] = t.map(|k| x[k as usize]);
+                let [ra, rb, rc] = t.map(|k| rest[k as usize]);
+                let nn = mesh3::cross(sub3(b, a), sub3(c, a));
+                let rn = mesh3::cross(sub3(rb, ra), sub3(rc, ra));
+                eprintln!(
+                    "    tri {f} {t:?}: signed area ratio {:.4}, rest area {:.5} quality {:.3}",
+                    mesh3::dot(nn, rn) / mesh3::dot(rn, rn),
+                    0.5 * mesh3::norm(rn),
+                    4.0 * 3f64.sqrt() * 0.5 * mesh3::norm(rn)
+                        / (mesh3::dot(sub3(rb, ra), sub3(rb, ra))
+                            + mesh3::dot(sub3(rc, rb), sub3(rc, rb))
+                            + mesh3::dot(sub3(ra, rc), sub3(ra, rc)))
+                );
+            }
         }
-        if folds > 0 && std::env::var_os("UVT_NOFOLDSTOP").is_none() {
-            // undo this level and stop: a looser one would fold more
-            x = before;
+        if !folded.is_empty() && std::env::var_os("UVT_NOFOLDSTOP").is_none() {
+            // relax the displacement around the folds; if that fails, keep the previous
+            // level's fit and stop (a looser level would fold more)
+            match relax_folds(&mut x, &rest, tris, &neighbours, &rest_normals, folded) {
+                Some(moved) => relaxed += moved,
+                None => {
+                    x = before;
+                    stopped_for_folds = true;
+                }
+            }
             for (w, xi) in world.iter_mut().zip(&x) {
                 *w = frame.from(*xi);
             }
             own.set_positions(&world)?;
-            stopped_for_folds = true;
-            break;
+            if stopped_for_folds {
+                break;
+            }
         }
         levels += 1;
     }
@@ -416,7 +469,18 @@ fn fit_welded(
     let match_bound = (p.match_distance * diag) as f32;
     let fin: Vec<Target> = (0..n)
         .into_par_iter()
-        .map(|i| pairing.pair(&own, i, world[i], spacing[i], match_bound))
+        .map(|i| {
+            let guess = targets[i].tri;
+            pairing.pair(
+                &own,
+                i,
+                world[i],
+                spacing[i],
+                match_bound,
+                guess,
+                incident[i],
+            )
+        })
         .collect();
     let matched: Vec<bool> = fin.iter().map(|t| t.w > 0.0).collect();
     let mut res: Vec<f64> = fin
@@ -458,7 +522,157 @@ fn fit_welded(
         levels,
         folds,
         stopped_for_folds,
+        relaxed_vertices: relaxed,
     })
+}
+
+/// Rounds of [`relax_folds`] (each with twice the radius).
+const RELAX_ROUNDS: usize = 4;
+
+/// Per vertex, its neighbours along the edges of proper and improper triangles alike.
+fn vertex_neighbours(tris: &[[u32; 3]], n: usize) -> Vec<Vec<u32>> {
+    let mut nb: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for t in tris {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            if a != b {
+                nb[a as usize].push(b);
+                nb[b as usize].push(a);
+            }
+        }
+    }
+    for v in nb.iter_mut() {
+        v.sort_unstable();
+        v.dedup();
+    }
+    nb
+}
+
+/// Removes folds by relaxing the displacement around them: the vertices within a radius
+/// of the folded triangles' corners (1, 2, 4, ... mean spacings, one round each while a
+/// fold is left) get the harmonic displacement of the patch (each vertex's the mean of its
+/// neighbours', the patch's rim fixed), which makes the patch a smoothly moved copy of the
+/// unfolded rest shape. Returns the
+/// number of vertices moved, or `None` when folds remain after `RELAX_ROUNDS` rounds.
+fn relax_folds(
+    x: &mut [[f64; 3]],
+    rest: &[[f64; 3]],
+    tris: &[[u32; 3]],
+    nb: &[Vec<u32>],
+    rest_normals: &[Option<[f64; 3]>],
+    mut folded: Vec<usize>,
+) -> Option<usize> {
+    let n = x.len();
+    let mut patch = vec![false; n];
+    let mut members: Vec<u32> = Vec::new();
+    for round in 0..RELAX_ROUNDS {
+        if folded.is_empty() {
+            return Some(members.len());
+        }
+        let radius = (1u32 << round) as f64;
+        // breadth-first from the folded corners, within `radius` of the nearest seed
+        let mut front: Vec<(u32, [f64; 3])> = folded
+            .iter()
+            .flat_map(|&f| tris[f])
+            .map(|v| (v, rest[v as usize]))
+            .collect();
+        let mut seen = vec![false; n];
+        for &(v, _) in &front {
+            seen[v as usize] = true;
+        }
+        while let Some((v, seed)) = front.pop() {
+            if !patch[v as usize] {
+                patch[v as usize] = true;
+                members.push(v);
+            }
+            for &u in &nb[v as usize] {
+                if !seen[u as usize] && dist(rest[u as usize], seed) <= radius {
+                    seen[u as usize] = true;
+                    front.push((u, seed));
+                }
+            }
+        }
+        harmonic_displacement(x, rest, nb, &patch, &members)?;
+        folded = folded_triangles(tris, x, rest_normals);
+    }
+    folded.is_empty().then_some(members.len())
+}
+
+/// Sets the displacement (from `rest`) of the `members` of `patch` to the harmonic one
+/// (uniform weights) with the displacement of the vertices around the patch fixed.
+/// `None` when the solve fails.
+fn harmonic_displacement(
+    x: &mut [[f64; 3]],
+    rest: &[[f64; 3]],
+    nb: &[Vec<u32>],
+    patch: &[bool],
+    members: &[u32],
+) -> Option<()> {
+    let m = members.len();
+    let mut local = vec![u32::MAX; x.len()];
+    for (k, &v) in members.iter().enumerate() {
+        local[v as usize] = k as u32;
+    }
+    let local_ref = &local;
+    let pattern = Pattern::new(
+        m,
+        members.iter().enumerate().flat_map(|(k, &v)| {
+            nb[v as usize]
+                .iter()
+                .filter(|u| patch[**u as usize])
+                .map(move |&u| (k, local_ref[u as usize] as usize))
+        }),
+    );
+    let mut values = vec![0.0; pattern.nnz()];
+    let mut rhs = vec![0.0; 3 * m];
+    for (k, &v) in members.iter().enumerate() {
+        let v = v as usize;
+        // a tiny pull to the current displacement keeps a patch without a rim definite
+        let d0 = sub3(x[v], rest[v]);
+        values[pattern.index(k, k)?] += nb[v].len() as f64 + 1e-9;
+        for c in 0..3 {
+            rhs[c * m + k] += 1e-9 * d0[c];
+        }
+        for &u in &nb[v] {
+            let u = u as usize;
+            if patch[u] {
+                let j = local[u] as usize;
+                if j < k {
+                    values[pattern.index(k, j)?] -= 1.0;
+                }
+            } else {
+                let d = sub3(x[u], rest[u]);
+                for c in 0..3 {
+                    rhs[c * m + k] += d[c];
+                }
+            }
+        }
+    }
+    let mut solver = SpdSolver::new(pattern, 3).ok()?;
+    solver.factorize(&values).ok()?;
+    solver.solve(&mut rhs, 3).ok()?;
+    for (k, &v) in members.iter().enumerate() {
+        let v = v as usize;
+        x[v] = [0, 1, 2].map(|c| rest[v][c] + rhs[c * m + k]);
+    }
+    Some(())
+}
+
+/// Drops (w = 0) the worst `fraction` of the pairs by distance.
+fn trim(targets: &mut [Target], dists: &mut Vec<f32>, fraction: f64) {
+    dists.clear();
+    dists.extend(targets.iter().filter(|t| t.w > 0.0).map(|t| t.d));
+    if dists.is_empty() {
+        return;
+    }
+    let keep = (((1.0 - fraction) * dists.len() as f64).ceil() as usize).clamp(1, dists.len());
+    let (_, cut, _) = dists.select_nth_unstable_by(keep - 1, |a, b| a.total_cmp(b));
+    let cut = *cut;
+    for t in targets.iter_mut() {
+        if t.d > cut {
+            t.w = 0.0;
+        }
+    }
 }
 
 /// Per vertex, the mean length of its edges in proper triangles (0 for an isolated one).
@@ -505,6 +719,8 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
 #[derive(Clone, Copy, Default)]
 struct Target {
     why: u8,
+    /// The target triangle (`u32::MAX` for none): the next step's guess.
+    tri: u32,
     q: [f32; 3],
     n: [f32; 3],
     d: f32,
@@ -532,35 +748,51 @@ impl Pairing<'_> {
     /// inside the mesh (an eyeball behind the eyelid, the inside of the mouth) whose
     /// closest target point belongs to the outer surface in front of it.
     #[inline]
-    fn pair(&self, own: &Surface, i: usize, x: [f32; 3], spacing: f32, bound: f32) -> Target {
+    fn pair(
+        &self,
+        own: &Surface,
+        i: usize,
+        x: [f32; 3],
+        spacing: f32,
+        bound: f32,
+        guess: u32,
+        own_tri: u32,
+    ) -> Target {
         let normal = own.vertex_normals()[i];
         let none = Target {
             d: f32::INFINITY,
+            tri: u32::MAX,
             ..Target::default()
         };
         if mesh3::dot32(normal, normal) < 0.5 {
             return none;
         }
-        let Some(h) = self.target.project(x, bound) else {
+        let guess = (guess != u32::MAX).then_some(guess);
+        let Some(h) = self.target.project_near(x, bound, guess) else {
             return Target { why: 1, ..none };
         };
+        // a rejected pair still gives the next step its guess
+        let none = Target { tri: h.tri, ..none };
         if h.on_boundary {
             return Target { why: 2, ..none };
         }
         if mesh3::dot32(normal, h.normal) < self.cos_max {
             return Target { why: 3, ..none };
         }
-        if self.reciprocal && h.distance > 0.0 {
-            let back = own.project(h.point, h.distance * 1.0001 + 1e-6);
+        // |back − x| ≤ |back − q| + |q − x| ≤ 2 d: no need to look when that passes
+        let tolerance = (RECIPROCAL_SPACINGS * spacing).max(RECIPROCAL_FRACTION * h.distance);
+        if self.reciprocal && 2.0 * h.distance > tolerance {
+            let back = own.project_near(h.point, h.distance * 1.0001 + 1e-6, Some(own_tri));
             if let Some(b) = back {
                 let gap = mesh3::norm(mesh3::sub(b.point, x)) as f32;
-                if gap > (RECIPROCAL_SPACINGS * spacing).max(RECIPROCAL_FRACTION * h.distance) {
+                if gap > tolerance {
                     return Target { why: 4, ..none };
                 }
             }
         }
         Target {
             why: 0,
+            tri: h.tri,
             q: h.point,
             n: h.normal,
             d: h.distance,
@@ -585,9 +817,15 @@ fn face_normals(tris: &[[u32; 3]], x: &[[f64; 3]]) -> Vec<Option<[f64; 3]>> {
 
 /// Triangles proper in the rest pose whose normal now points against the rest normal.
 fn count_folds(tris: &[[u32; 3]], x: &[[f64; 3]], rest: &[Option<[f64; 3]>]) -> usize {
+    folded_triangles(tris, x, rest).len()
+}
+
+/// The indices of the triangles that [`count_folds`] counts.
+fn folded_triangles(tris: &[[u32; 3]], x: &[[f64; 3]], rest: &[Option<[f64; 3]>]) -> Vec<usize> {
     tris.iter()
         .zip(rest)
-        .filter(|(t, r)| {
+        .enumerate()
+        .filter(|(_, (t, r))| {
             let Some(r) = r else { return false };
             let [a, b, c] = t.map(|k| x[k as usize]);
             let n = mesh3::cross(
@@ -596,17 +834,26 @@ fn count_folds(tris: &[[u32; 3]], x: &[[f64; 3]], rest: &[Option<[f64; 3]>]) -> 
             );
             mesh3::dot(n, *r) <= 0.0
         })
-        .count()
+        .map(|(f, _)| f)
+        .collect()
 }
 
-/// A regulariser with its solver: one step from data targets (working frame).
+/// A regulariser with its solver (working frame). The weights are set, and the system
+/// factorised, once per stiffness level; each step then solves for new targets.
 trait Model {
-    /// The new positions for weights and targets `data` (per vertex), smoothing length
-    /// `smoothing` (in mean vertex spacings) and point constraints.
-    fn solve(
+    /// Factorises the system for smoothing length `smoothing` (in mean vertex spacings),
+    /// per-vertex data weights and the point constraints' weights.
+    fn factorize(
         &mut self,
         smoothing: f64,
-        data: &[(f64, [f64; 3])],
+        weights: &[f64],
+        constraints: &[(usize, [f64; 3], f64)],
+    ) -> Result<()>;
+    /// The new positions for per-vertex data targets (used where the weight is > 0) and
+    /// the constraints' targets, with the last factorisation.
+    fn solve(
+        &mut self,
+        targets: &[[f64; 3]],
         constraints: &[(usize, [f64; 3], f64)],
     ) -> Result<Vec<[f64; 3]>>;
 }
@@ -625,10 +872,18 @@ struct LaplacianModel {
     bending: Vec<f64>,
     /// `L M⁻¹ L · rest`, per coordinate (column-major n × 3).
     bending_rest: Vec<f64>,
+    /// Vertex k's terms of `L M⁻¹ L` (entries `term_ptr[k]..term_ptr[k + 1]`): its value
+    /// index and value, so that the bending can be weighted per vertex.
+    term_ptr: Vec<usize>,
+    term_idx: Vec<usize>,
+    term_val: Vec<f64>,
     diag: Vec<usize>,
     rest: Vec<[f64; 3]>,
     values: Vec<f64>,
     rhs: Vec<f64>,
+    /// The weights and stiffness of the last factorisation.
+    weights: Vec<f64>,
+    alpha: f64,
 }
 
 impl LaplacianModel {
@@ -645,6 +900,8 @@ impl LaplacianModel {
         };
         match weights {
             LaplacianWeights::Cotangent => {
+                // per edge ½ Σ cot of the opposite angles, summed before clamping
+                let mut cots: Vec<((usize, usize), f64)> = Vec::with_capacity(3 * mesh.tris.len());
                 for (f, t) in mesh.tris.iter().enumerate() {
                     if !mesh3::is_proper(*t, mesh.corners(f)) {
                         continue;
@@ -659,10 +916,28 @@ impl LaplacianModel {
                         let (i, j) = (t[(k + 1) % 3] as usize, t[(k + 2) % 3] as usize);
                         let a = sub3(rest[i], p[k]);
                         let b = sub3(rest[j], p[k]);
-                        let cot = (mesh3::dot(a, b) / area2).clamp(-MAX_COT, MAX_COT);
-                        add(&mut rows, i, j, 0.5 * cot);
+                        cots.push(((i.min(j), i.max(j)), 0.5 * mesh3::dot(a, b) / area2));
                         mass[t[k] as usize] += area2 / 6.0;
                     }
+                }
+                cots.sort_unstable_by_key(|c| c.0);
+                let mut k = 0;
+                while k < cots.len() {
+                    let (e, mut w) = cots[k];
+                    k += 1;
+                    while k < cots.len() && cots[k].0 == e {
+                        w += cots[k].1;
+                        k += 1;
+                    }
+                    // Negative weights (obtuse opposite angles) make L indefinite, and its
+                    // null space then holds wobbles that the bending cannot see: on
+                    // sliver-strewn meshes those fold. Clamped to positive, L is a weighted
+                    // graph Laplacian (null space: the constants per component).
+                    add(&mut rows, e.0, e.1, w.clamp(MIN_EDGE_WEIGHT, MAX_COT));
+                }
+                // slivers' tiny areas would make their bending rows huge
+                for m in mass.iter_mut().filter(|m| **m > 0.0) {
+                    *m = m.max(MIN_MASS);
                 }
             }
             LaplacianWeights::Uniform => {
@@ -701,33 +976,27 @@ impl LaplacianModel {
                 })
                 .collect::<Vec<_>>(),
         );
-        let mut bending = vec![0.0; pattern.nnz()];
+        // vertex k's share of B: (entry, value) for the pairs of its closed neighbourhood
+        let mut term_ptr = vec![0usize; n + 1];
+        let mut term_idx = Vec::new();
+        let mut term_val = Vec::new();
         for k in 0..n {
-            if mass[k] <= 0.0 {
-                continue;
-            }
-            let r = &rows[k];
-            for &(i, li) in r {
-                for &(j, lj) in r {
-                    if j > i {
-                        continue;
+            if mass[k] > 0.0 {
+                let r = &rows[k];
+                for &(i, li) in r {
+                    for &(j, lj) in r {
+                        if j > i {
+                            continue;
+                        }
+                        let idx = pattern.index(i, j).ok_or_else(|| {
+                            Error::invalid("non-rigid fit: bending pattern is incomplete")
+                        })?;
+                        term_idx.push(idx);
+                        term_val.push(li * lj / mass[k]);
                     }
-                    let idx = pattern.index(i, j).ok_or_else(|| {
-                        Error::invalid("non-rigid fit: bending pattern is incomplete")
-                    })?;
-                    bending[idx] += li * lj / mass[k];
                 }
             }
-        }
-        let mut bending_rest = vec![0.0; 3 * n];
-        for (idx, (c, r)) in pattern.entries().enumerate() {
-            let v = bending[idx];
-            for k in 0..3 {
-                bending_rest[k * n + r] += v * rest[c][k];
-                if r != c {
-                    bending_rest[k * n + c] += v * rest[r][k];
-                }
-            }
+            term_ptr[k + 1] = term_idx.len();
         }
         let diag = (0..n)
             .map(|i| {
@@ -737,16 +1006,24 @@ impl LaplacianModel {
             })
             .collect();
         let values = vec![0.0; pattern.nnz()];
+        let nnz = pattern.nnz();
         let solver = SpdSolver::new(pattern, 3)?;
-        Ok(LaplacianModel {
+        let mut model = LaplacianModel {
             solver,
-            bending,
-            bending_rest,
+            bending: vec![0.0; nnz],
+            bending_rest: vec![0.0; 3 * n],
+            term_ptr,
+            term_idx,
+            term_val,
             diag,
             rest: rest.to_vec(),
             values,
             rhs: vec![0.0; 3 * n],
-        })
+            weights: vec![0.0; n],
+            alpha: 0.0,
+        };
+        model.stiffen(&vec![1.0; n]);
+        Ok(model)
     }
 }
 
@@ -755,48 +1032,76 @@ fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
+impl LaplacianModel {
+    /// The bending `L M⁻¹ L` with vertex k's terms weighted by `multiplier[k]`.
+    fn stiffen(&mut self, multiplier: &[f64]) {
+        let n = self.rest.len();
+        self.bending.iter_mut().for_each(|b| *b = 0.0);
+        for (k, c) in multiplier.iter().enumerate() {
+            for t in self.term_ptr[k]..self.term_ptr[k + 1] {
+                self.bending[self.term_idx[t]] += c * self.term_val[t];
+            }
+        }
+        self.bending_rest.iter_mut().for_each(|b| *b = 0.0);
+        for (idx, (c, r)) in self.solver.pattern().entries().enumerate() {
+            let v = self.bending[idx];
+            for k in 0..3 {
+                self.bending_rest[k * n + r] += v * self.rest[c][k];
+                if r != c {
+                    self.bending_rest[k * n + c] += v * self.rest[r][k];
+                }
+            }
+        }
+    }
+}
+
 impl Model for LaplacianModel {
-    fn solve(
+    fn factorize(
         &mut self,
         smoothing: f64,
-        data: &[(f64, [f64; 3])],
+        weights: &[f64],
         constraints: &[(usize, [f64; 3], f64)],
-    ) -> Result<Vec<[f64; 3]>> {
-        let n = self.rest.len();
+    ) -> Result<()> {
         let alpha = smoothing.powi(4);
+        self.alpha = alpha;
         for (v, b) in self.values.iter_mut().zip(&self.bending) {
             *v = alpha * b;
         }
-        for (k, r) in self.rhs.iter_mut().zip(&self.bending_rest) {
-            *k = alpha * r;
+        for (i, w) in weights.iter().enumerate() {
+            self.values[self.diag[i]] += ANCHOR + w.max(0.0);
         }
-        let add_point = |values: &mut [f64], rhs: &mut [f64], i: usize, w: f64, u: [f64; 3]| {
-            values[self.diag[i]] += w;
+        for &(i, _, w) in constraints {
+            self.values[self.diag[i]] += w;
+        }
+        self.weights.copy_from_slice(weights);
+        self.solver.factorize(&self.values)
+    }
+
+    fn solve(
+        &mut self,
+        targets: &[[f64; 3]],
+        constraints: &[(usize, [f64; 3], f64)],
+    ) -> Result<Vec<[f64; 3]>> {
+        let n = self.rest.len();
+        for (k, r) in self.rhs.iter_mut().zip(&self.bending_rest) {
+            *k = self.alpha * r;
+        }
+        let rhs = &mut self.rhs;
+        let mut add = |i: usize, w: f64, u: [f64; 3]| {
             for k in 0..3 {
                 rhs[k * n + i] += w * u[k];
             }
         };
         for i in 0..n {
-            add_point(&mut self.values, &mut self.rhs, i, ANCHOR, self.rest[i]);
-            let (w, u) = data[i];
-            if w > 0.0 {
-                add_point(&mut self.values, &mut self.rhs, i, w, u);
+            add(i, ANCHOR, self.rest[i]);
+            if self.weights[i] > 0.0 {
+                add(i, self.weights[i], targets[i]);
             }
         }
         for &(i, u, w) in constraints {
-            add_point(&mut self.values, &mut self.rhs, i, w, u);
+            add(i, w, u);
         }
-        let t = std::time::Instant::now();
-        self.solver.factorize(&self.values)?;
-        let tf = t.elapsed().as_secs_f64() * 1e3;
         self.solver.solve(&mut self.rhs, 3)?;
-        if std::env::var_os("UVT_TRACE").is_some() {
-            eprintln!(
-                "    factorize {tf:.1} ms, solve {:.1} ms, factor {} entries",
-                t.elapsed().as_secs_f64() * 1e3 - tf,
-                self.solver.factor_len()
-            );
-        }
         Ok((0..n)
             .map(|i| [self.rhs[i], self.rhs[n + i], self.rhs[2 * n + i]])
             .collect())
@@ -810,6 +1115,10 @@ struct AffineModel {
     solver: SpdSolver,
     /// The graph-Laplacian stiffness `L ⊗ G²` in the pattern's order.
     stiffness: Vec<f64>,
+    /// Per edge, its vertices and the value indices of its (i,i), (j,j), (i,j) entries
+    /// per row of the 4×4 blocks; and G².
+    edge_terms: Vec<(usize, usize, [[usize; 3]; 4])>,
+    g2: [f64; 4],
     /// Per vertex, the positions of its 4×4 diagonal block's lower entries
     /// (`block[i][a][b]`, b ≤ a).
     block: Vec<[[usize; 4]; 4]>,
@@ -820,6 +1129,7 @@ struct AffineModel {
     /// Edges and G² (for the per-step stiffness scale).
     values: Vec<f64>,
     rhs: Vec<f64>,
+    weights: Vec<f64>,
     n: usize,
 }
 
@@ -846,20 +1156,25 @@ impl AffineModel {
         }
         let pattern = Pattern::new(4 * n, entries);
         let g2 = [1.0, 1.0, 1.0, gamma * gamma];
-        let mut stiffness = vec![0.0; pattern.nnz()];
         let at = |pattern: &Pattern, r: usize, c: usize| {
             pattern
                 .index(r, c)
                 .ok_or_else(|| Error::invalid("non-rigid fit: affine pattern is incomplete"))
         };
+        let mut edge_terms = Vec::with_capacity(edges.len());
         for e in &edges {
             let (i, j) = (e[0] as usize, e[1] as usize);
-            for a in 0..4 {
-                stiffness[at(&pattern, 4 * i + a, 4 * i + a)?] += g2[a];
-                stiffness[at(&pattern, 4 * j + a, 4 * j + a)?] += g2[a];
-                stiffness[at(&pattern, 4 * i + a, 4 * j + a)?] -= g2[a];
+            let mut idx = [[0usize; 3]; 4];
+            for (a, row) in idx.iter_mut().enumerate() {
+                *row = [
+                    at(&pattern, 4 * i + a, 4 * i + a)?,
+                    at(&pattern, 4 * j + a, 4 * j + a)?,
+                    at(&pattern, 4 * i + a, 4 * j + a)?,
+                ];
             }
+            edge_terms.push((i, j, idx));
         }
+        let stiffness = vec![0.0; pattern.nnz()];
         let mut block = vec![[[0usize; 4]; 4]; n];
         for (i, bl) in block.iter_mut().enumerate() {
             for a in 0..4 {
@@ -875,28 +1190,47 @@ impl AffineModel {
             .collect();
         let values = vec![0.0; pattern.nnz()];
         let solver = SpdSolver::new(pattern, 3)?;
-        Ok(AffineModel {
+        let mut model = AffineModel {
             solver,
             stiffness,
+            edge_terms,
+            g2,
             block,
             vt,
             unit,
             values,
             rhs: vec![0.0; 12 * n],
+            weights: vec![0.0; n],
             n,
-        })
+        };
+        model.stiffen(&vec![1.0; n]);
+        Ok(model)
+    }
+}
+
+impl AffineModel {
+    /// The edge stiffness with each edge weighted by the larger multiplier of its ends.
+    fn stiffen(&mut self, multiplier: &[f64]) {
+        self.stiffness.iter_mut().for_each(|s| *s = 0.0);
+        for &(i, j, idx) in &self.edge_terms {
+            let c = multiplier[i].max(multiplier[j]);
+            for (a, e) in idx.iter().enumerate() {
+                let w = c * self.g2[a];
+                self.stiffness[e[0]] += w;
+                self.stiffness[e[1]] += w;
+                self.stiffness[e[2]] -= w;
+            }
+        }
     }
 }
 
 impl Model for AffineModel {
-    fn solve(
+    fn factorize(
         &mut self,
         smoothing: f64,
-        data: &[(f64, [f64; 3])],
+        weights: &[f64],
         constraints: &[(usize, [f64; 3], f64)],
-    ) -> Result<Vec<[f64; 3]>> {
-        let n = self.n;
-        let m = 4 * n;
+    ) -> Result<()> {
         // data residuals in affine units (ṽᵀX − u·unit). The edge term is first order: a
         // displacement varying over ℓ changes a neighbour's translation by about d·h/ℓ, so
         // the two terms balance over `smoothing` = ℓ/h spacings when α = smoothing²
@@ -904,54 +1238,66 @@ impl Model for AffineModel {
         for (v, s) in self.values.iter_mut().zip(&self.stiffness) {
             *v = alpha * s;
         }
-        self.rhs.iter_mut().for_each(|r| *r = 0.0);
-        let unit = self.unit;
-        let (values, rhs, block, vt) = (&mut self.values, &mut self.rhs, &self.block, &self.vt);
-        // the anchor: X → the identity (the rest position), ANCHOR · |Xᵢ − X⁰|²
-        let x0 = [
-            [1.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0],
-            [0.0, 0.0, 1.0],
-            [0.0, 0.0, 0.0],
-        ];
-        for i in 0..n {
-            for a in 0..4 {
-                values[block[i][a][a]] += ANCHOR;
-                for k in 0..3 {
-                    rhs[k * m + 4 * i + a] += ANCHOR * x0[a][k];
-                }
+        let (values, block, vt) = (&mut self.values, &self.block, &self.vt);
+        // the anchor pulls Xᵢ to the identity (the rest position): ANCHOR · |Xᵢ − X⁰|²
+        for bl in block.iter() {
+            for (a, row) in bl.iter().enumerate() {
+                values[row[a]] += ANCHOR;
             }
         }
-        let mut add_point = |i: usize, w: f64, u: [f64; 3]| {
+        let mut add = |i: usize, w: f64| {
             let v = vt[i];
             for a in 0..4 {
                 for b in 0..=a {
                     values[block[i][a][b]] += w * v[a] * v[b];
                 }
+            }
+        };
+        for (i, w) in weights.iter().enumerate() {
+            if *w > 0.0 {
+                add(i, *w);
+            }
+        }
+        for &(i, _, w) in constraints {
+            add(i, w);
+        }
+        self.weights.copy_from_slice(weights);
+        self.solver.factorize(&self.values)
+    }
+
+    fn solve(
+        &mut self,
+        targets: &[[f64; 3]],
+        constraints: &[(usize, [f64; 3], f64)],
+    ) -> Result<Vec<[f64; 3]>> {
+        let n = self.n;
+        let m = 4 * n;
+        let unit = self.unit;
+        self.rhs.iter_mut().for_each(|r| *r = 0.0);
+        let (rhs, vt) = (&mut self.rhs, &self.vt);
+        for i in 0..n {
+            for k in 0..3 {
+                // ANCHOR · X⁰: the identity's rows
+                rhs[k * m + 4 * i + k] += ANCHOR;
+            }
+        }
+        let mut add = |i: usize, w: f64, u: [f64; 3]| {
+            let v = vt[i];
+            for a in 0..4 {
                 for k in 0..3 {
                     rhs[k * m + 4 * i + a] += w * v[a] * u[k] * unit;
                 }
             }
         };
-        for (i, &(w, u)) in data.iter().enumerate() {
-            if w > 0.0 {
-                add_point(i, w, u);
+        for i in 0..n {
+            if self.weights[i] > 0.0 {
+                add(i, self.weights[i], targets[i]);
             }
         }
         for &(i, u, w) in constraints {
-            add_point(i, w, u);
+            add(i, w, u);
         }
-        let t = std::time::Instant::now();
-        self.solver.factorize(&self.values)?;
-        let tf = t.elapsed().as_secs_f64() * 1e3;
         self.solver.solve(&mut self.rhs, 3)?;
-        if std::env::var_os("UVT_TRACE").is_some() {
-            eprintln!(
-                "    factorize {tf:.1} ms, solve {:.1} ms, factor {} entries",
-                t.elapsed().as_secs_f64() * 1e3 - tf,
-                self.solver.factor_len()
-            );
-        }
         let rhs = &self.rhs;
         Ok((0..n)
             .map(|i| {

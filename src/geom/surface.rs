@@ -39,6 +39,8 @@ pub struct Surface {
     mesh: parry3d::shape::TriMesh,
     /// Index in the input of each triangle of `mesh`.
     tri_of: Vec<u32>,
+    /// Index in `mesh` of each input triangle (`u32::MAX` for one left out).
+    part_of: Vec<u32>,
     /// Per triangle of `mesh`, bit k set when the edge opposite corner k is a boundary.
     boundary_edges: Vec<u8>,
     /// Per input vertex, whether it lies on a boundary edge.
@@ -79,6 +81,10 @@ impl Surface {
                 "the mesh has no triangle of non-zero area to snap to",
             ));
         }
+        let mut part_of = vec![u32::MAX; m.tris.len()];
+        for (k, &f) in tri_of.iter().enumerate() {
+            part_of[f as usize] = k as u32;
+        }
         let weld = mesh3::weld_by_position(m.positions);
         let normals = mesh3::vertex_normals(m, &weld);
         let (all_edges, boundary_vertex) = mesh3::boundary_flags(m, &weld);
@@ -98,6 +104,7 @@ impl Surface {
             hi,
             mesh,
             tri_of,
+            part_of,
             boundary_edges,
             boundary_vertex,
             normals,
@@ -206,15 +213,30 @@ impl Surface {
     /// The closest point to `p` if it is within `max_distance` (`f32::INFINITY` for no
     /// bound), with its normal and boundary flag. `None` also for a non-finite `p`.
     pub fn project(&self, p: [f32; 3], max_distance: f32) -> Option<Hit> {
+        self.project_near(p, max_distance, None)
+    }
+
+    /// [`Surface::project`] with a guess of the closest triangle (input index; for
+    /// instance the answer for a nearby point): its distance bounds the search, which is
+    /// then faster. The answer is the same as without the guess.
+    pub fn project_near(&self, p: [f32; 3], max_distance: f32, guess: Option<u32>) -> Option<Hit> {
         if !p.iter().all(|c| c.is_finite()) {
             return None;
         }
         let q = Vector::new(p[0], p[1], p[2]);
-        let max = if max_distance.is_finite() {
+        let mut max = if max_distance.is_finite() {
             max_distance
         } else {
             f32::MAX
         };
+        if let Some(&k) = guess.and_then(|g| self.part_of.get(g as usize)) {
+            if k != u32::MAX {
+                use parry3d::query::PointQuery;
+                let d = self.mesh.triangle(k).distance_to_local_point(q, false);
+                // a hair more, so that the guessed triangle itself passes the bound
+                max = max.min(d * (1.0 + 1e-5) + 1e-6);
+            }
+        }
         let (proj, (fid, loc)) = self
             .mesh
             .project_local_point_and_get_location_with_max_dist(q, false, max)?;

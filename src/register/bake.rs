@@ -346,3 +346,108 @@ fn dist3(a: [f32; 3], b: [f32; 3]) -> f64 {
     let d = [0, 1, 2].map(|i| (a[i] - b[i]) as f64);
     (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
 }
+
+/// A scan unwrapped by the registration space's own projection: the scan brought into the
+/// reference's frame by `to_reference` (the inverse of its rigid pose) and unwrapped about
+/// the space's cylinder as the reference was ([`CylinderFrame::unwrap`]), with its colours
+/// rasterised into that layout at `w × h` from its own texture. This is the map that a
+/// scanner whose unwrap is the reference's would have written, whatever layout the scan
+/// came with, so the flow compares two projections of skin alike. The returned mesh keeps
+/// the scan's positions (its own frame) and holds the shown triangles; `valid` is 1 where a
+/// triangle covers the texel.
+pub fn unwrap_scan(
+    source: &BakeSource,
+    frame: &crate::register::space::CylinderFrame,
+    to_reference: &crate::geom::Similarity,
+    w: usize,
+    h: usize,
+) -> Result<(Scan, Baked)> {
+    let scan = source.scan;
+    let mut in_ref = scan.positions().to_vec();
+    to_reference.apply_all(&mut in_ref);
+    let un = frame.unwrap(&in_ref, scan.tris(), w, h)?;
+    if un.tri_of.is_empty() {
+        return Err(Error::invalid(
+            "the scan shows no triangle in the registration space's unwrap",
+        ));
+    }
+    let tris: Vec<[u32; 3]> = un.tri_of.iter().map(|&f| scan.tris()[f as usize]).collect();
+    let baked = transfer(source, &un.uvs, &un.uv_tris, &un.tri_of, w, h)?;
+    let mesh = Scan::new(crate::mesh::ScanParts {
+        positions: scan.positions().to_vec(),
+        tris,
+        uvs: un.uvs,
+        uv_tris: un.uv_tris,
+        texture: Some(baked.map.clone()),
+        ..Default::default()
+    })?;
+    Ok((mesh, baked))
+}
+
+/// The scan's colours carried into another layout of its own triangles: `uv_tris[i]` (into
+/// `uvs`) lays out the scan's triangle `tri_of[i]`, and each texel of that layout at
+/// `w × h` takes the scan's colour at the same barycentric point of the triangle in the
+/// scan's own layout (no closest-point search: the layouts share the surface). `valid` is 1
+/// where a triangle covers the texel; the rest is filled by push-pull.
+pub fn transfer(
+    source: &BakeSource,
+    uvs: &[[f32; 2]],
+    uv_tris: &[[u32; 3]],
+    tri_of: &[u32],
+    w: usize,
+    h: usize,
+) -> Result<Baked> {
+    let raster = rasterise(uvs, uv_tris, w, h)?;
+    let scan = source.scan;
+    let suv = scan.uvs();
+    let stris = scan.uv_tris();
+    let ch = source.texture.channels;
+    let n = w * h;
+    let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let mut col = vec![0.0f32; ch * w];
+            let mut val = vec![0.0f32; w];
+            let mut c = [0.0f32; 4];
+            for x in 0..w {
+                let hit = raster.at(x, y);
+                if hit.tri == u32::MAX {
+                    continue;
+                }
+                let Some(ut) = tri_of
+                    .get(hit.tri as usize)
+                    .and_then(|&f| stris.get(f as usize))
+                else {
+                    continue;
+                };
+                let q = [0, 1].map(|i| {
+                    (0..3)
+                        .map(|k| hit.bary[k] as f64 * suv[ut[k] as usize][i] as f64)
+                        .sum::<f64>()
+                });
+                source.colour(q, &mut c[..ch]);
+                for k in 0..ch {
+                    col[k * w + x] = c[k];
+                }
+                val[x] = 1.0;
+            }
+            (col, val)
+        })
+        .collect();
+    let mut map = Image::new(w, h, ch);
+    let mut valid = vec![0.0f32; n];
+    for (y, (col, val)) in rows.into_iter().enumerate() {
+        for k in 0..ch {
+            map.data[k * n + y * w..k * n + (y + 1) * w].copy_from_slice(&col[k * w..(k + 1) * w]);
+        }
+        valid[y * w..(y + 1) * w].copy_from_slice(&val);
+    }
+    let covered = raster.covered().max(1);
+    let valid_fraction = valid.iter().filter(|v| **v > 0.5).count() as f64 / covered as f64;
+    fill_outside(&mut map, &valid);
+    Ok(Baked {
+        map,
+        valid,
+        valid_fraction,
+    })
+}

@@ -69,7 +69,17 @@ impl PreparedSpace {
         let mesh = space.mesh(space.gather(reference.positions()), None)?;
         let density = texture_density(&mesh, space.width, space.height);
         let source = BakeSource::new(reference, density)?;
-        let baked = bake(&mesh, &source, space.width, space.height, &bake_params)?;
+        // the reference's colours in the space: carried from its own layout triangle by
+        // triangle (a made layout lays out the reference's own triangles; its own layout
+        // is its own), as every scan's unwrap is
+        let baked = super::bake::transfer(
+            &source,
+            &space.uvs,
+            &space.uv_tris,
+            &space.tri_of,
+            space.width,
+            space.height,
+        )?;
         let mut cfg = config.clone();
         cfg.resolution = Some(space.width);
         if space.kind != SpaceKind::Own {
@@ -78,7 +88,14 @@ impl PreparedSpace {
                 let mut masked = reference.clone();
                 masked.set_texture(Some(m.to_grey()), None);
                 let ms = BakeSource::new(&masked, density)?;
-                let mb = bake(&mesh, &ms, space.width, space.height, &bake_params)?;
+                let mb = super::bake::transfer(
+                    &ms,
+                    &space.uvs,
+                    &space.uv_tris,
+                    &space.tri_of,
+                    space.width,
+                    space.height,
+                )?;
                 cfg.mask = Some(mb.map);
             }
         }
@@ -392,6 +409,134 @@ impl PreparedSpace {
             bake_valid: baked.valid_fraction,
             proxy_map: baked.map,
         })
+    }
+}
+
+impl PreparedSpace {
+    /// Registers a scan through its own unwrap in a cylindrical space
+    /// ([`super::bake::unwrap_scan`]): the flow from the reference's map to the scan's
+    /// (both projections of skin by the same cylinder, so they differ by what the skin and
+    /// the head did, as two scans unwrapped alike do), each vertex's UV point followed into
+    /// the scan's unwrap and taken on the scan's surface there. `pose` maps the reference
+    /// into the scan (the rigid alignment); `fit_on_scan` (one position per reference
+    /// vertex) stands where the flow does not: a vertex keeps the flow's point only when it
+    /// landed inside the scan's unwrap, the flow is confident there (at least
+    /// `min_confidence`), the space is not degenerate there (stretch at most
+    /// [`SPACE_MAX_STRETCH`]), and the point lies within `far` of the fit. The flow starts
+    /// from the configured pre-alignment and is steered by the automatic matches and
+    /// `extra`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn register_unwrapped(
+        &self,
+        source: &BakeSource,
+        pose: &crate::geom::Similarity,
+        fit_on_scan: &[[f32; 3]],
+        extra: &[crate::flow::Match],
+        stretch: &[f64],
+        far: f64,
+        min_confidence: f32,
+    ) -> Result<SpaceRegistration> {
+        let frame = self.space.frame.as_ref().ok_or_else(|| {
+            Error::invalid("the registration space has no cylinder to unwrap the scan by")
+        })?;
+        let (w, h) = (self.space.width, self.space.height);
+        let (mesh, baked) = super::bake::unwrap_scan(source, frame, &pose.inverse(), w, h)?;
+        let target = PreparedScan::with_map(mesh, baked.map.clone(), baked.valid.clone())?;
+        let (flow, run) = self.reference.flow_to_with(&target, None, extra)?;
+        let followed = self.reference.resample(&target, &flow)?;
+        let before = self.reference.alignment(&target, &Flow::zeros(w, h));
+        let after = self.reference.alignment(&target, &flow);
+        let vc = match &self.reference.config.confidence {
+            Some(cp) => {
+                let back =
+                    super::confidence::backward_flow(&self.reference, &target, cp.backward_scale)?;
+                Some(super::confidence::vertex_confidence(
+                    &self.reference,
+                    &followed,
+                    &after.warped,
+                    Some(&back),
+                    cp,
+                ))
+            }
+            None => None,
+        };
+        let fit = self.space.gather(fit_on_scan);
+        let n = fit.len();
+        let mut confidence: Vec<f32> = match &vc {
+            Some(c) => c.confidence.clone(),
+            None => vec![1.0; n],
+        };
+        let mut positions = fit.clone();
+        let mut on_scan = vec![false; n];
+        for v in 0..n {
+            let p = followed.positions[v];
+            let ok = followed.status[v] == VertexStatus::Inside
+                && confidence[v] >= min_confidence
+                && stretch.get(v).copied().unwrap_or(0.0) <= SPACE_MAX_STRETCH
+                && (super::dist(&p, &fit[v]) as f64) <= far;
+            if ok {
+                positions[v] = p;
+                on_scan[v] = true;
+            } else {
+                confidence[v] = 0.0;
+            }
+        }
+        Ok(SpaceRegistration {
+            positions,
+            on_scan,
+            flow,
+            run,
+            followed,
+            confidence,
+            vertex_confidence: vc,
+            before,
+            after,
+            bake_valid: baked.valid_fraction,
+            proxy_map: baked.map,
+        })
+    }
+
+    /// [`Self::landmark_matches`] for [`Self::register_unwrapped`]: the scan's landmark at
+    /// its texel in the scan's unwrap (`pose` maps the reference into the scan).
+    pub fn landmark_matches_unwrapped(
+        &self,
+        pairs: &[super::geometry::LandmarkPair],
+        pose: &crate::geom::Similarity,
+    ) -> Vec<([f32; 2], [f32; 2], f32)> {
+        let s = &self.space;
+        let Some(frame) = s.frame.as_ref() else {
+            return Vec::new();
+        };
+        let mut in_space =
+            vec![u32::MAX; s.tri_of.iter().map(|&t| t as usize + 1).max().unwrap_or(0)];
+        for (i, &t) in s.tri_of.iter().enumerate() {
+            in_space[t as usize] = i as u32;
+        }
+        let (w, h) = (self.reference.width, self.reference.height);
+        let to_ref = pose.inverse();
+        pairs
+            .iter()
+            .filter_map(|p| {
+                let st = *in_space.get(p.face as usize)?;
+                if st == u32::MAX {
+                    return None;
+                }
+                let ut = s.uv_tris[st as usize];
+                let uv = [0, 1].map(|i| {
+                    (0..3)
+                        .map(|k| p.bary[k] * s.uvs[ut[k] as usize][i] as f64)
+                        .sum::<f64>()
+                });
+                let from = texel_from_uv(uv, [0.0, 0.0], w, h);
+                let q = frame.uv(to_ref.apply(p.scan));
+                let to = texel_from_uv([q[0].rem_euclid(1.0), q[1]], [0.0, 0.0], w, h);
+                Some((
+                    [from[0] as f32, from[1] as f32],
+                    [to[0] as f32, to[1] as f32],
+                    p.weight,
+                ))
+            })
+            .collect()
     }
 }
 

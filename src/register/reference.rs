@@ -44,7 +44,16 @@ impl Registration {
         config: &RegisterConfig,
         t: Instant,
     ) -> Result<Self> {
-        let space = PreparedSpace::new(&reference, path, config, config.space_layout)?;
+        // the made (cylindrical) space unless the flow is to run between the scans' own
+        // layouts, which needs the reference's own
+        let kind = config
+            .space_layout
+            .unwrap_or(if config.uv_space == super::UvSpace::Scan {
+                super::space::SpaceKind::Own
+            } else {
+                super::space::SpaceKind::Cylindrical
+            });
+        let space = PreparedSpace::new(&reference, path, config, Some(kind))?;
         let stretch = space.stretch();
         let diagonal = diagonal(reference.positions());
         Ok(Registration {

@@ -410,6 +410,21 @@ pub const SCAN_PATH_MIN_CONFIDENCE: f32 = 0.5;
 /// geometric fit leaves.
 pub const SCAN_PATH_MAX_FROM_FIT: f64 = 0.02;
 
+/// Least confidence at which the flow's point stands in a made (cylindrical) registration
+/// space, where every scan is unwrapped as the reference is
+/// ([`super::proxy::PreparedSpace::register_unwrapped`]). Low on purpose: measured on the
+/// sample and its atlas variant (tools: `examples/diag_register.rs`), the flow's point
+/// beats the geometric fit on the face at every confidence (0.27 mm against 2.6 mm where
+/// the confidence is below 0.1: the fit cannot see skin slide), and what the fit does
+/// better (the neck, the scalp) it does by 0.03 mm; below this the flow has no support.
+pub const SPACE_MIN_CONFIDENCE: f32 = 0.05;
+
+/// Farthest the flow's point in a made space may be from the geometric fit, as a fraction
+/// of the reference's diagonal, before the fit stands: 2.5 % is 13 mm on the sample's head
+/// and shoulders (529 mm), above the largest skin motion of an expression relative to the
+/// fit (10 mm on the sample) and below the errors of a flow that left the surface.
+pub const SPACE_MAX_FROM_FIT: f64 = 0.025;
+
 /// Registers one scan (see the module docs of [`super`] for the stages).
 fn register_scan(
     reg: &Registration,
@@ -537,7 +552,7 @@ fn register_scan(
     };
     // the flow and the registered vertices
     let tf = Instant::now();
-    let extra = flow_landmarks(reg, uv_path, &lm_pairs, &pairs3d, &geo.fit);
+    let extra = flow_landmarks(reg, uv_path, &lm_pairs, &pairs3d, &geo);
     let nv = reg.reference.positions().len();
     let (positions, conf, flow, run, folds, target, before, after, registered, fallback) =
         match uv_path {
@@ -632,7 +647,19 @@ fn register_scan(
                         nv,
                     )
                 } else {
-                    let sr = sp.register(&source, &geo.fit, None, &extra, &reg.stretch)?;
+                    let sr = if sp.space.frame.is_some() {
+                        sp.register_unwrapped(
+                            &source,
+                            &geo.pose,
+                            &fit_on_scan,
+                            &extra,
+                            &reg.stretch,
+                            SPACE_MAX_FROM_FIT * reg.diagonal,
+                            SPACE_MIN_CONFIDENCE,
+                        )?
+                    } else {
+                        sp.register(&source, &geo.fit, None, &extra, &reg.stretch)?
+                    };
                     let mut conf = vec![0.0f32; nv];
                     for (i, &v) in sp.space.vertex_of.iter().enumerate() {
                         positions[v as usize] = sr.positions[i];
@@ -841,7 +868,7 @@ fn flow_landmarks(
     uv_path: UvPath,
     pairs: &super::landmarks::Pairs,
     pairs3d: &[super::geometry::LandmarkPair],
-    fit: &[[f32; 3]],
+    geo: &super::geometry::Geometry,
 ) -> Vec<crate::flow::Match> {
     let prepared = reg.prepared();
     let (w, h) = (prepared.width, prepared.height);
@@ -857,9 +884,19 @@ fn flow_landmarks(
                 weight: wt * weight,
             })
             .collect(),
+        UvPath::Registration if reg.space.space.frame.is_some() => reg
+            .space
+            .landmark_matches_unwrapped(pairs3d, &geo.pose)
+            .into_iter()
+            .map(|(from, to, wt)| crate::flow::Match {
+                from,
+                to,
+                weight: wt * weight,
+            })
+            .collect(),
         UvPath::Registration => reg
             .space
-            .landmark_matches(pairs3d, fit)
+            .landmark_matches(pairs3d, &geo.fit)
             .into_iter()
             .map(|(from, to, wt)| crate::flow::Match {
                 from,

@@ -374,6 +374,19 @@ fn seam_uvs(frame: &CylinderFrame, pos: &[[f32; 3]], t: [u32; 3]) -> ([[f64; 2];
     (uv, shifted)
 }
 
+/// Barycentric points at which [`visible_triangles`] tests a triangle.
+const SAMPLES: [[f64; 3]; 10] = [
+    [1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0],
+    [0.96, 0.02, 0.02],
+    [0.02, 0.96, 0.02],
+    [0.02, 0.02, 0.96],
+    [0.49, 0.49, 0.02],
+    [0.02, 0.49, 0.49],
+    [0.49, 0.02, 0.49],
+    [0.7, 0.15, 0.15],
+    [0.15, 0.7, 0.15],
+    [0.15, 0.15, 0.7],
+];
 /// Which triangles a cylindrical unwrap shows at `w × h`: not folded (the orientation of
 /// the area majority) and frontmost from the axis at their centre (within
 /// [`VISIBILITY_TOLERANCE`]). Returns the shown share of the area and the flags.
@@ -388,7 +401,6 @@ fn visible_triangles(
     let mut uv_tris = Vec::with_capacity(tris.len());
     let mut depth = Vec::with_capacity(tris.len());
     let mut signed = Vec::with_capacity(tris.len());
-    let mut centre_uv = Vec::with_capacity(tris.len());
     for t in tris {
         let (uv, _) = seam_uvs(frame, pos, *t);
         let n = uvs.len() as u32;
@@ -398,10 +410,6 @@ fn visible_triangles(
         let a = (uv[1][0] - uv[0][0]) * (uv[2][1] - uv[0][1])
             - (uv[1][1] - uv[0][1]) * (uv[2][0] - uv[0][0]);
         signed.push(a);
-        centre_uv.push([
-            (uv[0][0] + uv[1][0] + uv[2][0]) / 3.0,
-            (uv[0][1] + uv[1][1] + uv[2][1]) / 3.0,
-        ]);
     }
     let majority: f64 = tris
         .iter()
@@ -419,21 +427,27 @@ fn visible_triangles(
         if signed[f] * majority <= 0.0 || a <= 0.0 {
             continue;
         }
-        let c = centre_uv[f];
-        let tc = texel_from_uv([c[0].rem_euclid(1.0), c[1]], [0.0, 0.0], w, h);
-        let (x, y) = (tc[0].round(), tc[1].round());
-        if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
-            continue;
-        }
-        let hit = raster.at(x as usize, y as usize);
-        let ok = if hit.tri == u32::MAX || hit.tri as usize == f {
-            true
-        } else {
+        // shown when frontmost at its centre and at nine points by its corners and edges: a triangle partly hidden (behind an ear, the chin, a nostril's rim) would
+        // overlap what hides it in the layout, and a point there would find either
+        let uv = &uvs[3 * f..3 * f + 3];
+        let ok = SAMPLES.iter().all(|b| {
+            let p = [0, 1]
+                .map(|i| b[0] * uv[0][i] as f64 + b[1] * uv[1][i] as f64 + b[2] * uv[2][i] as f64);
+            let tc = texel_from_uv([p[0].rem_euclid(1.0), p[1]], [0.0, 0.0], w, h);
+            let (x, y) = (tc[0].round(), tc[1].round());
+            if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
+                return false;
+            }
+            let hit = raster.at(x as usize, y as usize);
+            if hit.tri == u32::MAX || hit.tri as usize == f {
+                return true;
+            }
             let d = depth[hit.tri as usize];
             let front = hit.bary[0] * d[0] + hit.bary[1] * d[1] + hit.bary[2] * d[2];
-            let mine = (depth[f][0] + depth[f][1] + depth[f][2]) / 3.0;
-            mine as f64 >= front as f64 - tol
-        };
+            let mine =
+                b[0] * depth[f][0] as f64 + b[1] * depth[f][1] as f64 + b[2] * depth[f][2] as f64;
+            mine >= front as f64 - tol
+        });
         if ok {
             visible[f] = true;
             shown += a;
@@ -702,5 +716,76 @@ pub fn layout_similarity(pairs: &[([f64; 2], [f64; 2])]) -> LayoutSimilarity {
         agreeing,
         affine: best.1,
         alike: agreeing >= LAYOUT_ALIKE_MIN,
+    }
+}
+
+/// A mesh unwrapped by a cylindrical frame ([`CylinderFrame::unwrap`]).
+#[derive(Clone, Debug)]
+pub struct Unwrapped {
+    /// Index into the mesh's triangles of each triangle the unwrap shows.
+    pub tri_of: Vec<u32>,
+    /// Its UV triangles (into `uvs`).
+    pub uv_tris: Vec<[u32; 3]>,
+    /// One UV per vertex of a shown triangle.
+    pub uvs: Vec<[f32; 2]>,
+    /// Share of the mesh's surface area shown.
+    pub area_share: f64,
+}
+
+impl CylinderFrame {
+    /// Unwraps a mesh (positions in this frame's coordinates) as the space unwraps the
+    /// reference: the triangles frontmost from the axis and not folded at `w × h`, with
+    /// their UVs. A triangle across the seam is there twice, once past each side of the
+    /// map, as the space's own seam triangles reach past its right side.
+    pub fn unwrap(
+        &self,
+        pos: &[[f32; 3]],
+        tris: &[[u32; 3]],
+        w: usize,
+        h: usize,
+    ) -> Result<Unwrapped> {
+        let (area_share, visible) = visible_triangles(pos, tris, self, w, h)?;
+        let mut uv_of: HashMap<(u32, i8), u32> = HashMap::new();
+        let mut out = Unwrapped {
+            tri_of: Vec::new(),
+            uv_tris: Vec::new(),
+            uvs: Vec::new(),
+            area_share,
+        };
+        for (f, t) in tris.iter().enumerate() {
+            if !visible[f] {
+                continue;
+            }
+            let (uv, shifted) = seam_uvs(self, pos, *t);
+            // a triangle across the seam is laid out twice, past each side of the map, so
+            // that a point of either side's edge finds it
+            let copies: &[i8] = if shifted.iter().any(|s| *s) {
+                &[1, -1]
+            } else {
+                &[0]
+            };
+            for &c in copies {
+                let mut ut = [0u32; 3];
+                for k in 0..3 {
+                    // copy 1: the low corners shifted by +1 (as seam_uvs gives them);
+                    // copy -1: the high corners shifted by -1 instead
+                    let (key, u) = match (c, shifted[k]) {
+                        (0, _) => (0, uv[k][0]),
+                        (1, true) => (1, uv[k][0]),
+                        (1, false) => (0, uv[k][0]),
+                        (_, true) => (0, uv[k][0] - 1.0),
+                        (_, false) => (-1, uv[k][0] - 1.0),
+                    };
+                    let n = out.uvs.len() as u32;
+                    ut[k] = *uv_of.entry((t[k], key)).or_insert_with(|| {
+                        out.uvs.push([u as f32, uv[k][1] as f32]);
+                        n
+                    });
+                }
+                out.tri_of.push(f as u32);
+                out.uv_tris.push(ut);
+            }
+        }
+        Ok(out)
     }
 }
