@@ -354,14 +354,14 @@ fn dist3(a: [f32; 3], b: [f32; 3]) -> f64 {
 /// scanner whose unwrap is the reference's would have written, whatever layout the scan
 /// came with, so the flow compares two projections of skin alike. The returned mesh keeps
 /// the scan's positions (its own frame) and holds the shown triangles; `valid` is 1 where a
-/// triangle covers the texel.
+/// triangle covers the texel; last, each shown triangle's distance from the axis.
 pub fn unwrap_scan(
     source: &BakeSource,
     frame: &crate::register::space::CylinderFrame,
     to_reference: &crate::geom::Similarity,
     w: usize,
     h: usize,
-) -> Result<(Scan, Baked)> {
+) -> Result<(Scan, Baked, Vec<f32>)> {
     let scan = source.scan;
     let mut in_ref = scan.positions().to_vec();
     to_reference.apply_all(&mut in_ref);
@@ -381,7 +381,7 @@ pub fn unwrap_scan(
         texture: Some(baked.map.clone()),
         ..Default::default()
     })?;
-    Ok((mesh, baked))
+    Ok((mesh, baked, un.depth))
 }
 
 /// The scan's colours carried into another layout of its own triangles: `uv_tris[i]` (into

@@ -483,6 +483,18 @@ impl PreparedScan {
     /// into the registration space and its validity, [`bake`]): the map is used as it is,
     /// the mask is the data mask, and the locator covers the usable UV triangles.
     pub fn with_map(scan: Scan, map: Image, mask: Vec<f32>) -> Result<Self> {
+        Self::with_map_prioritised(scan, map, mask, None)
+    }
+
+    /// [`Self::with_map`] where overlapping UV triangles are told apart by a priority per
+    /// scan triangle ([`UvLocator::with_priority`]: a projected layout, in which a point must
+    /// find the surface in front).
+    pub fn with_map_prioritised(
+        scan: Scan,
+        map: Image,
+        mask: Vec<f32>,
+        priority: Option<&[f32]>,
+    ) -> Result<Self> {
         if mask.len() != map.width * map.height {
             return Err(Error::invalid(format!(
                 "a mask of {} texels for a {}×{} map",
@@ -501,7 +513,14 @@ impl PreparedScan {
         let good_index: Vec<u32> = (0..good.len() as u32)
             .filter(|&t| good[t as usize])
             .collect();
-        let locator = UvLocator::new(scan.uvs(), &tris)?;
+        let mut locator = UvLocator::new(scan.uvs(), &tris)?;
+        if let Some(p) = priority {
+            let per_usable: Vec<f32> = good_index
+                .iter()
+                .map(|&t| p.get(t as usize).copied().unwrap_or(0.0))
+                .collect();
+            locator = locator.with_priority(per_usable)?;
+        }
         let scale = median_scale(&scan, &good);
         Ok(PreparedScan {
             scan,

@@ -41,6 +41,8 @@ pub struct PreparedSpace {
     pub valid_fraction: f64,
     /// The space's mesh for following the flow over it.
     pub walker: MeshWalker,
+    /// The reference's own triangles.
+    pub reference_tris: Vec<[u32; 3]>,
 }
 
 impl PreparedSpace {
@@ -109,6 +111,7 @@ impl PreparedSpace {
             &prepared.good,
         );
         Ok(PreparedSpace {
+            reference_tris: reference.tris().to_vec(),
             walker,
             space,
             reference: prepared,
@@ -260,6 +263,11 @@ impl PreparedSpace {
 /// degenerates (the shoulders and the underside of the chin in a cylindrical unwrap, a
 /// pole), a texel of flow is many millimetres on the surface, and the geometric fit stands.
 pub const SPACE_MAX_STRETCH: f64 = 3.0;
+
+/// A depth jump (relative to the cylinder's mean radius) that makes the edge of the shown
+/// part of the space a silhouette over a surface behind: 5 % is 4-5 mm on a head, where an
+/// ear's rim stands 15-20 mm off the head behind it.
+pub const SILHOUETTE_DEPTH_JUMP: f64 = 0.05;
 
 /// One scan registered in the space.
 pub struct SpaceRegistration {
@@ -440,8 +448,13 @@ impl PreparedSpace {
             Error::invalid("the registration space has no cylinder to unwrap the scan by")
         })?;
         let (w, h) = (self.space.width, self.space.height);
-        let (mesh, baked) = super::bake::unwrap_scan(source, frame, &pose.inverse(), w, h)?;
-        let target = PreparedScan::with_map(mesh, baked.map.clone(), baked.valid.clone())?;
+        let (mesh, baked, depth) = super::bake::unwrap_scan(source, frame, &pose.inverse(), w, h)?;
+        let target = PreparedScan::with_map_prioritised(
+            mesh,
+            baked.map.clone(),
+            baked.valid.clone(),
+            Some(&depth),
+        )?;
         let (flow, run) = self.reference.flow_to_with(&target, None, extra)?;
         let followed = self.reference.resample(&target, &flow)?;
         let before = self.reference.alignment(&target, &Flow::zeros(w, h));
@@ -461,6 +474,7 @@ impl PreparedSpace {
             None => None,
         };
         let fit = self.space.gather(fit_on_scan);
+        let silhouette = self.silhouette_vertices();
         let n = fit.len();
         let mut confidence: Vec<f32> = match &vc {
             Some(c) => c.confidence.clone(),
@@ -471,6 +485,7 @@ impl PreparedSpace {
         for v in 0..n {
             let p = followed.positions[v];
             let ok = followed.status[v] == VertexStatus::Inside
+                && !silhouette[v]
                 && confidence[v] >= min_confidence
                 && stretch.get(v).copied().unwrap_or(0.0) <= SPACE_MAX_STRETCH
                 && (super::dist(&p, &fit[v]) as f64) <= far;
@@ -494,6 +509,112 @@ impl PreparedSpace {
             bake_valid: baked.valid_fraction,
             proxy_map: baked.map,
         })
+    }
+
+    /// Per vertex of the space's mesh: it lies on a silhouette of the space's projection,
+    /// an edge of the shown part where the reference's surface goes on out of sight (behind
+    /// an ear, into a nostril). There the projection is not continuous: a point moved by a
+    /// fraction of a texel may land on the surface behind, so the geometric fit stands.
+    pub fn silhouette_vertices(&self) -> Vec<bool> {
+        use std::collections::HashMap;
+        let s = &self.space;
+        let key = |a: u32, b: u32| (a.min(b), a.max(b));
+        // edges of the space's mesh (in reference vertex numbers) used by one shown triangle
+        let mut shown: HashMap<(u32, u32), u32> = HashMap::new();
+        for t in &s.tris {
+            for k in 0..3 {
+                let (a, b) = (
+                    s.vertex_of[t[k] as usize],
+                    s.vertex_of[t[(k + 1) % 3] as usize],
+                );
+                *shown.entry(key(a, b)).or_insert(0) += 1;
+            }
+        }
+        let mut all: HashMap<(u32, u32), u32> = HashMap::new();
+        for t in self.reference_tris.iter() {
+            for k in 0..3 {
+                *all.entry(key(t[k], t[(k + 1) % 3])).or_insert(0) += 1;
+            }
+        }
+        let mut edge = vec![false; s.vertex_of.len()];
+        for t in &s.tris {
+            for k in 0..3 {
+                let (i, j) = (t[k] as usize, t[(k + 1) % 3] as usize);
+                let e = key(s.vertex_of[i], s.vertex_of[j]);
+                if shown.get(&e) == Some(&1) && all.get(&e).copied().unwrap_or(0) >= 2 {
+                    edge[i] = true;
+                    edge[j] = true;
+                }
+            }
+        }
+        // of those, the ones at a jump of the projection's depth (the frontmost surface's
+        // distance from the axis) within two texels: where the hidden surface is behind
+        // another (an ear's rim over the head); the lips' line and the eyelids, where the
+        // surface turns away without anything behind it, keep the flow
+        let (Some(frame), Some(depth)) = (s.frame.as_ref(), self.depth_map()) else {
+            return edge;
+        };
+        let (w, h) = (s.width, s.height);
+        let jump = SILHOUETTE_DEPTH_JUMP * frame.radius;
+        let mut first_uv = vec![u32::MAX; s.vertex_of.len()];
+        for (t, ut) in s.tris.iter().zip(&s.uv_tris) {
+            for k in 0..3 {
+                if first_uv[t[k] as usize] == u32::MAX {
+                    first_uv[t[k] as usize] = ut[k];
+                }
+            }
+        }
+        (0..edge.len())
+            .map(|v| {
+                if !edge[v] || first_uv[v] == u32::MAX {
+                    return false;
+                }
+                let uv = s.uvs[first_uv[v] as usize];
+                let c = texel_from_uv(
+                    [(uv[0] as f64).rem_euclid(1.0), uv[1] as f64],
+                    [0.0, 0.0],
+                    w,
+                    h,
+                );
+                let (cx, cy) = (c[0].round() as isize, c[1].round() as isize);
+                let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                for y in cy - 2..=cy + 2 {
+                    for x in cx - 2..=cx + 2 {
+                        if x < 0 || y < 0 || x >= w as isize || y >= h as isize {
+                            continue;
+                        }
+                        let d = depth[y as usize * w + x as usize];
+                        if d.is_finite() {
+                            lo = lo.min(d);
+                            hi = hi.max(d);
+                        }
+                    }
+                }
+                hi > lo && (hi - lo) as f64 > jump
+            })
+            .collect()
+    }
+
+    /// The space's depth map: per texel, the shown surface's distance from the cylinder's
+    /// axis (NaN where nothing is shown); `None` for a space without a cylinder.
+    fn depth_map(&self) -> Option<Vec<f32>> {
+        let s = &self.space;
+        let frame = s.frame.as_ref()?;
+        let r = crate::uv::rasterise(&s.uvs, &s.uv_tris, s.width, s.height).ok()?;
+        let pos = self.reference.scan.positions();
+        let radius: Vec<f32> = pos.iter().map(|p| frame.polar(*p).2 as f32).collect();
+        Some(
+            r.hits
+                .iter()
+                .map(|h| {
+                    if h.tri == u32::MAX {
+                        return f32::NAN;
+                    }
+                    let t = s.tris[h.tri as usize];
+                    (0..3).map(|k| h.bary[k] * radius[t[k] as usize]).sum()
+                })
+                .collect(),
+        )
     }
 
     /// [`Self::landmark_matches`] for [`Self::register_unwrapped`]: the scan's landmark at

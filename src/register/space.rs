@@ -67,7 +67,7 @@ pub struct CylinderFrame {
 
 impl CylinderFrame {
     /// Angle (radians, 0 at the front, ±π at the seam), height and distance from the axis.
-    fn polar(&self, p: [f32; 3]) -> (f64, f64, f64) {
+    pub(crate) fn polar(&self, p: [f32; 3]) -> (f64, f64, f64) {
         let d = sub(p.map(f64::from), self.centre);
         let h = dot(d, self.axis);
         let x = dot(d, self.front);
@@ -427,8 +427,9 @@ fn visible_triangles(
         if signed[f] * majority <= 0.0 || a <= 0.0 {
             continue;
         }
-        // shown when frontmost at its centre and at nine points by its corners and edges: a triangle partly hidden (behind an ear, the chin, a nostril's rim) would
-        // overlap what hides it in the layout, and a point there would find either
+        // shown when frontmost at its centre and at nine points by its corners and edges:
+        // a triangle partly hidden (behind an ear, the chin, a nostril's rim) would overlap
+        // what hides it in the layout, and a point there would find either
         let uv = &uvs[3 * f..3 * f + 3];
         let ok = SAMPLES.iter().all(|b| {
             let p = [0, 1]
@@ -448,9 +449,22 @@ fn visible_triangles(
                 b[0] * depth[f][0] as f64 + b[1] * depth[f][1] as f64 + b[2] * depth[f][2] as f64;
             mine >= front as f64 - tol
         });
-        if ok {
-            visible[f] = true;
-            shown += a;
+        visible[f] = ok;
+    }
+    // and not behind another shown triangle anywhere (between the test points: the rim
+    // of an ear or a nostril over the surface behind it), so that the layout is one-to-one
+    let subset: Vec<u32> = (0..tris.len() as u32)
+        .filter(|&f| visible[f as usize])
+        .collect();
+    // at four times the layout's resolution: slivers of overlap thinner than a texel hold
+    // the vertices at a silhouette
+    let behind = crate::uv::behind_in_part(&uvs, &uv_tris, &subset, &depth, 4 * w, 4 * h)?;
+    for (f, t) in tris.iter().enumerate() {
+        if visible[f] && behind[f] {
+            visible[f] = false;
+        }
+        if visible[f] {
+            shown += tri_area(pos, *t);
         }
     }
     Ok((if total > 0.0 { shown / total } else { 0.0 }, visible))
@@ -728,6 +742,9 @@ pub struct Unwrapped {
     pub uv_tris: Vec<[u32; 3]>,
     /// One UV per vertex of a shown triangle.
     pub uvs: Vec<[f32; 2]>,
+    /// Per shown triangle: its mean distance from the axis (the frontmost surface has the
+    /// largest), to tell apart triangles that still overlap by a sliver at a silhouette.
+    pub depth: Vec<f32>,
     /// Share of the mesh's surface area shown.
     pub area_share: f64,
 }
@@ -750,6 +767,7 @@ impl CylinderFrame {
             tri_of: Vec::new(),
             uv_tris: Vec::new(),
             uvs: Vec::new(),
+            depth: Vec::new(),
             area_share,
         };
         for (f, t) in tris.iter().enumerate() {
@@ -784,6 +802,12 @@ impl CylinderFrame {
                 }
                 out.tri_of.push(f as u32);
                 out.uv_tris.push(ut);
+                out.depth.push(
+                    (t.iter()
+                        .map(|&v| self.polar(pos[v as usize]).2)
+                        .sum::<f64>()
+                        / 3.0) as f32,
+                );
             }
         }
         Ok(out)

@@ -50,6 +50,9 @@ pub struct UvLocator {
     ny: usize,
     start: Vec<u32>,
     items: Vec<u32>,
+    /// Per triangle: its priority where several hold a point (see
+    /// [`UvLocator::with_priority`]).
+    priority: Option<Vec<f32>>,
 }
 
 fn area2(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
@@ -96,6 +99,7 @@ impl UvLocator {
             ny,
             start: vec![0; nx * ny + 1],
             items: Vec::new(),
+            priority: None,
         };
         let ranges: Vec<(usize, usize, usize, usize)> =
             live.iter().map(|&i| loc.cell_range(i)).collect();
@@ -121,6 +125,21 @@ impl UvLocator {
             }
         }
         Ok(loc)
+    }
+
+    /// Where several triangles hold a point, the one of highest `priority` wins (one value
+    /// per triangle, e.g. the distance from the axis of a projected layout, so that a point
+    /// finds the surface in front), then the one it is deepest inside.
+    pub fn with_priority(mut self, priority: Vec<f32>) -> Result<UvLocator> {
+        if priority.len() != self.tris.len() || priority.iter().any(|p| !p.is_finite()) {
+            return Err(Error::invalid(format!(
+                "{} finite priorities needed for {} triangles",
+                self.tris.len(),
+                priority.len()
+            )));
+        }
+        self.priority = Some(priority);
+        Ok(self)
     }
 
     #[inline]
@@ -177,15 +196,16 @@ impl UvLocator {
             return None;
         }
         let (cx, cy) = self.cell_of(p);
-        let mut best: Option<(f64, u32, [f64; 3])> = None;
+        let mut best: Option<(f32, f64, u32, [f64; 3])> = None;
         for &i in self.cell_items(cx, cy) {
             let l = self.barycentric(i, p);
             let m = l[0].min(l[1]).min(l[2]);
-            if m >= -INSIDE_EPS && best.is_none_or(|b| m > b.0) {
-                best = Some((m, i, l));
+            let q = self.priority.as_ref().map_or(0.0, |pr| pr[i as usize]);
+            if m >= -INSIDE_EPS && best.is_none_or(|b| q > b.0 || (q == b.0 && m > b.1)) {
+                best = Some((q, m, i, l));
             }
         }
-        best.map(|(_, i, l)| UvLocation {
+        best.map(|(_, _, i, l)| UvLocation {
             tri: i,
             bary: [l[0] as f32, l[1] as f32, l[2] as f32],
             distance: 0.0,

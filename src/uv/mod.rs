@@ -17,8 +17,8 @@ pub use flips::{
 };
 pub use locate::{UvLocation, UvLocator};
 pub use raster::{
-    coverage_count, rasterise, rasterise_frontmost, rasterise_tile, texel_from_uv, uv_from_texel,
-    UvHit, UvRaster,
+    behind_in_part, coverage_count, rasterise, rasterise_frontmost, rasterise_tile, texel_from_uv,
+    uv_from_texel, UvHit, UvRaster,
 };
 
 use crate::error::{Error, Result};

@@ -386,3 +386,47 @@ pub fn coverage_count(
     });
     Ok(count)
 }
+
+/// The triangles of `subset` (ascending indices) that are partly behind others of the
+/// subset: where two or more cover a texel centre of the unit tile at `width × height`,
+/// every one but the frontmost there by `depth` (a value per corner, interpolated; the
+/// largest wins, ties to the lower index). Same sampling and fill rule as
+/// [`rasterise_tile`], so triangles that only share an edge never count. Used to make a
+/// projected layout one-to-one (a point of it must find the surface that is in front).
+pub fn behind_in_part(
+    uvs: &[[f32; 2]],
+    tris: &[[u32; 3]],
+    subset: &[u32],
+    depth: &[[f32; 3]],
+    width: usize,
+    height: usize,
+) -> Result<Vec<bool>> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    if depth.len() != tris.len() {
+        return Err(Error::invalid(format!(
+            "{} depth triples for {} triangles",
+            depth.len(),
+            tris.len()
+        )));
+    }
+    let (preps, _) = prepare_tile(uvs, tris, Some(subset), [0, 0], width, height)?;
+    let at = |p: &Prep, x: usize, y: usize| -> f32 {
+        let b = p.bary(x, y);
+        let d = depth[p.id as usize];
+        b[0] * d[0] + b[1] * d[1] + b[2] * d[2]
+    };
+    let mut front = vec![(f32::NEG_INFINITY, u32::MAX); width * height];
+    for_each_covered(&preps, width, height, &mut front, |p, x, y, c| {
+        let d = at(p, x, y);
+        if c.1 == u32::MAX || d > c.0 || (d == c.0 && p.id < c.1) {
+            *c = (d, p.id);
+        }
+    });
+    let behind: Vec<AtomicBool> = (0..tris.len()).map(|_| AtomicBool::new(false)).collect();
+    for_each_covered(&preps, width, height, &mut front, |p, _, _, c| {
+        if c.1 != p.id {
+            behind[p.id as usize].store(true, Ordering::Relaxed);
+        }
+    });
+    Ok(behind.into_iter().map(AtomicBool::into_inner).collect())
+}
