@@ -108,6 +108,8 @@ impl RigidParams {
 pub enum Start {
     /// The caller's initial transform.
     Init,
+    /// The meshes as they are (a capture rig writes every scan in one frame), scale 1.
+    AsIs,
     /// Centroids aligned, no rotation.
     Centroids,
     /// Principal axes aligned; the signs of the first two axes (the third follows for a
@@ -116,10 +118,11 @@ pub enum Start {
 }
 
 impl Start {
-    /// A short name: `init`, `centroids`, `axes++`, `axes+-`, `axes-+`, `axes--`.
+    /// A short name: `init`, `as-is`, `centroids`, `axes++`, `axes+-`, `axes-+`, `axes--`.
     pub fn name(&self) -> String {
         match self {
             Start::Init => "init".into(),
+            Start::AsIs => "as-is".into(),
             Start::Centroids => "centroids".into(),
             Start::PrincipalAxes { flip1, flip2 } => format!(
                 "axes{}{}",
@@ -248,6 +251,10 @@ pub fn align_rigid(
         translation: fixed_frame.centroid - rotation * moving_frame.centroid * s0,
     };
     if params.search {
+        // as they are first: scans of one session share the rig's frame, and where a scan
+        // shows only part of what the reference shows (no neck, no back of the head) the
+        // centroids and principal axes of the two differ while this start does not
+        starts.push((Start::AsIs, Similarity::identity()));
         starts.push((Start::Centroids, place(Matrix3::identity())));
         for (flip1, flip2) in [(false, false), (false, true), (true, false), (true, true)] {
             let d1 = if flip1 { -1.0 } else { 1.0 };
@@ -270,9 +277,24 @@ pub fn align_rigid(
     let mut pairs = Vec::with_capacity(samples.len());
     let mut scored = Vec::with_capacity(starts.len());
     let mut best: Option<(f64, Start, Similarity)> = None;
+    // the fixed surface's vertices, a few thousand, for the reverse half of the score
+    let fixed_mesh = fixed.mesh();
+    let back_step = (fixed_mesh.positions.len() / params.coarse_samples.max(1)).max(1);
+    let back: Vec<[f64; 3]> = fixed_mesh
+        .positions
+        .iter()
+        .step_by(back_step)
+        .map(|p| p.map(f64::from))
+        .collect();
     for (start, t0) in &starts {
         let run = ctx.run(&coarse, *t0, params.coarse_iterations, &mut pairs);
-        let (score, frac) = ctx.score(&coarse, &run.transform, &mut pairs);
+        let (fwd, frac) = ctx.score(&coarse, &run.transform, &mut pairs);
+        // two-sided: a pose that covers only part of the scan (a reference shrunk into it,
+        // slid along it) leaves the rest of the scan far from the reference, which the
+        // one-sided score, over the reference's samples, cannot see when the scan shows
+        // less than the reference
+        let rev = reverse_score(moving, &run.transform, &back, inlier);
+        let score = (0.5 * (fwd * fwd + rev * rev)).sqrt();
         scored.push(StartScore {
             start: *start,
             score,
@@ -572,6 +594,29 @@ impl Ctx<'_> {
         let n = samples.len().max(1) as f64;
         ((sum / n).sqrt(), inl as f64 / n)
     }
+}
+
+/// The truncated RMS distance (at `cap`) from the points `back` (of the fixed surface) to
+/// the moving mesh under `t`: the reverse half of a start's score.
+fn reverse_score(moving: MeshRef, t: &Similarity, back: &[[f64; 3]], cap: f64) -> f64 {
+    if back.is_empty() {
+        return 0.0;
+    }
+    let moved: Vec<[f32; 3]> = moving.positions.iter().map(|p| t.apply(*p)).collect();
+    let Ok(m) = MeshRef::new(&moved, moving.tris) else {
+        return cap;
+    };
+    let Ok(surface) = Surface::from_mesh(m) else {
+        return cap;
+    };
+    let sum: f64 = back
+        .par_iter()
+        .map(|p| {
+            let (_, _, d) = surface.closest(*p);
+            d.min(cap).powi(2)
+        })
+        .sum();
+    (sum / back.len() as f64).sqrt()
 }
 
 /// The largest distance a kept pair's point moves under `step`.
