@@ -53,7 +53,18 @@ fn prealign_is_recorded_and_lighting_runs() {
             );
             assert!(a(0, 2).abs() < 20.0 && a(1, 2).abs() < 20.0, "{p}");
             assert_eq!(a(2, 2), 1.0);
-            assert_eq!(p["fit"]["motion"], pre);
+            // the motion grows with the pyramid (translation, affine, then the model
+            // asked for): the registration space at 256 texels wide is 256 × 160, which
+            // holds two levels, so a homography is fitted as far as an affine
+            let grown = if pre == "homography" {
+                ["affine", "homography"].as_slice()
+            } else {
+                [pre].as_slice()
+            };
+            assert!(
+                grown.contains(&p["fit"]["motion"].as_str().unwrap()),
+                "{pre}: {p}"
+            );
             assert!(p["seconds"].as_f64().unwrap() > 0.0);
         }
         // the registration still works at this low resolution (no-flow baseline: 8.5 mm)

@@ -37,14 +37,17 @@ pub struct RegisterArgs {
     /// geometry-only baseline).
     #[arg(long, value_enum, default_value_t = RegisterMethod::Laplacian)]
     pub method: RegisterMethod,
-    /// Where the flow runs: `scan` between the scans' own UV maps and the reference's (for
-    /// captures whose layouts are alike), `registration` in one registration space into
-    /// which every scan is baked through the geometric fit (any layout), `auto` per scan by
-    /// a layout-similarity test.
+    /// Where the flow runs: `registration` in one registration space (a cylindrical unwrap
+    /// about the reference's head axis) into which every scan is unwrapped through its
+    /// rigid pose, whatever its own layout; `scan` between the scans' own UV maps and the
+    /// reference's (the paper's path, for captures whose layouts are alike; needs the
+    /// reference's own layout as the space); `auto` (the default): `registration`, or with
+    /// `--space-layout own` per scan by a layout-similarity test.
     #[arg(long, value_enum, default_value_t = UvSpaceArg::Auto)]
     pub uv_space: UvSpaceArg,
-    /// The registration space's layout: `own` (the reference's own UVs), `cylindrical` (an
-    /// unwrap about the head's axis), `auto` (own where one chart covers the face).
+    /// The registration space's layout: `cylindrical` (an unwrap about the head's axis),
+    /// `own` (the reference's own UVs, where scans are baked into it through the fit);
+    /// `auto`: `own` with `--uv-space scan` or `--mode chain`, else `cylindrical`.
     #[arg(long, value_enum, default_value_t = SpaceLayoutArg::Auto)]
     pub space_layout: SpaceLayoutArg,
     /// Align scans by a similarity (with scale), for scans in other units.

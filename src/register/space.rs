@@ -4,21 +4,28 @@
 //!
 //! The output keeps the reference's own faces and UVs; this layout only carries the flow.
 //!
-//! - [`SpaceKind::Own`]: the reference's own layout, where its largest UV chart holds at
-//!   least [`OWN_LAYOUT_MIN_SHARE`] of its surface area (a cylindrical or spherical unwrap
-//!   from a capture rig: the face is one chart and the flow sees across it).
-//! - [`SpaceKind::Cylindrical`]: otherwise (a packed atlas, whose charts cut the face into
-//!   pieces with gutters between them, where the flow could not follow skin from one chart
-//!   to the next), a cylindrical unwrap about the head's long axis, made here. Why a
-//!   cylinder rather than a sphere or a conformal unwrap: a head and neck are close to a
-//!   cylinder about the vertical axis, so the projection is nearly isometric where the flow
-//!   matters (face, sides, back), has one seam, which is put where the reference's texture
-//!   says least (the back of the head), and needs no optimisation, so it is the same for
-//!   every scan; its poles (the crown) and the surfaces facing the axis (under the chin,
-//!   behind the ears) are distorted or hidden, and there the geometric fit stands (their
-//!   vertices are not in the space, see [`RegistrationSpace::vertex_of`]). A sphere
+//! - [`SpaceKind::Cylindrical`] (the default): a cylindrical unwrap about the head's long
+//!   axis, made here, into which the reference and every scan (brought into the reference's
+//!   frame by its rigid pose) are unwrapped alike ([`CylinderFrame::unwrap`]), so the flow
+//!   compares two projections of skin that differ by what the skin and the head did, as
+//!   the paper assumes of its scans, whatever layout each scan came with (a cylindrical
+//!   unwrap, a packed chart atlas, UDIM tiles). Why a cylinder rather than a sphere or a
+//!   conformal unwrap: a head and neck are close to a cylinder about the vertical axis, so
+//!   the projection is nearly isometric where the flow matters (face, sides, back), has one
+//!   seam, which is put where the reference's texture says least (the back of the head),
+//!   and needs no optimisation, so it is the same map for every scan and a scan's unwrap is
+//!   one projection away; its poles (the crown) and the surfaces facing the axis (under the
+//!   chin, behind the ears) are distorted or hidden, and there the geometric fit stands
+//!   (their vertices are not in the space, see [`RegistrationSpace::vertex_of`]). A sphere
 //!   shrinks the neck and face towards the bottom pole; a conformal unwrap of a closed head
-//!   needs cuts chosen per mesh.
+//!   needs cuts chosen per mesh, and a scan could not be unwrapped alike without a
+//!   correspondence. Measured (December 2026, `examples/diag_register.rs`): the flow
+//!   between cylindrical unwraps gives 0.14 mm mean over the visible vertices of the atlas
+//!   sample, against 0.30 mm for the flow between the reference's bake and the scan baked
+//!   onto the geometric fit (whose errors at the lips the flow could not undo).
+//! - [`SpaceKind::Own`]: the reference's own layout, for the paper's path between the
+//!   scans' own maps (`--uv-space scan`, chain mode) and on request (`--space-layout own`;
+//!   scans then reach it baked onto the geometric fit, [`super::proxy`]).
 //!
 //! The space is a mesh of its own: the reference's triangles that the layout shows
 //! (visible from the axis, not folded), with their vertices renumbered; `vertex_of` maps
