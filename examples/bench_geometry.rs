@@ -251,7 +251,8 @@ fn rigid_cases(rp: &[[f32; 3]], rt: &[[u32; 3]]) -> anyhow::Result<()> {
     let (lo, hi) = uvtrack::geom::mesh3::bounds(rp);
     let c = [0, 1, 2].map(|k| (0.5 * (lo[k] + hi[k])) as f32);
     let size = [0, 1, 2].map(|k| (hi[k] - lo[k]) as f32);
-    let cases: Vec<(String, Vec<[f32; 3]>, Vec<[u32; 3]>)> = {
+    type Case = (String, Vec<[f32; 3]>, Vec<[u32; 3]>);
+    let cases: Vec<Case> = {
         let (bp, bt) = cuboid(size, c, 40);
         let (sp, st) = sphere(0.5 * size[0].max(size[2]), c, 60, 120);
         let far = Similarity::translation(nalgebra::Vector3::new(3.0 * size[0] as f64, 0.0, 0.0));

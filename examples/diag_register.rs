@@ -3,7 +3,7 @@
 //! as CSV per scan into OUT. `diag_register SAMPLE_DIR OUT`.
 use std::io::Write;
 use std::path::Path;
-use uvtrack::flow::{Flow, Method};
+use uvtrack::flow::Method;
 use uvtrack::register::reference::Registration;
 use uvtrack::register::truth::Truth;
 use uvtrack::register::{PreparedScan, RegisterConfig};
@@ -65,9 +65,16 @@ fn main() -> anyhow::Result<()> {
         let mut unw_conf = vec![-1.0f32; nv];
         let mut unw_stat = vec![-1i32; nv];
         if sp.space.frame.is_some() {
-            let far = 0.02 * reg.diagonal;
-            let ur =
-                sp.register_unwrapped(&source, &geo.pose, &fit_on, &[], &reg.stretch, far, 0.5)?;
+            let far = uvtrack::register::sequence::SPACE_MAX_FROM_FIT * reg.diagonal;
+            let ur = sp.register_unwrapped(
+                &source,
+                &geo.pose,
+                &fit_on,
+                &[],
+                &reg.stretch,
+                far,
+                uvtrack::register::sequence::SPACE_MIN_CONFIDENCE,
+            )?;
             eprintln!(
                 "unwrapped flow max {:.2} px, prealign {:?}, matches {}",
                 ur.flow.max_magnitude(),
@@ -113,10 +120,7 @@ fn main() -> anyhow::Result<()> {
             );
             scan_pos = r.positions.clone();
             scan_conf = c.confidence.clone();
-            for v in 0..nv {
-                scan_stat[v] = r.status[v] as i32;
-            }
-            let _ = Flow::zeros(1, 1);
+            scan_stat = r.status.iter().map(|s| *s as i32).collect();
         }
         let t = &truth.scans[name.as_str()];
         let vis = &truth.visible[name.as_str()];

@@ -56,10 +56,10 @@ fn prealign_is_recorded_and_lighting_runs() {
             // the motion grows with the pyramid (translation, affine, then the model
             // asked for): the registration space at 256 texels wide is 256 × 160, which
             // holds two levels, so a homography is fitted as far as an affine
-            let grown = if pre == "homography" {
-                ["affine", "homography"].as_slice()
+            let grown: Vec<&str> = if pre == "homography" {
+                vec!["affine", "homography"]
             } else {
-                [pre].as_slice()
+                vec![pre]
             };
             assert!(
                 grown.contains(&p["fit"]["motion"].as_str().unwrap()),

@@ -160,7 +160,7 @@ impl NonRigidParams {
         if !(0.0..=1.0).contains(&self.tangential) {
             return bad("tangential must be in [0, 1]");
         }
-        if !(self.gamma > 0.0 && self.gamma.is_finite()) || !(self.tolerance >= 0.0) {
+        if !(self.gamma > 0.0 && self.gamma.is_finite() && self.tolerance >= 0.0) {
             return bad("gamma must be positive and the tolerance ≥ 0");
         }
         Ok(())
@@ -274,7 +274,7 @@ fn fit_welded(
     let n = positions.len();
     let (areas, total_area) = mesh3::vertex_areas(mesh);
     let used = areas.iter().filter(|a| **a > 0.0).count();
-    if used == 0 || !(total_area > 0.0) {
+    if used == 0 || !(total_area > 0.0 && total_area.is_finite()) {
         return Err(Error::invalid(
             "non-rigid fit: the mesh has no triangle of non-zero area",
         ));
@@ -748,6 +748,7 @@ impl Pairing<'_> {
     /// inside the mesh (an eyeball behind the eyelid, the inside of the mouth) whose
     /// closest target point belongs to the outer surface in front of it.
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn pair(
         &self,
         own: &Surface,
