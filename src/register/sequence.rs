@@ -401,14 +401,18 @@ fn texture_std(scan: &Scan) -> Result<f64> {
 }
 
 /// Least confidence at which the flow's point stands on the scan's-own-UV path; below, the
-/// geometric fit does.
-pub const SCAN_PATH_MIN_CONFIDENCE: f32 = 0.5;
+/// geometric fit does. Measured with the fit of December 2026: 0.5 (and 2 % for
+/// [`SCAN_PATH_MAX_FROM_FIT`]) gave 0.287 / 0.700 mm visible and 0.450 on the face of the
+/// shipped sample, 0.996 / 9.07 mm visible on the hard sample (the fit, which misses the
+/// extreme jaw, stood where the flow was right); 0.05 and 5 % give 0.219 / 0.642 and
+/// 0.204 on the face, and 0.436 / 1.044 on the hard sample (all vertices: 1.79 -> 2.92 mm
+/// on the shipped sample, where hidden vertices keep the flow's point).
+pub const SCAN_PATH_MIN_CONFIDENCE: f32 = 0.05;
 
 /// Farthest the scan's-own-UV path's point may be from the geometric fit, as a fraction of
 /// the reference's diagonal, before the fit stands (a flow that left the surface, a wrong
-/// chart): 2 % is 7 mm on a head and shoulders, about the largest tangential error a
-/// geometric fit leaves.
-pub const SCAN_PATH_MAX_FROM_FIT: f64 = 0.02;
+/// chart); see [`SCAN_PATH_MIN_CONFIDENCE`] and [`SPACE_MAX_FROM_FIT`].
+pub const SCAN_PATH_MAX_FROM_FIT: f64 = 0.05;
 
 /// Least confidence at which the flow's point stands in a made (cylindrical) registration
 /// space, where every scan is unwrapped as the reference is
@@ -420,10 +424,13 @@ pub const SCAN_PATH_MAX_FROM_FIT: f64 = 0.02;
 pub const SPACE_MIN_CONFIDENCE: f32 = 0.05;
 
 /// Farthest the flow's point in a made space may be from the geometric fit, as a fraction
-/// of the reference's diagonal, before the fit stands: 2.5 % is 13 mm on the sample's head
-/// and shoulders (529 mm), above the largest skin motion of an expression relative to the
-/// fit (10 mm on the sample) and below the errors of a flow that left the surface.
-pub const SPACE_MAX_FROM_FIT: f64 = 0.025;
+/// of the reference's diagonal, before the fit stands: 5 % is 26 mm on the sample's head
+/// and shoulders (529 mm). The fit is what misses an expression's largest motions (an
+/// extreme jaw open: the chin 25 mm down, which closest points see as sliding), so the
+/// bound is a guard against a flow that left the surface, not a leash to the fit: on the
+/// hard sample 2.5 % gave 0.589 / 1.056 mm (visible mean / p95), 5 % 0.316 / 0.645, and on
+/// the shipped and atlas samples the two are equal.
+pub const SPACE_MAX_FROM_FIT: f64 = 0.05;
 
 /// Registers one scan (see the module docs of [`super`] for the stages).
 fn register_scan(
