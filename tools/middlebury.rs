@@ -3,7 +3,7 @@
 //! `cargo run --release --example middlebury -- [DATA_DIR] [--methods laplacian,brox,hs,lk]
 //! [--preset fast|balanced|accurate] [--json OUT.json]` prints, per sequence and method, EPE, AAE, mutual information and the
 //! wall time of the flow computation, then the means (time: median over the pairs), as the
-//! Markdown tables in README.md. DATA_DIR defaults to ../shared/data/middlebury. Set
+//! Markdown tables in docs/results.md. DATA_DIR defaults to ../shared/data/middlebury. Set
 //! RAYON_NUM_THREADS to fix the thread count.
 
 use std::path::PathBuf;

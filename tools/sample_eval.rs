@@ -1,6 +1,6 @@
 //! Registration accuracy on the shipped sample against its ground truth, for methods and
 //! modes, with the no-flow baseline: `cargo run --release --example sample_eval`.
-//! Prints the Markdown table of README.md.
+//! Prints the Markdown table of docs/results.md.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
