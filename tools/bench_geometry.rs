@@ -8,8 +8,7 @@
 //! and of each fit. Then the rigid-fit figures that tell a matching scan from a failed one
 //! (the reference itself, a textured-box-like cube and a sphere of head size, the head
 //! translated far away), and the non-rigid fit's time on the reference subdivided into 4×
-//! the triangles. Set `RAYON_NUM_THREADS` to fix the thread count (2 in the figures of
-//! `docs/geometry.md`).
+//! the triangles. Set `RAYON_NUM_THREADS` to fix the thread count.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -1,4 +1,4 @@
-// temporary tuning probe (not committed)
+//! The geometric stages alone on a sample (rigid ICP, then the non-rigid fit), against its truth, with the NICP settings from the environment (NR_STIFF, NR_ITERS, NR_MAXD, NR_TRIM, NR_TANG, NR_TOL, NR_ANGLE, NR_NORECIP, NR_MATCH, NR_AFFINE, NR_UNIFORM; R_INL, R_SAMPLES): `cargo run --release --example geom_probe -- meshes/sample [SCAN]`.
 use std::path::PathBuf;
 use std::time::Instant;
 use uvtrack::geom::icp::{align_rigid, RigidParams};

@@ -14,7 +14,10 @@
 //!   mesh edges: `4n × 4n` with three right-hand sides, 16 times the entries and about 64
 //!   times the factorisation work of the Laplacian system.
 //!
-//! Why the Laplacian is the default: TO BE MEASURED (`examples/bench_geometry.rs`).
+//! Why the Laplacian is the default: on the shipped sample (five scans, rigid pose first,
+//! `tools/geom_probe.rs`, quick build, 2 cores, December 2026) it fits closer and faster:
+//! visible vertices 0.698 mm mean / 5.02 mm p95 in 0.44 s a scan, against 0.858 / 5.60 mm
+//! in 1.17 s for the affine NICP (from 1.110 mm after the rigid alignment).
 //!
 //! Both share the rest: the targets `uᵢ` are the closest points of the surface (blended with
 //! their tangent-plane projection, [`NonRigidParams::tangential`]); a pair gets weight 0

@@ -682,7 +682,7 @@ impl ShapeModel {
         })
     }
 
-    /// The arrays of `model.npz` (layout in the README).
+    /// The arrays of `model.npz` (layout in docs/method.md).
     pub fn npz_arrays(&self) -> Result<Vec<(String, NpyArray)>> {
         let v = self.vertices();
         let k = self.modes();

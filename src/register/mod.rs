@@ -67,7 +67,7 @@ pub const REGISTER_WARPS: usize = 4;
 pub const REGISTER_SOR_ITERS: usize = 10;
 
 /// Default pre-alignment of the registration flow. Measured (visible-vertex mean / p95,
-/// mm; README, "Registration"): the same on the shipped sample (0.279 / 0.801 without,
+/// mm; docs/results.md, "Registration"): the same on the shipped sample (0.279 / 0.801 without,
 /// 0.279 / 0.801 affine) and on a held-out sample (seed 11: 0.284 / 0.824 → 0.284 / 0.823),
 /// the same on the sample with every scan's UV layout moved by 45 texels and 4° (0.319 /
 /// 0.886 → 0.320 / 0.890), and 15.2 / 70.3 → 0.48 / 1.45 mm (469 → 4 folds) with 100
@@ -236,7 +236,7 @@ pub(crate) fn prealign_maps(
 impl RegisterConfig {
     /// Defaults for `method`. The registration flow differs from the Middlebury defaults,
     /// for reasons that hold for UV texture maps of skin in general, with values measured
-    /// on the shipped sample (README, "Registration"):
+    /// on the shipped sample (docs/results.md, "Registration"):
     /// - no weighted median: a face has no motion boundaries between objects, and it costs a
     ///   third of the time at 1024²;
     /// - a stronger gradient-constancy weight (γ = 20): captures differ in lighting, and the

@@ -417,7 +417,7 @@ pub const SCAN_PATH_MAX_FROM_FIT: f64 = 0.05;
 /// Least confidence at which the flow's point stands in a made (cylindrical) registration
 /// space, where every scan is unwrapped as the reference is
 /// ([`super::proxy::PreparedSpace::register_unwrapped`]). Low on purpose: measured on the
-/// sample and its atlas variant (tools: `examples/diag_register.rs`), the flow's point
+/// sample and its atlas variant (`tools/diag_register.rs`), the flow's point
 /// beats the geometric fit on the face at every confidence (0.27 mm against 2.6 mm where
 /// the confidence is below 0.1: the fit cannot see skin slide), and what the fit does
 /// better (the neck, the scalp) it does by 0.03 mm; below this the flow has no support.

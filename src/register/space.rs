@@ -19,7 +19,7 @@
 //!   (their vertices are not in the space, see [`RegistrationSpace::vertex_of`]). A sphere
 //!   shrinks the neck and face towards the bottom pole; a conformal unwrap of a closed head
 //!   needs cuts chosen per mesh, and a scan could not be unwrapped alike without a
-//!   correspondence. Measured (December 2026, `examples/diag_register.rs`): the flow
+//!   correspondence. Measured (December 2026, `tools/diag_register.rs`): the flow
 //!   between cylindrical unwraps gives 0.14 mm mean over the visible vertices of the atlas
 //!   sample, against 0.30 mm for the flow between the reference's bake and the scan baked
 //!   onto the geometric fit (whose errors at the lips the flow could not undo).

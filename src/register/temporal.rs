@@ -20,7 +20,7 @@ use rayon::prelude::*;
 pub struct TemporalParams {
     /// σ of the Gaussian time weight, in frames. The default, 1, is the one that keeps the
     /// motion of the 30-frame synthetic sequence (expressions rising and falling over 5–10
-    /// frames) while cutting its jitter by 62 % (README, "A 30-frame sequence"); captures at
+    /// frames) while cutting its jitter by 62 % (docs/results.md, "A 30-frame sequence"); captures at
     /// a higher frame rate than their motion can take more.
     pub sigma: f32,
     /// Frames on each side used in a fit (0 = `ceil(2.5 σ)`).

@@ -5,7 +5,7 @@
 //! listing the triangles whose bounding box touches it. Chosen over parry2d's BVH because
 //! the layout is 2-D, nearly uniform in triangle size and queried for points: the grid needs
 //! one cell lookup and a few exact tests, and is simple to keep exact at edges. Measured in
-//! `examples/bench_mesh.rs` (release, 2 cores, 20k-triangle layout, 1e5 points of which 20%
+//! `tools/bench_mesh.rs` (release, 2 cores, 20k-triangle layout, 1e5 points of which 20%
 //! outside): grid 12-21 ms, parry2d `TriMesh::project_local_point_and_get_location`
 //! 64-110 ms, same distances to 1e-8.
 //!
