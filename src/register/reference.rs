@@ -81,6 +81,9 @@ impl Registration {
         texture: Option<crate::image::Image>,
     ) -> Result<Scan> {
         let r = &self.reference;
+        // a UDIM reference's outputs are written as a tile set again (a tile grid describes
+        // a packed texture, so a shape without one has none)
+        let tiles = texture.as_ref().and(r.tile_grid().cloned());
         Scan::new(crate::mesh::ScanParts {
             positions,
             tris: r.tris().to_vec(),
@@ -88,8 +91,7 @@ impl Registration {
             uv_tris: r.uv_tris().to_vec(),
             texture,
             source: Some(self.path.clone()),
-            // a UDIM reference's outputs are written as a tile set again
-            tiles: r.tile_grid().cloned(),
+            tiles,
             ..Default::default()
         })
     }
