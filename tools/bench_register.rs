@@ -1,4 +1,7 @@
-//! Time per stage of registering one 1024² scan of the shipped sample:
+//! Time per stage of registering one 1024² scan of the shipped sample, by the paper's path
+//! (`--uv-space scan`: the flow between the scans' own UV maps) and by the default pipeline
+//! (rigid and non-rigid fit, the scan unwrapped into the registration space, the flow
+//! there, the fit where the flow cannot stand), in one run:
 //! `cargo run --release --example bench_register [-- SCAN]`.
 
 use std::path::Path;
@@ -129,6 +132,103 @@ fn main() -> anyhow::Result<()> {
             "off"
         }
     );
+    default_pipeline(dir, &scan_path, &cfg, r[8])?;
     let _ = std::fs::remove_dir_all(&out);
+    Ok(())
+}
+
+/// The default pipeline's stages on the same scan (median of 3), against the paper's path's
+/// total `paper_total`.
+fn default_pipeline(
+    dir: &Path,
+    scan_path: &Path,
+    cfg: &RegisterConfig,
+    paper_total: f64,
+) -> anyhow::Result<()> {
+    use uvtrack::register::bake::{unwrap_scan, BakeSource};
+    use uvtrack::register::reference::Registration;
+    use uvtrack::register::sequence::{SPACE_MAX_FROM_FIT, SPACE_MIN_CONFIDENCE};
+    let t = Instant::now();
+    let reg = Registration::new(&dir.join("neutral.obj"), cfg)?;
+    let t_ref = t.elapsed().as_secs_f64();
+    let sp = &reg.space;
+    let frame = sp
+        .space
+        .frame
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("the default space has a cylinder"))?;
+    let mut rows = Vec::new();
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        let scan = load_textured(scan_path, u64::MAX)?;
+        let t1 = Instant::now();
+        let source = BakeSource::new(&scan, sp.density)?;
+        let t2 = Instant::now();
+        let geo = uvtrack::register::geometry::register_geometry(
+            &reg.reference,
+            &source.surface,
+            &[],
+            None,
+            &cfg.geometry,
+        )?;
+        let normals = uvtrack::register::proxy::vertex_normals(&geo.fit, reg.reference.tris());
+        let mut fit_on = geo.fit.clone();
+        uvtrack::register::proxy::onto_scan(&source, &mut fit_on, &normals, &sp.bake);
+        let t3 = Instant::now();
+        // the unwrap alone (register_unwrapped does it again, first)
+        let un = unwrap_scan(
+            &source,
+            frame,
+            &geo.pose.inverse(),
+            sp.space.width,
+            sp.space.height,
+        )?;
+        std::hint::black_box(&un);
+        let t4 = Instant::now();
+        let r = sp.register_unwrapped(
+            &source,
+            &geo.pose,
+            &fit_on,
+            &[],
+            &reg.stretch,
+            SPACE_MAX_FROM_FIT * reg.diagonal,
+            SPACE_MIN_CONFIDENCE,
+        )?;
+        std::hint::black_box(&r.positions);
+        let t5 = Instant::now();
+        let d = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4].map(|d| d.as_secs_f64());
+        rows.push([
+            d[0],
+            d[1],
+            d[2],
+            d[3],
+            d[4] - d[3],
+            d[0] + d[1] + d[2] + d[4],
+        ]);
+    }
+    rows.sort_by(|a, b| a[5].total_cmp(&b[5]));
+    let r = rows[1];
+    println!(
+        "\nDefault pipeline, {}×{} registration space; reference preparation (once per sequence) {:.2} s",
+        sp.space.width, sp.space.height, t_ref
+    );
+    println!("| stage | seconds (median of 3) |\n|---|---|");
+    for (name, v) in [
+        "load scan + texture",
+        "closest-point surface, prefiltered texture",
+        "rigid alignment + non-rigid fit (+ fit put on the scan)",
+        "the scan's unwrap into the space",
+        "flow in the space, resampling, confidence, fit where the flow cannot stand",
+        "total per scan (writing not included)",
+    ]
+    .iter()
+    .zip(r)
+    {
+        println!("| {name} | {v:.3} |");
+    }
+    println!(
+        "against the paper's path's {paper_total:.3} s: {:.2}×",
+        r[5] / paper_total
+    );
     Ok(())
 }
