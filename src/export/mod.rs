@@ -24,7 +24,8 @@ use std::io::Write;
 use std::path::Path;
 
 /// Interpolation of the morph weights between keyframes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Interpolation {
     /// Each frame held until the next (the frames exactly as captured).
     Step,

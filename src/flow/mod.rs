@@ -36,7 +36,8 @@ use crate::geom::TriMesh2;
 use crate::image::Image;
 
 /// The flow methods.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     /// Brox data term + robust smoothness + Laplacian cotangent mesh term (the default).
@@ -74,7 +75,8 @@ pub enum MeshSpec {
 pub const DEFAULT_GRID_SPACING: f32 = 10.0;
 
 /// A ladder of speed against accuracy, as DIS has ([`FlowConfig::preset`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
     /// About ten times faster than `balanced`: a coarser pyramid (factor 0.6), two warps per

@@ -31,7 +31,8 @@ use crate::image::{deriv_x, deriv_y, resize, sample_bilinear, Image, Pyramid};
 use rayon::prelude::*;
 
 /// The parametric motion models, in order of generality.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Motion {
     /// Two parameters: a shift.

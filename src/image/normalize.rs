@@ -12,7 +12,8 @@ use crate::error::{Error, Result};
 use rayon::prelude::*;
 
 /// How the UV maps are normalised before the flow (the output textures are not).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Lighting {
     /// The maps as they are.

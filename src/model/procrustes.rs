@@ -9,7 +9,8 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 /// What alignment removes before the shape statistics.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Align {
     /// Rotation, translation and uniform scale (similarity; generalised Procrustes).

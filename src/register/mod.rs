@@ -43,7 +43,8 @@ use std::path::{Path, PathBuf};
 pub use untangle::untangle;
 
 /// How a sequence is registered.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// Each scan on its own, from the reference.
