@@ -58,7 +58,15 @@ impl PreparedSpace {
         let tex = reference
             .texture()
             .ok_or_else(|| Error::format(path, "mesh has no texture"))?;
-        let width = config.resolution.unwrap_or(tex.width).max(16);
+        let width = match config.resolution {
+            Some(r) if r < 16 => {
+                return Err(Error::invalid(format!(
+                    "--resolution {r} is too small (at least 16)"
+                )))
+            }
+            Some(r) => r,
+            None => tex.width.max(16),
+        };
         let own_h =
             ((width as f64 * tex.height as f64 / tex.width as f64).round() as usize).max(16);
         let space = RegistrationSpace::new(reference, width, own_h, force)

@@ -643,7 +643,7 @@ fn register_scan(
                     };
                     (
                         positions,
-                        Some(conf),
+                        cfg.confidence.as_ref().map(|_| conf),
                         zero,
                         super::FlowRun::default(),
                         Vec::new(),
@@ -682,13 +682,18 @@ fn register_scan(
                         .iter()
                         .map(|&f| sp.space.tri_of[f as usize])
                         .collect();
-                    let vc = super::confidence::VertexConfidence {
-                        confidence: conf,
-                        ..Default::default()
-                    };
+                    // the confidence is reported only when asked for (it steered the
+                    // choice between the flow and the fit either way)
+                    let vc = cfg
+                        .confidence
+                        .as_ref()
+                        .map(|_| super::confidence::VertexConfidence {
+                            confidence: conf,
+                            ..Default::default()
+                        });
                     (
                         positions,
-                        Some(vc),
+                        vc,
                         sr.flow,
                         sr.run,
                         folds,
