@@ -229,8 +229,6 @@ pub fn bake(
     let tris = mesh.tris();
     let suv = source.scan.uvs();
     let stris = source.scan.uv_tris();
-    let ch = source.texture.channels;
-    let n = w * h;
     let scan_uv = |st: usize, sb: [f64; 3]| -> [f64; 2] {
         let ut = stris[st];
         [0, 1].map(|i| {
@@ -276,70 +274,34 @@ pub fn bake(
             }
         })
         .collect();
-    let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..h)
-        .into_par_iter()
-        .map(|y| {
-            let mut col = vec![0.0f32; ch * w];
-            let mut val = vec![0.0f32; w];
-            let mut c = [0.0f32; 4];
-            for x in 0..w {
-                let hit = raster.at(x, y);
-                if hit.tri == u32::MAX {
-                    continue;
-                }
-                let bary = hit.bary.map(|v| v as f64);
-                let q = match &fast[hit.tri as usize] {
-                    Some(uv) => {
-                        [0, 1].map(|i| bary[0] * uv[0][i] + bary[1] * uv[1][i] + bary[2] * uv[2][i])
-                    }
-                    None => {
-                        let t = tris[hit.tri as usize];
-                        let [a, b, cc] = t.map(|k| pos[k as usize].map(f64::from));
-                        let p =
-                            [0, 1, 2].map(|i| bary[0] * a[i] + bary[1] * b[i] + bary[2] * cc[i]);
-                        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-                        let v = [cc[0] - a[0], cc[1] - a[1], cc[2] - a[2]];
-                        let nn = [
-                            u[1] * v[2] - u[2] * v[1],
-                            u[2] * v[0] - u[0] * v[2],
-                            u[0] * v[1] - u[1] * v[0],
-                        ];
-                        let l = (nn[0] * nn[0] + nn[1] * nn[1] + nn[2] * nn[2]).sqrt();
-                        if l <= 0.0 {
-                            continue;
-                        }
-                        let nrm = nn.map(|x| x / l);
-                        let Some((st, sb, _)) = source.valid_point(p, nrm, params) else {
-                            continue;
-                        };
-                        scan_uv(st, sb)
-                    }
-                };
-                source.colour(q, &mut c[..ch]);
-                for k in 0..ch {
-                    col[k * w + x] = c[k];
-                }
-                val[x] = 1.0;
+    Ok(colour_texels(source, &raster, |hit| {
+        let bary = hit.bary.map(|v| v as f64);
+        let q = match &fast[hit.tri as usize] {
+            Some(uv) => {
+                [0, 1].map(|i| bary[0] * uv[0][i] + bary[1] * uv[1][i] + bary[2] * uv[2][i])
             }
-            (col, val)
-        })
-        .collect();
-    let mut map = Image::new(w, h, ch);
-    let mut valid = vec![0.0f32; n];
-    for (y, (col, val)) in rows.into_iter().enumerate() {
-        for k in 0..ch {
-            map.data[k * n + y * w..k * n + (y + 1) * w].copy_from_slice(&col[k * w..(k + 1) * w]);
-        }
-        valid[y * w..(y + 1) * w].copy_from_slice(&val);
-    }
-    let covered = raster.covered().max(1);
-    let valid_fraction = valid.iter().filter(|v| **v > 0.5).count() as f64 / covered as f64;
-    fill_outside(&mut map, &valid);
-    Ok(Baked {
-        map,
-        valid,
-        valid_fraction,
-    })
+            None => {
+                let t = tris[hit.tri as usize];
+                let [a, b, cc] = t.map(|k| pos[k as usize].map(f64::from));
+                let p = [0, 1, 2].map(|i| bary[0] * a[i] + bary[1] * b[i] + bary[2] * cc[i]);
+                let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                let v = [cc[0] - a[0], cc[1] - a[1], cc[2] - a[2]];
+                let nn = [
+                    u[1] * v[2] - u[2] * v[1],
+                    u[2] * v[0] - u[0] * v[2],
+                    u[0] * v[1] - u[1] * v[0],
+                ];
+                let l = (nn[0] * nn[0] + nn[1] * nn[1] + nn[2] * nn[2]).sqrt();
+                if l <= 0.0 {
+                    return None;
+                }
+                let nrm = nn.map(|x| x / l);
+                let (st, sb, _) = source.valid_point(p, nrm, params)?;
+                scan_uv(st, sb)
+            }
+        };
+        Some(q)
+    }))
 }
 
 fn dist3(a: [f32; 3], b: [f32; 3]) -> f64 {
@@ -398,9 +360,29 @@ pub fn transfer(
     h: usize,
 ) -> Result<Baked> {
     let raster = rasterise(uvs, uv_tris, w, h)?;
-    let scan = source.scan;
-    let suv = scan.uvs();
-    let stris = scan.uv_tris();
+    let suv = source.scan.uvs();
+    let stris = source.scan.uv_tris();
+    Ok(colour_texels(source, &raster, |hit| {
+        let ut = tri_of
+            .get(hit.tri as usize)
+            .and_then(|&f| stris.get(f as usize))?;
+        Some([0, 1].map(|i| {
+            (0..3)
+                .map(|k| hit.bary[k] as f64 * suv[ut[k] as usize][i] as f64)
+                .sum::<f64>()
+        }))
+    }))
+}
+
+/// The scan's colours at the texels of `raster` that `scan_uv` maps to a point of the scan's
+/// own layout (the rest invalid, filled by push-pull), rows in parallel; the valid fraction
+/// is over the covered texels. What [`bake`] and [`transfer`] share: they differ only in how
+/// a texel finds its scan UV.
+fn colour_texels<F>(source: &BakeSource, raster: &crate::uv::UvRaster, scan_uv: F) -> Baked
+where
+    F: Fn(crate::uv::UvHit) -> Option<[f64; 2]> + Sync,
+{
+    let (w, h) = (raster.width, raster.height);
     let ch = source.texture.channels;
     let n = w * h;
     let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..h)
@@ -414,17 +396,9 @@ pub fn transfer(
                 if hit.tri == u32::MAX {
                     continue;
                 }
-                let Some(ut) = tri_of
-                    .get(hit.tri as usize)
-                    .and_then(|&f| stris.get(f as usize))
-                else {
+                let Some(q) = scan_uv(hit) else {
                     continue;
                 };
-                let q = [0, 1].map(|i| {
-                    (0..3)
-                        .map(|k| hit.bary[k] as f64 * suv[ut[k] as usize][i] as f64)
-                        .sum::<f64>()
-                });
                 source.colour(q, &mut c[..ch]);
                 for k in 0..ch {
                     col[k * w + x] = c[k];
@@ -445,9 +419,9 @@ pub fn transfer(
     let covered = raster.covered().max(1);
     let valid_fraction = valid.iter().filter(|v| **v > 0.5).count() as f64 / covered as f64;
     fill_outside(&mut map, &valid);
-    Ok(Baked {
+    Baked {
         map,
         valid,
         valid_fraction,
-    })
+    }
 }
