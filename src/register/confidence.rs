@@ -155,6 +155,28 @@ pub fn backward_flow(
     r.flow_to_masked(&to, Some(&to_mask), None, &mut |_, _| {})
 }
 
+/// The confidence of a registration as the reference's configuration asks for it (`None`
+/// when it is off): the backward flow from `target` at the configured scale, then
+/// [`vertex_confidence`] of `reg`, whose scan map warped by the forward flow is `warped`.
+pub fn registration_confidence(
+    reference: &PreparedReference,
+    target: &PreparedScan,
+    reg: &Registered,
+    warped: &Image,
+) -> Result<Option<VertexConfidence>> {
+    let Some(cp) = &reference.config.confidence else {
+        return Ok(None);
+    };
+    let back = backward_flow(reference, target, cp.backward_scale)?;
+    Ok(Some(vertex_confidence(
+        reference,
+        reg,
+        warped,
+        Some(&back),
+        cp,
+    )))
+}
+
 /// Confidence of every reference vertex of `reg` (the registration through `flow`, with the
 /// scan map warped by it in `warped`), optionally with a backward flow (any size: it is
 /// scaled to the registration map).

@@ -41,8 +41,9 @@ pub struct PreparedSpace {
     pub valid_fraction: f64,
     /// The space's mesh for following the flow over it.
     pub walker: MeshWalker,
-    /// The reference's own triangles.
-    pub reference_tris: Vec<[u32; 3]>,
+    /// Per vertex of the space's mesh: on a silhouette of the projection
+    /// ([`Self::silhouette_vertices`]), once per reference.
+    pub silhouette: Vec<bool>,
 }
 
 impl PreparedSpace {
@@ -118,15 +119,17 @@ impl PreparedSpace {
             prepared.scan.uv_tris(),
             &prepared.good,
         );
-        Ok(PreparedSpace {
-            reference_tris: reference.tris().to_vec(),
+        let mut prepared_space = PreparedSpace {
+            silhouette: Vec::new(),
             walker,
             space,
             reference: prepared,
             density,
             bake: bake_params,
             valid_fraction,
-        })
+        };
+        prepared_space.silhouette = prepared_space.silhouette_vertices(reference.tris());
+        Ok(prepared_space)
     }
 
     /// The proxy of a scan: the space's mesh at the fitted reference positions `fit` (one
@@ -376,20 +379,12 @@ impl PreparedSpace {
             .reference
             .alignment(&proxy, &Flow::zeros(self.space.width, self.space.height));
         let after = self.reference.alignment(&proxy, &flow);
-        let vc = match &self.reference.config.confidence {
-            Some(cp) => {
-                let back =
-                    super::confidence::backward_flow(&self.reference, &proxy, cp.backward_scale)?;
-                Some(super::confidence::vertex_confidence(
-                    &self.reference,
-                    &followed,
-                    &after.warped,
-                    Some(&back),
-                    cp,
-                ))
-            }
-            None => None,
-        };
+        let vc = super::confidence::registration_confidence(
+            &self.reference,
+            &proxy,
+            &followed,
+            &after.warped,
+        )?;
         let n = proxy_pos.len();
         let mut confidence: Vec<f32> = match &vc {
             Some(c) => c.confidence.clone(),
@@ -467,22 +462,14 @@ impl PreparedSpace {
         let followed = self.reference.resample(&target, &flow)?;
         let before = self.reference.alignment(&target, &Flow::zeros(w, h));
         let after = self.reference.alignment(&target, &flow);
-        let vc = match &self.reference.config.confidence {
-            Some(cp) => {
-                let back =
-                    super::confidence::backward_flow(&self.reference, &target, cp.backward_scale)?;
-                Some(super::confidence::vertex_confidence(
-                    &self.reference,
-                    &followed,
-                    &after.warped,
-                    Some(&back),
-                    cp,
-                ))
-            }
-            None => None,
-        };
+        let vc = super::confidence::registration_confidence(
+            &self.reference,
+            &target,
+            &followed,
+            &after.warped,
+        )?;
         let fit = self.space.gather(fit_on_scan);
-        let silhouette = self.silhouette_vertices();
+        let silhouette = &self.silhouette;
         let n = fit.len();
         let mut confidence: Vec<f32> = match &vc {
             Some(c) => c.confidence.clone(),
@@ -523,7 +510,8 @@ impl PreparedSpace {
     /// an edge of the shown part where the reference's surface goes on out of sight (behind
     /// an ear, into a nostril). There the projection is not continuous: a point moved by a
     /// fraction of a texel may land on the surface behind, so the geometric fit stands.
-    pub fn silhouette_vertices(&self) -> Vec<bool> {
+    /// `reference_tris`: the reference's own triangles.
+    pub fn silhouette_vertices(&self, reference_tris: &[[u32; 3]]) -> Vec<bool> {
         use std::collections::HashMap;
         let s = &self.space;
         let key = |a: u32, b: u32| (a.min(b), a.max(b));
@@ -539,7 +527,7 @@ impl PreparedSpace {
             }
         }
         let mut all: HashMap<(u32, u32), u32> = HashMap::new();
-        for t in self.reference_tris.iter() {
+        for t in reference_tris {
             for k in 0..3 {
                 *all.entry(key(t[k], t[(k + 1) % 3])).or_insert(0) += 1;
             }
@@ -625,6 +613,31 @@ impl PreparedSpace {
         )
     }
 
+    /// Per reference triangle: its index among the space's triangles (`u32::MAX` where the
+    /// space does not show it).
+    fn space_triangles(&self) -> Vec<u32> {
+        let s = &self.space;
+        let mut in_space =
+            vec![u32::MAX; s.tri_of.iter().map(|&t| t as usize + 1).max().unwrap_or(0)];
+        for (i, &t) in s.tri_of.iter().enumerate() {
+            in_space[t as usize] = i as u32;
+        }
+        in_space
+    }
+
+    /// The texel of the point at `bary` in the space's triangle `tri`.
+    fn texel_in_space(&self, tri: usize, bary: [f64; 3]) -> [f32; 2] {
+        let s = &self.space;
+        let ut = s.uv_tris[tri];
+        let uv = [0, 1].map(|i| {
+            (0..3)
+                .map(|k| bary[k] * s.uvs[ut[k] as usize][i] as f64)
+                .sum::<f64>()
+        });
+        let t = texel_from_uv(uv, [0.0, 0.0], self.reference.width, self.reference.height);
+        [t[0] as f32, t[1] as f32]
+    }
+
     /// [`Self::landmark_matches`] for [`Self::register_unwrapped`]: the scan's landmark at
     /// its texel in the scan's unwrap (`pose` maps the reference into the scan).
     pub fn landmark_matches_unwrapped(
@@ -636,11 +649,7 @@ impl PreparedSpace {
         let Some(frame) = s.frame.as_ref() else {
             return Vec::new();
         };
-        let mut in_space =
-            vec![u32::MAX; s.tri_of.iter().map(|&t| t as usize + 1).max().unwrap_or(0)];
-        for (i, &t) in s.tri_of.iter().enumerate() {
-            in_space[t as usize] = i as u32;
-        }
+        let in_space = self.space_triangles();
         let (w, h) = (self.reference.width, self.reference.height);
         let to_ref = pose.inverse();
         pairs
@@ -650,20 +659,10 @@ impl PreparedSpace {
                 if st == u32::MAX {
                     return None;
                 }
-                let ut = s.uv_tris[st as usize];
-                let uv = [0, 1].map(|i| {
-                    (0..3)
-                        .map(|k| p.bary[k] * s.uvs[ut[k] as usize][i] as f64)
-                        .sum::<f64>()
-                });
-                let from = texel_from_uv(uv, [0.0, 0.0], w, h);
+                let from = self.texel_in_space(st as usize, p.bary);
                 let q = frame.uv(to_ref.apply(p.scan));
                 let to = texel_from_uv([q[0].rem_euclid(1.0), q[1]], [0.0, 0.0], w, h);
-                Some((
-                    [from[0] as f32, from[1] as f32],
-                    [to[0] as f32, to[1] as f32],
-                    p.weight,
-                ))
+                Some((from, [to[0] as f32, to[1] as f32], p.weight))
             })
             .collect()
     }
@@ -683,27 +682,12 @@ impl PreparedSpace {
             return Vec::new();
         }
         let s = &self.space;
-        let mut in_space =
-            vec![u32::MAX; s.tri_of.iter().map(|&t| t as usize + 1).max().unwrap_or(0)];
-        for (i, &t) in s.tri_of.iter().enumerate() {
-            in_space[t as usize] = i as u32;
-        }
+        let in_space = self.space_triangles();
         let Ok(mesh) = s.mesh(s.gather(fit), None) else {
             return Vec::new();
         };
         let Ok(surface) = crate::geom::Surface::new(&mesh) else {
             return Vec::new();
-        };
-        let (w, h) = (self.reference.width, self.reference.height);
-        let uv_of = |tri: usize, b: [f64; 3]| -> [f32; 2] {
-            let ut = s.uv_tris[tri];
-            let uv = [0, 1].map(|i| {
-                (0..3)
-                    .map(|k| b[k] * s.uvs[ut[k] as usize][i] as f64)
-                    .sum::<f64>()
-            });
-            let t = texel_from_uv(uv, [0.0, 0.0], w, h);
-            [t[0] as f32, t[1] as f32]
         };
         pairs
             .iter()
@@ -712,9 +696,9 @@ impl PreparedSpace {
                 if st == u32::MAX {
                     return None;
                 }
-                let from = uv_of(st as usize, p.bary);
+                let from = self.texel_in_space(st as usize, p.bary);
                 let (t, b, d) = surface.closest(p.scan.map(f64::from));
-                (d <= self.bake.max_distance).then(|| (from, uv_of(t, b), p.weight))
+                (d <= self.bake.max_distance).then(|| (from, self.texel_in_space(t, b), p.weight))
             })
             .collect()
     }

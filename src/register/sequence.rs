@@ -1,7 +1,7 @@
 //! A scan sequence through registration: modes, outputs, skipping of finished scans,
 //! sharding and per-scan failure handling.
 
-use super::confidence::{backward_flow, confidence_picture, vertex_confidence, ConfidenceSummary};
+use super::confidence::{confidence_picture, registration_confidence, ConfidenceSummary};
 use super::pictures::{save_picture, write_pictures};
 use super::reference::Registration;
 use super::{compose, Mode, PreparedReference, PreparedScan};
@@ -590,19 +590,7 @@ fn register_scan(
                 let before =
                     prepared.alignment(&target, &Flow::zeros(prepared.width, prepared.height));
                 let after = prepared.alignment(&target, &flow);
-                let conf = match &cfg.confidence {
-                    Some(cp) => {
-                        let back = backward_flow(prepared, &target, cp.backward_scale)?;
-                        Some(vertex_confidence(
-                            prepared,
-                            &r,
-                            &after.warped,
-                            Some(&back),
-                            cp,
-                        ))
-                    }
-                    None => None,
-                };
+                let conf = registration_confidence(prepared, &target, &r, &after.warped)?;
                 // the geometric fit where the flow is not confident, left the scan's
                 // charts, or strayed from the fit
                 let far = SCAN_PATH_MAX_FROM_FIT * reg.diagonal;
