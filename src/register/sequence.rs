@@ -873,38 +873,22 @@ fn flow_landmarks(
     let prepared = reg.prepared();
     let (w, h) = (prepared.width, prepared.height);
     let weight = reg.config.landmark_weight;
-    match uv_path {
+    let texels = match uv_path {
         UvPath::Geometry => Vec::new(),
-        UvPath::Scan => pairs
-            .texel_pairs(w, h)
-            .into_iter()
-            .map(|(from, to, wt)| crate::flow::Match {
-                from,
-                to,
-                weight: wt * weight,
-            })
-            .collect(),
-        UvPath::Registration if reg.space.space.frame.is_some() => reg
-            .space
-            .landmark_matches_unwrapped(pairs3d, &geo.pose)
-            .into_iter()
-            .map(|(from, to, wt)| crate::flow::Match {
-                from,
-                to,
-                weight: wt * weight,
-            })
-            .collect(),
-        UvPath::Registration => reg
-            .space
-            .landmark_matches(pairs3d, &geo.fit)
-            .into_iter()
-            .map(|(from, to, wt)| crate::flow::Match {
-                from,
-                to,
-                weight: wt * weight,
-            })
-            .collect(),
-    }
+        UvPath::Scan => pairs.texel_pairs(w, h),
+        UvPath::Registration if reg.space.space.frame.is_some() => {
+            reg.space.landmark_matches_unwrapped(pairs3d, &geo.pose)
+        }
+        UvPath::Registration => reg.space.landmark_matches(pairs3d, &geo.fit),
+    };
+    texels
+        .into_iter()
+        .map(|(from, to, wt)| crate::flow::Match {
+            from,
+            to,
+            weight: wt * weight,
+        })
+        .collect()
 }
 
 /// The temporal post-pass over the scans that were registered (or skipped as up to date:
