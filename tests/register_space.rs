@@ -68,9 +68,12 @@ fn identity(set: &str) {
     assert_eq!(s["uv_space"], "registration", "{s}");
     let (mean, p995, max) = distances(&positions(&out.join("neutral.obj")), &positions(&reference));
     eprintln!("{set}: identity mean {mean:.6} mm, 99.5 % {p995:.6} mm, max {max:.4} mm");
-    // measured: mean 0.0016 mm; a dozen vertices at the ears' silhouettes up to 2.5 mm
-    assert!(mean < 0.005, "identity mean {mean} mm");
+    // measured: mean 0.00015 mm, 99.5 % 0.0037 mm; 17 vertices above 0.01 mm, by an ear's
+    // silhouette, up to 0.45 mm (it was 2.5 mm before the flow's outliers stood and took
+    // the correction carried from around them)
+    assert!(mean < 0.001, "identity mean {mean} mm");
     assert!(p995 < 0.01, "identity 99.5th percentile {p995} mm");
+    assert!(max < 1.0, "identity max {max} mm");
 }
 
 #[test]
@@ -337,8 +340,10 @@ fn the_reference_registered_to_itself_is_itself_on_udim_tiles() {
     assert_eq!(s["status"], "ok", "{s}");
     let (mean, p995, max) = distances(&positions(&out.join("udim.obj")), &positions(&reference));
     eprintln!("udim: identity mean {mean:.6} mm, 99.5 % {p995:.6} mm, max {max:.4} mm");
-    assert!(mean < 0.005, "identity mean {mean} mm");
+    // measured: mean 0.000007 mm, max 0.0057 mm: within 0.01 mm at every vertex
+    assert!(mean < 0.001, "identity mean {mean} mm");
     assert!(p995 < 0.01, "identity 99.5th percentile {p995} mm");
+    assert!(max < 0.01, "identity max {max} mm");
     // the output is a tile set again
     assert!(out.join("udim.1001.png").exists() && out.join("udim.1002.png").exists());
 }

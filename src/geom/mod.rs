@@ -7,7 +7,7 @@ pub mod icp;
 pub mod mesh3;
 pub mod nricp;
 pub mod similarity;
-mod sparse;
+pub(crate) mod sparse;
 pub mod surface;
 
 pub use icp::{align_rigid, RigidFit, RigidParams};

@@ -240,11 +240,16 @@ impl Surface {
         let (proj, (fid, loc)) = self
             .mesh
             .project_local_point_and_get_location_with_max_dist(q, false, max)?;
-        let fid = fid as usize;
+        let b = loc.barycentric_coordinates().unwrap_or([1.0 / 3.0; 3]);
+        let point = [proj.point.x, proj.point.y, proj.point.z];
+        self.hit_at(fid as usize, b, point, (proj.point - q).length())
+    }
+
+    /// The [`Hit`] at barycentric `b` of `mesh`'s triangle `fid`.
+    fn hit_at(&self, fid: usize, b: [f32; 3], point: [f32; 3], distance: f32) -> Option<Hit> {
         if fid >= self.tri_of.len() {
             return None;
         }
-        let b = loc.barycentric_coordinates().unwrap_or([1.0 / 3.0; 3]);
         let f = self.tri_of[fid] as usize;
         let t = self.tris[f];
         let mut n = [0.0f32; 3];
@@ -273,12 +278,11 @@ impl Surface {
                 on_boundary = true;
             }
         }
-        let point = [proj.point.x, proj.point.y, proj.point.z];
         Some(Hit {
             tri: f as u32,
             bary: b,
             point,
-            distance: (proj.point - q).length(),
+            distance,
             normal,
             on_boundary,
         })

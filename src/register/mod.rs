@@ -13,6 +13,7 @@
 //! unwrap folds over pockets such as the mouth or the nostrils).
 
 pub mod bake;
+pub mod carry;
 pub mod confidence;
 pub mod geometry;
 pub mod landmarks;
@@ -878,7 +879,9 @@ impl PreparedReference {
             let q = uv_from_texel([(tx + du) as f64, (ty + dv) as f64], [0.0, 0.0], w, h);
             mapped_uv[k] = q;
         }
+        let mut folds_before_untangling = 0;
         if self.config.untangle {
+            folds_before_untangling = untangle::count_folds(uvs, &self.good_uv_tris, &mapped_uv);
             untangle(uvs, &self.good_uv_tris, &mut mapped_uv);
         }
         for v in 0..nv {
@@ -977,6 +980,7 @@ impl PreparedReference {
             })
             .count();
         Ok(Registered {
+            folds_untangled: folds_before_untangling.saturating_sub(folds.len()),
             folds_in_charts,
             positions,
             status,
@@ -1103,6 +1107,8 @@ pub struct Registered {
     /// Folds whose three corners all landed inside the scan's charts (the others touch
     /// surface that the scan does not show: a pocket, a cut, a part out of view).
     pub folds_in_charts: usize,
+    /// Folds of the flow that untangling removed (0 with untangling off).
+    pub folds_untangled: usize,
     /// Per reference UV point: where the flow (after untangling) maps it, in `uv` units.
     pub mapped_uv: Vec<[f64; 2]>,
 }

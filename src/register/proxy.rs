@@ -166,7 +166,10 @@ impl PreparedSpace {
                 uv_from_texel([(tx + du) as f64, (ty + dv) as f64], [0.0, 0.0], w, h)
             })
             .collect();
+        let mut folds_before_untangling = 0;
         if r.config.untangle {
+            folds_before_untangling =
+                super::untangle::count_folds(uvs, &r.good_uv_tris, &mapped_uv);
             untangle(uvs, &r.good_uv_tris, &mut mapped_uv);
         }
         let mut positions = vec![[0.0f32; 3]; nv];
@@ -251,6 +254,7 @@ impl PreparedSpace {
             })
             .count();
         Registered {
+            folds_untangled: folds_before_untangling.saturating_sub(folds.len()),
             positions,
             status,
             outside,

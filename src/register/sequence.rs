@@ -115,6 +115,14 @@ pub struct ScanResult {
     pub geometry_seconds: f64,
     /// Vertices where the geometric fit stood rather than the flow.
     pub geometric_fallback: usize,
+    /// Of those, the ones that took the flow's correction carried from the followed
+    /// vertices around (the registration space's path).
+    pub carried: usize,
+    /// Vertices the flow sent off from their neighbours' slide (onto another surface), that
+    /// stood with the fit instead (counted in `geometric_fallback`).
+    pub flow_outliers: usize,
+    /// Folds of the flow that untangling removed (`folds` is what was left).
+    pub folds_untangled: usize,
     /// What the reader should know (a blank texture registered by geometry alone, ...).
     pub flags: Vec<String>,
     #[serde(skip)]
@@ -129,7 +137,7 @@ impl ScanResult {
     pub fn summary_line(&self) -> String {
         match self.status.as_str() {
             "ok" => format!(
-                "{}: {:.2} s, {} UV space, rigid {:.2} (inliers {:.0} %), fit {:.2} ({:.0} % matched), NCC {:.3} → {:.3}, folds {}, fit kept at {} vertices{}",
+                "{}: {:.2} s, {} UV space, rigid {:.2} (inliers {:.0} %), fit {:.2} ({:.0} % matched), NCC {:.3} → {:.3}, folds {} ({} untangled), fit{} at {} vertices{}",
                 self.name,
                 self.seconds,
                 self.uv_space,
@@ -140,6 +148,12 @@ impl ScanResult {
                 self.before.ncc,
                 self.after.ncc,
                 self.folds,
+                self.folds_untangled,
+                if self.carried > 0 {
+                    " with the flow's correction carried"
+                } else {
+                    " kept"
+                },
                 self.geometric_fallback,
                 self.flags.iter().map(|f| format!("; {f}")).collect::<String>()
             ),
@@ -184,6 +198,9 @@ impl ScanResult {
             fit: None,
             geometry_seconds: 0.0,
             geometric_fallback: 0,
+            carried: 0,
+            flow_outliers: 0,
+            folds_untangled: 0,
             flags: Vec::new(),
             positions: None,
             vertex_confidence: None,
@@ -561,6 +578,7 @@ fn register_scan(
     let tf = Instant::now();
     let extra = flow_landmarks(reg, uv_path, &lm_pairs, &pairs3d, &geo);
     let nv = reg.reference.positions().len();
+    let mut carried = super::carry::Carried::default();
     let (positions, conf, flow, run, folds, target, before, after, registered, fallback) =
         match uv_path {
             UvPath::Scan => {
@@ -656,10 +674,20 @@ fn register_scan(
                         sp.register(&source, &geo.fit, None, &extra, &reg.stretch)?
                     };
                     let mut conf = vec![0.0f32; nv];
+                    let mut followed = vec![false; nv];
                     for (i, &v) in sp.space.vertex_of.iter().enumerate() {
                         positions[v as usize] = sr.positions[i];
                         conf[v as usize] = sr.confidence[i];
+                        followed[v as usize] |= sr.on_scan[i];
                     }
+                    carried = carry_onto_scan(
+                        reg,
+                        &source,
+                        &fit_on_scan,
+                        &mut positions,
+                        &mut followed,
+                        &mut conf,
+                    )?;
                     let fallback = conf
                         .iter()
                         .filter(|c| **c < SCAN_PATH_MIN_CONFIDENCE)
@@ -797,6 +825,9 @@ fn register_scan(
         fit: Some(geo.fit_figures.clone()),
         geometry_seconds,
         geometric_fallback: fallback,
+        carried: carried.moved,
+        flow_outliers: carried.outliers.len(),
+        folds_untangled: registered.folds_untangled,
         flags,
         positions: Some(positions.clone()),
         vertex_confidence: conf.map(|c| c.confidence),
@@ -996,4 +1027,40 @@ fn chain_step(
     let init = pre.as_ref().and_then(|p| p.0.as_ref());
     let flow = r.flow_to_masked(tm, Some(&target.mask), init, &mut |_, _| {})?;
     Ok((flow, pre.map(|p| p.1)))
+}
+
+/// Where the fit stands, the flow's correction carried in from the followed vertices
+/// around ([`super::carry`]), and the moved vertices put back on the scan's surface where
+/// they have a counterpart there. `followed` loses the flow's outliers (their confidence
+/// goes to 0 in `confidence`).
+fn carry_onto_scan(
+    reg: &Registration,
+    source: &super::bake::BakeSource,
+    fit_on_scan: &[[f32; 3]],
+    positions: &mut [[f32; 3]],
+    followed: &mut [bool],
+    confidence: &mut [f32],
+) -> Result<super::carry::Carried> {
+    let length = super::carry::CARRY_LENGTH * reg.diagonal;
+    let carried = super::carry::carry_correction(
+        reg.reference.tris(),
+        fit_on_scan,
+        positions,
+        followed,
+        length,
+    )?;
+    for &v in &carried.outliers {
+        if let Some(c) = confidence.get_mut(v) {
+            *c = 0.0;
+        }
+    }
+    let normals = super::proxy::vertex_normals(positions, reg.reference.tris());
+    let stand: Vec<usize> = (0..positions.len()).filter(|&v| !followed[v]).collect();
+    let mut pts: Vec<[f32; 3]> = stand.iter().map(|&v| positions[v]).collect();
+    let nrm: Vec<[f32; 3]> = stand.iter().map(|&v| normals[v]).collect();
+    super::proxy::onto_scan(source, &mut pts, &nrm, &reg.space.bake);
+    for (k, &v) in stand.iter().enumerate() {
+        positions[v] = pts[k];
+    }
+    Ok(carried)
 }

@@ -46,6 +46,23 @@ fn tri_area2(q: &[[f64; 2]], t: &[u32; 3]) -> f64 {
     area2_f64(q[t[0] as usize], q[t[1] as usize], q[t[2] as usize])
 }
 
+/// How many triangles of `tris` (into `uvs`) have the opposite orientation (or none) when
+/// their corners are moved to `mapped`: the folds of a flow-mapped layout.
+pub fn count_folds(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &[[f64; 2]]) -> usize {
+    let n = uvs.len().min(mapped.len());
+    tris.iter()
+        .filter(|t| t.iter().all(|&k| (k as usize) < n))
+        .filter(|t| {
+            let a0 = area2_f64(
+                uvs[t[0] as usize].map(f64::from),
+                uvs[t[1] as usize].map(f64::from),
+                uvs[t[2] as usize].map(f64::from),
+            );
+            a0 * tri_area2(mapped, t) <= 0.0
+        })
+        .count()
+}
+
 /// Removes folds from a flow-mapped UV layout where a local repair can: first the
 /// displacement (`mapped − uvs`) of each corner of a triangle whose orientation flipped is
 /// replaced by the mean displacement of its neighbours in `tris` (Jacobi sweeps, at most
