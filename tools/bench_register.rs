@@ -196,17 +196,31 @@ fn default_pipeline(
         )?;
         std::hint::black_box(&r.positions);
         let t5 = Instant::now();
-        let d = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4].map(|d| d.as_secs_f64());
+        let mut positions = fit_on.clone();
+        let (mut conf, mut followed) =
+            uvtrack::register::sequence::scatter_space(&reg, &r, &mut positions);
+        uvtrack::register::sequence::carry_onto_scan(
+            &reg,
+            &source,
+            &fit_on,
+            &mut positions,
+            &mut followed,
+            &mut conf,
+        )?;
+        std::hint::black_box(&positions);
+        let t6 = Instant::now();
+        let d = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5].map(|d| d.as_secs_f64());
         rows.push([
             d[0],
             d[1],
             d[2],
             d[3],
             d[4] - d[3],
-            d[0] + d[1] + d[2] + d[4],
+            d[5],
+            d[0] + d[1] + d[2] + d[4] + d[5],
         ]);
     }
-    rows.sort_by(|a, b| a[5].total_cmp(&b[5]));
+    rows.sort_by(|a, b| a[6].total_cmp(&b[6]));
     let r = rows[1];
     println!(
         "\nDefault pipeline, {}×{} registration space; reference preparation (once per sequence) {:.2} s",
@@ -219,6 +233,7 @@ fn default_pipeline(
         "rigid alignment + non-rigid fit (+ fit put on the scan)",
         "the scan's unwrap into the space",
         "flow in the space, resampling, confidence, fit where the flow cannot stand",
+        "the flow's correction carried to where the fit stands",
         "total per scan (writing not included)",
     ]
     .iter()
@@ -228,7 +243,7 @@ fn default_pipeline(
     }
     println!(
         "against the paper's path's {paper_total:.3} s: {:.2}×",
-        r[5] / paper_total
+        r[6] / paper_total
     );
     Ok(())
 }

@@ -673,13 +673,7 @@ fn register_scan(
                     } else {
                         sp.register(&source, &geo.fit, None, &extra, &reg.stretch)?
                     };
-                    let mut conf = vec![0.0f32; nv];
-                    let mut followed = vec![false; nv];
-                    for (i, &v) in sp.space.vertex_of.iter().enumerate() {
-                        positions[v as usize] = sr.positions[i];
-                        conf[v as usize] = sr.confidence[i];
-                        followed[v as usize] |= sr.on_scan[i];
-                    }
+                    let (mut conf, mut followed) = scatter_space(reg, &sr, &mut positions);
                     carried = carry_onto_scan(
                         reg,
                         &source,
@@ -1029,11 +1023,30 @@ fn chain_step(
     Ok((flow, pre.map(|p| p.1)))
 }
 
+/// The registration space's answer per reference vertex: its positions written into
+/// `positions` (which holds the fit on the scan), and per vertex the confidence and whether
+/// the flow is followed there (a seam vertex: by any of its copies).
+pub fn scatter_space(
+    reg: &Registration,
+    sr: &super::proxy::SpaceRegistration,
+    positions: &mut [[f32; 3]],
+) -> (Vec<f32>, Vec<bool>) {
+    let nv = positions.len();
+    let mut conf = vec![0.0f32; nv];
+    let mut followed = vec![false; nv];
+    for (i, &v) in reg.space.space.vertex_of.iter().enumerate() {
+        positions[v as usize] = sr.positions[i];
+        conf[v as usize] = sr.confidence[i];
+        followed[v as usize] |= sr.on_scan[i];
+    }
+    (conf, followed)
+}
+
 /// Where the fit stands, the flow's correction carried in from the followed vertices
 /// around ([`super::carry`]), and the moved vertices put back on the scan's surface where
 /// they have a counterpart there. `followed` loses the flow's outliers (their confidence
 /// goes to 0 in `confidence`).
-fn carry_onto_scan(
+pub fn carry_onto_scan(
     reg: &Registration,
     source: &super::bake::BakeSource,
     fit_on_scan: &[[f32; 3]],
