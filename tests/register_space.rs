@@ -68,12 +68,11 @@ fn identity(set: &str) {
     assert_eq!(s["uv_space"], "registration", "{s}");
     let (mean, p995, max) = distances(&positions(&out.join("neutral.obj")), &positions(&reference));
     eprintln!("{set}: identity mean {mean:.6} mm, 99.5 % {p995:.6} mm, max {max:.4} mm");
-    // measured: mean 0.00015 mm, 99.5 % 0.0037 mm; 17 vertices above 0.01 mm, by an ear's
-    // silhouette, up to 0.45 mm (it was 2.5 mm before the flow's outliers stood and took
-    // the correction carried from around them)
+    // measured: mean 0.000012 mm, max 0.006 mm (it was 2.5 mm, by an ear's silhouette,
+    // before the flow's outliers stood and took the correction carried from around them)
     assert!(mean < 0.001, "identity mean {mean} mm");
     assert!(p995 < 0.01, "identity 99.5th percentile {p995} mm");
-    assert!(max < 1.0, "identity max {max} mm");
+    assert!(max < 0.01, "identity max {max} mm");
 }
 
 #[test]

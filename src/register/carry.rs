@@ -24,20 +24,25 @@ use crate::geom::sparse::{Pattern, SpdSolver};
 /// the registration space's path carries.
 pub const CARRY_LENGTH: f64 = 0.03;
 
-/// A followed vertex whose correction differs from the median of its followed neighbours'
-/// (component by component) by more than this share of its mean edge length, plus
-/// [`OUTLIER_CORRECTION_SHARE`] of that median's length, is an outlier of the flow.
-/// Measured: the reference registered to itself has 17 vertices off by more than 0.01 mm
-/// (at most 0.45 mm) with the test, 1482 (at most 2.5 mm) without it; 0.25 of the edge
-/// instead took the atlas sample's face from 0.167 to 0.197 mm (real slides of large
-/// strain taken for outliers).
-pub const OUTLIER_EDGE_SHARE: f64 = 0.5;
+/// A followed vertex is an outlier of the flow when its correction differs from the median
+/// of its followed neighbours' (component by component) by more than this share of its
+/// mean edge length (a floor against rounding), plus [`OUTLIER_CORRECTION_SHARE`] of that
+/// median's length, plus [`OUTLIER_SPREAD`] times the neighbours' own spread about it (their
+/// median absolute deviation): a break that its neighbours do not share. Measured (the
+/// reference registered to itself, largest vertex error; atlas sample face mean; hard
+/// sample face mean): no test 2.46 / 0.162 / 0.332 mm; edge share 0.5 alone 0.45 / 0.167 /
+/// 0.392; 0.5 with the correction share 0.453 / 0.159 / 0.332; 0.1 with the spread term
+/// 0.067 / 0.158 / 0.332; 0.02 with it 0.006 / 0.156 / 0.332 (about 70 outliers a scan of
+/// some 5,000 followed vertices). 0.25 of the edge alone took the atlas face to 0.197 mm.
+pub const OUTLIER_EDGE_SHARE: f64 = 0.02;
 
-/// The part of the test that grows with the correction itself: where the skin slides far
-/// (a jaw dropped 25 mm), neighbouring corrections differ more. Measured on the hard
-/// sample: face 0.392 mm with the edge term alone, 0.332 with this one (0.332 with no
-/// outlier test at all); the other samples 1–5 % better with it.
+/// The part of the outlier test that grows with the correction itself: where the skin
+/// slides far (a jaw dropped 25 mm), neighbouring corrections differ more.
 pub const OUTLIER_CORRECTION_SHARE: f64 = 0.25;
+
+/// The part of the outlier test that grows with how much the neighbours' corrections
+/// already differ among themselves (strain, a fold of the skin).
+pub const OUTLIER_SPREAD: f64 = 3.0;
 
 /// What [`carry_correction`] did.
 #[derive(Clone, Debug, Default)]
@@ -88,11 +93,10 @@ pub fn carry_correction(
         }
     }
     // a followed vertex whose correction breaks from its followed neighbours' (their
-    // median) by more than OUTLIER_EDGE_SHARE of its edges' mean length (and a share of the
-    // correction) was sent by the flow onto another
-    // surface (behind an ear's rim, within a sliver of overlap of the unwrap): the skin's
-    // slide is smooth at that scale, so it stands with the fit and takes the carried
-    // correction instead
+    // median), by more than their own spread and a share of the correction, was sent by
+    // the flow onto another surface (behind an ear's rim, within a sliver of overlap of
+    // the unwrap): the skin's slide is smooth at that scale, so it stands with the fit and
+    // takes the carried correction instead
     {
         let mut nbr: Vec<Vec<u32>> = vec![Vec::new(); n];
         let mut len = vec![0.0f64; n];
@@ -120,6 +124,7 @@ pub fn carry_correction(
                     let d = corr(v);
                     let mut r2 = 0.0;
                     let mut m2 = 0.0;
+                    let mut s2 = 0.0;
                     for c in 0..3 {
                         vals.clear();
                         vals.extend(
@@ -142,10 +147,16 @@ pub fn carry_correction(
                         };
                         r2 += (d[c] - med).powi(2);
                         m2 += med * med;
+                        for x in vals.iter_mut() {
+                            *x = (*x - med).abs();
+                        }
+                        vals.sort_unstable_by(f64::total_cmp);
+                        s2 += vals[k / 2].powi(2);
                     }
                     r2.sqrt()
                         > OUTLIER_EDGE_SHARE * len[v] / nbr[v].len().max(1) as f64
                             + OUTLIER_CORRECTION_SHARE * m2.sqrt()
+                            + OUTLIER_SPREAD * s2.sqrt()
                 })
                 .collect();
             for &v in &outliers {
