@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use uvtrack::image::{save_png, Image};
+mod common;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Kind {
@@ -588,4 +589,162 @@ fn every_bad_file_through_every_subcommand_is_a_clean_error() {
         failures.len(),
         failures.join("\n")
     );
+}
+
+/// Scans that are not of the reference's object, registered in release mode: another object
+/// (a textured box) and a scan with almost no overlap (a skull cap) are refused with their
+/// reason and exit 1; a blank texture is registered by geometry and flagged.
+mod not_the_reference {
+    use super::common::{meshes, positions, register_report as register};
+    use uvtrack::image::Image;
+    use uvtrack::mesh::{load_scan, write_obj, LoadOptions, Scan, ScanParts};
+
+    /// A structured texture (so that a flow has something to follow).
+    fn structured(w: usize, h: usize) -> Image {
+        let mut img = Image::new(w, h, 3);
+        for y in 0..h {
+            for x in 0..w {
+                for c in 0..3 {
+                    let v = 0.5
+                        + 0.25 * ((x as f32 * 0.11 + c as f32).sin() * (y as f32 * 0.07).cos())
+                        + 0.2 * (((x / 16 + y / 16) % 2) as f32 - 0.5);
+                    img.data[c * w * h + y * w + x] = v;
+                }
+            }
+        }
+        img
+    }
+
+    /// A closed box of `n × n` quads a side, `size` mm across, centred at `centre`, with one
+    /// UV chart per side packed in a 3 × 2 grid, textured.
+    fn textured_box(size: f32, centre: [f32; 3], n: usize) -> Scan {
+        let mut positions = Vec::new();
+        let mut uvs = Vec::new();
+        let mut tris = Vec::new();
+        let mut uv_tris = Vec::new();
+        let half = size / 2.0;
+        for side in 0..6 {
+            let (axis, sign) = (side / 2, if side % 2 == 0 { 1.0 } else { -1.0 });
+            let (u_ax, v_ax) = ((axis + 1) % 3, (axis + 2) % 3);
+            let base = positions.len() as u32;
+            let (cu, cv) = ((side % 3) as f32 / 3.0, (side / 3) as f32 / 2.0);
+            for j in 0..=n {
+                for i in 0..=n {
+                    let (a, b) = (i as f32 / n as f32, j as f32 / n as f32);
+                    let mut p = [0.0f32; 3];
+                    p[axis] = sign * half;
+                    p[u_ax] = (a - 0.5) * size;
+                    p[v_ax] = (b - 0.5) * size;
+                    positions.push([p[0] + centre[0], p[1] + centre[1], p[2] + centre[2]]);
+                    uvs.push([cu + 0.02 + a * 0.29, cv + 0.02 + b * 0.46]);
+                }
+            }
+            for j in 0..n as u32 {
+                for i in 0..n as u32 {
+                    let k = base + j * (n as u32 + 1) + i;
+                    let (a, b, c, d) = (k, k + 1, k + n as u32 + 1, k + n as u32 + 2);
+                    let (t1, t2) = if sign > 0.0 {
+                        ([a, b, d], [a, d, c])
+                    } else {
+                        ([a, d, b], [a, c, d])
+                    };
+                    tris.push(t1);
+                    tris.push(t2);
+                    uv_tris.push(t1);
+                    uv_tris.push(t2);
+                }
+            }
+        }
+        Scan::new(ScanParts {
+            positions,
+            tris,
+            uvs,
+            uv_tris,
+            texture: Some(structured(512, 512)),
+            ..Default::default()
+        })
+        .unwrap()
+    }
+
+    #[test]
+    #[cfg_attr(
+        debug_assertions,
+        ignore = "registers 1024² maps: cargo test --release"
+    )]
+    fn a_scan_of_another_object_or_without_overlap_fails_and_a_blank_one_is_geometry() {
+        let dir = tempfile::tempdir().unwrap();
+        let reference = meshes("sample", "neutral.obj");
+        let head = load_scan(&reference, &LoadOptions::default()).unwrap();
+        let p = head.positions();
+        let lo = [0, 1, 2].map(|i| p.iter().map(|q| q[i]).fold(f32::INFINITY, f32::min));
+        let hi = [0, 1, 2].map(|i| p.iter().map(|q| q[i]).fold(f32::NEG_INFINITY, f32::max));
+        let centre = [0, 1, 2].map(|i| 0.5 * (lo[i] + hi[i]));
+        // another object: a textured box the size of the head
+        let boxed = dir.path().join("box.obj");
+        write_obj(&textured_box(hi[0] - lo[0], centre, 12), &boxed).unwrap();
+        // almost no overlap: the top tenth of the scan (a skull cap)
+        let scan = load_scan(&meshes("sample", "scan_01.obj"), &LoadOptions::default()).unwrap();
+        let top = hi[1] - 0.1 * (hi[1] - lo[1]);
+        let keep: Vec<usize> = (0..scan.tris().len())
+            .filter(|&f| {
+                scan.tris()[f]
+                    .iter()
+                    .all(|&v| scan.positions()[v as usize][1] > top)
+            })
+            .collect();
+        assert!(keep.len() > 50, "{} triangles in the cap", keep.len());
+        let cap = Scan::new(ScanParts {
+            positions: scan.positions().to_vec(),
+            tris: keep.iter().map(|&f| scan.tris()[f]).collect(),
+            uvs: scan.uvs().to_vec(),
+            uv_tris: keep.iter().map(|&f| scan.uv_tris()[f]).collect(),
+            texture: scan.texture().cloned(),
+            ..Default::default()
+        })
+        .unwrap();
+        let capped = dir.path().join("cap.obj");
+        write_obj(&cap, &capped).unwrap();
+        // a blank texture: scan_01 all one grey
+        let mut blank = scan.clone();
+        let t = scan.texture().unwrap();
+        let mut grey = Image::new(t.width, t.height, 3);
+        grey.data.iter_mut().for_each(|v| *v = 0.6);
+        blank.set_texture(Some(grey), None);
+        let blanked = dir.path().join("blank.obj");
+        write_obj(&blank, &blanked).unwrap();
+
+        let out = dir.path().join("out");
+        let (code, report) = register(
+            &reference,
+            &[boxed.clone(), capped.clone(), blanked.clone()],
+            &out,
+        );
+        assert_eq!(code, Some(1), "{report}");
+        let scans = report["scans"].as_array().unwrap();
+        let by = |n: &str| {
+            scans
+                .iter()
+                .find(|s| s["name"] == n)
+                .unwrap_or_else(|| panic!("{n} not in {report}"))
+                .clone()
+        };
+        for n in ["box", "cap"] {
+            let s = by(n);
+            assert_eq!(s["status"], "failed", "{s}");
+            let why = s["error"].as_str().unwrap();
+            assert!(why.contains("does not match the reference"), "{n}: {why}");
+            assert!(!out.join(format!("{n}.obj")).exists(), "{n} written");
+        }
+        let s = by("blank");
+        assert_eq!(s["status"], "ok", "{s}");
+        assert_eq!(s["uv_space"], "geometry", "{s}");
+        let flags = s["flags"].to_string();
+        assert!(flags.contains("blank texture"), "{s}");
+        // by geometry the blank scan is still close (scan_01: 0.6 mm mean over what it shows)
+        let truth = uvtrack::register::truth::Truth::read(&meshes("sample", "truth.json")).unwrap();
+        let (vis, _) = truth
+            .evaluate("scan_01", &positions(&out.join("blank.obj")))
+            .unwrap();
+        assert!(vis.mean < 1.0, "blank scan by geometry: {} mm", vis.mean);
+    }
 }
