@@ -474,72 +474,21 @@ fn register_scan(
     let scan = super::load_textured_with_limits(path, cfg.max_texture_pixels, cfg.max_vertices)?;
     // this scan's landmarks, paired with the reference's (a missing or bad file fails the
     // scan)
-    let (mut lm_fig, scan_landmarks, lm_pairs) = match (&opts.landmarks, ref_landmarks) {
-        (Some(li), Some(rl)) => {
-            let lp = super::landmarks::scan_landmark_path(path, li.scan_dir.as_deref());
-            if !lp.exists() {
-                return Err(Error::format(
-                    &lp,
-                    "no such landmark file: with --landmarks every scan needs one (an empty list, {\"landmarks\": []}, where a frame has none)",
-                ));
-            }
-            let placed = super::landmarks::LandmarkSet::read(&lp)?.place(&scan)?;
-            let pairs = super::landmarks::pair(rl, &placed);
-            let fig = LandmarkFigures {
-                file: Some(lp),
-                pairs: pairs.pairs.len(),
-                unpaired: pairs.unpaired.clone(),
-                ..Default::default()
-            };
-            (Some(fig), placed, pairs)
-        }
-        _ => (None, Vec::new(), super::landmarks::Pairs::default()),
-    };
-    let pairs3d = match ref_landmarks {
-        Some(rl) => super::geometry::landmark_pairs(rl, &scan_landmarks),
-        None => Vec::new(),
-    };
+    let ScanLandmarks {
+        figures: mut lm_fig,
+        placed: scan_landmarks,
+        pairs: lm_pairs,
+        pairs3d,
+    } = scan_landmarks(&scan, path, opts, ref_landmarks)?;
     // align and fit
     let tg = Instant::now();
     let source = super::bake::BakeSource::new(&scan, reg.space.density)
         .map_err(|e| Error::format(path, e.to_string()))?;
-    let start = match (opts.mode, &track.positions, &track.pose) {
-        (Mode::Tracked, Some(p), Some(_)) => Some(p.as_slice()),
-        _ => None,
-    };
-    let mut geo = super::geometry::register_geometry(
-        &reg.reference,
-        &source.surface,
-        &pairs3d,
-        None,
-        &cfg.geometry,
-    )
-    .map_err(|e| Error::format(path, e.to_string()))?;
-    if let (Some(prev), Some(prev_pose)) = (start, &track.pose) {
-        // tracked: the fit starts from the previous frame's shape, carried into this
-        // frame's pose
-        let carry = geo.pose.compose(&prev_pose.inverse());
-        let moved: Vec<[f32; 3]> = prev.iter().map(|p| carry.apply(*p)).collect();
-        let (fit, matched, figures) = super::geometry::fit(
-            &reg.reference,
-            &geo.pose,
-            Some(&moved),
-            &source.surface,
-            &pairs3d,
-            &[],
-            &cfg.geometry,
-        )?;
-        geo.fit = fit;
-        geo.matched = matched;
-        geo.fit_figures = figures;
-    }
-    if let Some(why) = geo.failure(reg.diagonal) {
-        return Err(Error::format(path, why));
-    }
-    // the fit on the scan: where a vertex has a counterpart it lies on the scan's surface
-    let fit_normals = super::proxy::vertex_normals(&geo.fit, reg.reference.tris());
-    let mut fit_on_scan = geo.fit.clone();
-    super::proxy::onto_scan(&source, &mut fit_on_scan, &fit_normals, &reg.space.bake);
+    let Fitted {
+        geo,
+        normals: fit_normals,
+        on_scan: fit_on_scan,
+    } = geometry_stage(reg, &source, path, &pairs3d, opts, track)?;
     let geometry_seconds = tg.elapsed().as_secs_f64();
     // which path
     let mut flags = Vec::new();
@@ -577,145 +526,35 @@ fn register_scan(
     // the flow and the registered vertices
     let tf = Instant::now();
     let extra = flow_landmarks(reg, uv_path, &lm_pairs, &pairs3d, &geo);
-    let nv = reg.reference.positions().len();
-    let mut carried = super::carry::Carried::default();
-    let (positions, conf, flow, run, folds, target, before, after, registered, fallback) =
-        match uv_path {
-            UvPath::Scan => {
-                let target = PreparedScan::new(scan.clone(), prepared.width, prepared.height)
-                    .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
-                let (flow, run) = if up_to_date {
-                    (Flow::read_flo(&out.flo)?, super::FlowRun::default())
-                } else {
-                    match (opts.mode, &track.flow, &track.scan) {
-                        (Mode::Tracked, Some(pf), _) => {
-                            prepared.flow_to_with(&target, Some(pf), &extra)?
-                        }
-                        (Mode::Chain, Some(pf), Some(ps)) => {
-                            let (step, pre) = chain_step(prepared, ps, &target)?;
-                            (
-                                compose(pf, &step),
-                                super::FlowRun {
-                                    prealign: pre,
-                                    ..Default::default()
-                                },
-                            )
-                        }
-                        _ => prepared.flow_to_with(&target, None, &extra)?,
-                    }
-                };
-                let r = prepared.resample(&target, &flow)?;
-                let before =
-                    prepared.alignment(&target, &Flow::zeros(prepared.width, prepared.height));
-                let after = prepared.alignment(&target, &flow);
-                let conf = registration_confidence(prepared, &target, &r, &after.warped)?;
-                // the geometric fit where the flow is not confident, left the scan's
-                // charts, or strayed from the fit
-                let far = SCAN_PATH_MAX_FROM_FIT * reg.diagonal;
-                let mut positions = r.positions.clone();
-                let mut fallback = 0usize;
-                for v in 0..nv {
-                    let c = conf.as_ref().map_or(1.0, |c| c.confidence[v]);
-                    let off = super::dist(&positions[v], &fit_on_scan[v]) as f64;
-                    if r.status[v] != super::VertexStatus::Inside
-                        || c < SCAN_PATH_MIN_CONFIDENCE
-                        || off > far
-                    {
-                        positions[v] = fit_on_scan[v];
-                        fallback += 1;
-                    }
-                }
-                let folds = r.folds.clone();
-                (
-                    positions, conf, flow, run, folds, target, before, after, r, fallback,
-                )
-            }
-            UvPath::Registration | UvPath::Geometry => {
-                let sp = &reg.space;
-                let (proxy, _) = sp.proxy(&source, &geo.fit)?;
-                let mut positions = fit_on_scan.clone();
-                if uv_path == UvPath::Geometry {
-                    let zero = Flow::zeros(sp.space.width, sp.space.height);
-                    let before = prepared.alignment(&proxy, &zero);
-                    let after = before.clone();
-                    let r = sp.follow(&sp.space.gather(&geo.fit), &zero);
-                    let conf = super::confidence::VertexConfidence {
-                        confidence: geo
-                            .matched
-                            .iter()
-                            .map(|m| f32::from(u8::from(*m)))
-                            .collect(),
-                        ..Default::default()
-                    };
-                    (
-                        positions,
-                        cfg.confidence.as_ref().map(|_| conf),
-                        zero,
-                        super::FlowRun::default(),
-                        Vec::new(),
-                        proxy,
-                        before,
-                        after,
-                        r,
-                        nv,
-                    )
-                } else {
-                    let sr = if sp.space.frame.is_some() {
-                        sp.register_unwrapped(
-                            &source,
-                            &geo.pose,
-                            &fit_on_scan,
-                            &extra,
-                            &reg.stretch,
-                            SPACE_MAX_FROM_FIT * reg.diagonal,
-                            SPACE_MIN_CONFIDENCE,
-                        )?
-                    } else {
-                        sp.register(&source, &geo.fit, None, &extra, &reg.stretch)?
-                    };
-                    let (mut conf, mut followed) = scatter_space(reg, &sr, &mut positions);
-                    carried = carry_onto_scan(
-                        reg,
-                        &source,
-                        &fit_on_scan,
-                        &mut positions,
-                        &mut followed,
-                        &mut conf,
-                    )?;
-                    let fallback = conf
-                        .iter()
-                        .filter(|c| **c < SCAN_PATH_MIN_CONFIDENCE)
-                        .count();
-                    let folds = sr
-                        .followed
-                        .folds
-                        .iter()
-                        .map(|&f| sp.space.tri_of[f as usize])
-                        .collect();
-                    // the confidence is reported only when asked for (it steered the
-                    // choice between the flow and the fit either way)
-                    let vc = cfg
-                        .confidence
-                        .as_ref()
-                        .map(|_| super::confidence::VertexConfidence {
-                            confidence: conf,
-                            ..Default::default()
-                        });
-                    (
-                        positions,
-                        vc,
-                        sr.flow,
-                        sr.run,
-                        folds,
-                        proxy,
-                        sr.before,
-                        sr.after,
-                        sr.followed,
-                        fallback,
-                    )
-                }
-            }
-        };
+    let stage = match uv_path {
+        UvPath::Scan => flow_scan_layout(
+            reg,
+            &scan,
+            path,
+            &fit_on_scan,
+            &extra,
+            opts,
+            track,
+            &out,
+            up_to_date,
+        )?,
+        UvPath::Registration | UvPath::Geometry => {
+            flow_space(reg, &source, &geo, &fit_on_scan, &extra, uv_path)?
+        }
+    };
+    let FlowStage {
+        positions,
+        conf,
+        flow,
+        run,
+        folds,
+        target,
+        before,
+        after,
+        registered,
+        fallback,
+        carried,
+    } = stage;
     let flow_seconds = tf.elapsed().as_secs_f64();
     if let (Some(fig), Some(rl)) = (lm_fig.as_mut(), ref_landmarks) {
         if let Some((m, x)) =
@@ -1076,4 +915,306 @@ pub fn carry_onto_scan(
         positions[v] = pts[k];
     }
     Ok(carried)
+}
+
+/// What the flow stage gives, by whichever path: the registered positions (reference vertex
+/// order), their confidence, the flow and how it ran, the folds left, the scan's map the
+/// flow ran to, the alignment before and after, the resampling, how many vertices the fit
+/// held and what the carried correction did.
+struct FlowStage {
+    positions: Vec<[f32; 3]>,
+    conf: Option<super::confidence::VertexConfidence>,
+    flow: Flow,
+    run: super::FlowRun,
+    folds: Vec<u32>,
+    target: PreparedScan,
+    before: super::Alignment,
+    after: super::Alignment,
+    registered: super::Registered,
+    fallback: usize,
+    carried: super::carry::Carried,
+}
+
+/// The paper's path: the flow between the scan's own UV map and the reference's (tracked
+/// or chained as the mode says), with the fit on the scan where the flow is not confident,
+/// left the scan's charts, or strayed from the fit.
+#[allow(clippy::too_many_arguments)]
+fn flow_scan_layout(
+    reg: &Registration,
+    scan: &Scan,
+    path: &Path,
+    fit_on_scan: &[[f32; 3]],
+    extra: &[crate::flow::Match],
+    opts: &SequenceOptions,
+    track: &Track,
+    out: &Outputs,
+    up_to_date: bool,
+) -> Result<FlowStage> {
+    let prepared = reg.prepared();
+    let nv = reg.reference.positions().len();
+    let target = PreparedScan::new(scan.clone(), prepared.width, prepared.height)
+        .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+    let (flow, run) = if up_to_date {
+        (Flow::read_flo(&out.flo)?, super::FlowRun::default())
+    } else {
+        match (opts.mode, &track.flow, &track.scan) {
+            (Mode::Tracked, Some(pf), _) => prepared.flow_to_with(&target, Some(pf), extra)?,
+            (Mode::Chain, Some(pf), Some(ps)) => {
+                let (step, pre) = chain_step(prepared, ps, &target)?;
+                (
+                    compose(pf, &step),
+                    super::FlowRun {
+                        prealign: pre,
+                        ..Default::default()
+                    },
+                )
+            }
+            _ => prepared.flow_to_with(&target, None, extra)?,
+        }
+    };
+    let r = prepared.resample(&target, &flow)?;
+    let before = prepared.alignment(&target, &Flow::zeros(prepared.width, prepared.height));
+    let after = prepared.alignment(&target, &flow);
+    let conf = registration_confidence(prepared, &target, &r, &after.warped)?;
+    // the geometric fit where the flow is not confident, left the scan's
+    // charts, or strayed from the fit
+    let far = SCAN_PATH_MAX_FROM_FIT * reg.diagonal;
+    let mut positions = r.positions.clone();
+    let mut fallback = 0usize;
+    for v in 0..nv {
+        let c = conf.as_ref().map_or(1.0, |c| c.confidence[v]);
+        let off = super::dist(&positions[v], &fit_on_scan[v]) as f64;
+        if r.status[v] != super::VertexStatus::Inside || c < SCAN_PATH_MIN_CONFIDENCE || off > far {
+            positions[v] = fit_on_scan[v];
+            fallback += 1;
+        }
+    }
+    let folds = r.folds.clone();
+    Ok(FlowStage {
+        positions,
+        conf,
+        flow,
+        run,
+        folds,
+        target,
+        before,
+        after,
+        registered: r,
+        fallback,
+        carried: super::carry::Carried::default(),
+    })
+}
+
+/// The registration space's path (or, for `UvPath::Geometry`, the fit alone in it): the
+/// flow between the two unwraps, the fit where the flow cannot stand, the flow's correction
+/// carried there.
+fn flow_space(
+    reg: &Registration,
+    source: &super::bake::BakeSource,
+    geo: &super::geometry::Geometry,
+    fit_on_scan: &[[f32; 3]],
+    extra: &[crate::flow::Match],
+    uv_path: UvPath,
+) -> Result<FlowStage> {
+    let prepared = reg.prepared();
+    let cfg = &reg.config;
+    let nv = reg.reference.positions().len();
+    let sp = &reg.space;
+    let (proxy, _) = sp.proxy(source, &geo.fit)?;
+    let mut positions = fit_on_scan.to_vec();
+    if uv_path == UvPath::Geometry {
+        let zero = Flow::zeros(sp.space.width, sp.space.height);
+        let before = prepared.alignment(&proxy, &zero);
+        let after = before.clone();
+        let r = sp.follow(&sp.space.gather(&geo.fit), &zero);
+        let conf = super::confidence::VertexConfidence {
+            confidence: geo
+                .matched
+                .iter()
+                .map(|m| f32::from(u8::from(*m)))
+                .collect(),
+            ..Default::default()
+        };
+        Ok(FlowStage {
+            positions,
+            conf: cfg.confidence.as_ref().map(|_| conf),
+            flow: zero,
+            run: super::FlowRun::default(),
+            folds: Vec::new(),
+            target: proxy,
+            before,
+            after,
+            registered: r,
+            fallback: nv,
+            carried: super::carry::Carried::default(),
+        })
+    } else {
+        let sr = if sp.space.frame.is_some() {
+            sp.register_unwrapped(
+                source,
+                &geo.pose,
+                fit_on_scan,
+                extra,
+                &reg.stretch,
+                SPACE_MAX_FROM_FIT * reg.diagonal,
+                SPACE_MIN_CONFIDENCE,
+            )?
+        } else {
+            sp.register(source, &geo.fit, None, extra, &reg.stretch)?
+        };
+        let (mut conf, mut followed) = scatter_space(reg, &sr, &mut positions);
+        let carried = carry_onto_scan(
+            reg,
+            source,
+            fit_on_scan,
+            &mut positions,
+            &mut followed,
+            &mut conf,
+        )?;
+        let fallback = conf
+            .iter()
+            .filter(|c| **c < SCAN_PATH_MIN_CONFIDENCE)
+            .count();
+        let folds = sr
+            .followed
+            .folds
+            .iter()
+            .map(|&f| sp.space.tri_of[f as usize])
+            .collect();
+        // the confidence is reported only when asked for (it steered the
+        // choice between the flow and the fit either way)
+        let vc = cfg
+            .confidence
+            .as_ref()
+            .map(|_| super::confidence::VertexConfidence {
+                confidence: conf,
+                ..Default::default()
+            });
+        Ok(FlowStage {
+            positions,
+            conf: vc,
+            flow: sr.flow,
+            run: sr.run,
+            folds,
+            target: proxy,
+            before: sr.before,
+            after: sr.after,
+            registered: sr.followed,
+            fallback,
+            carried,
+        })
+    }
+}
+
+/// A scan's landmarks, paired with the reference's: the figures for report.json, the
+/// scan's placed landmarks, the pairs and their 3D form for the geometric stages.
+struct ScanLandmarks {
+    figures: Option<LandmarkFigures>,
+    placed: Vec<super::landmarks::Placed>,
+    pairs: super::landmarks::Pairs,
+    pairs3d: Vec<super::geometry::LandmarkPair>,
+}
+
+/// Reads and pairs the landmarks of the scan at `path` when the run has them (with
+/// `--landmarks`, a missing or bad file fails the scan).
+fn scan_landmarks(
+    scan: &Scan,
+    path: &Path,
+    opts: &SequenceOptions,
+    ref_landmarks: Option<&[super::landmarks::Placed]>,
+) -> Result<ScanLandmarks> {
+    let (figures, placed, pairs) = match (&opts.landmarks, ref_landmarks) {
+        (Some(li), Some(rl)) => {
+            let lp = super::landmarks::scan_landmark_path(path, li.scan_dir.as_deref());
+            if !lp.exists() {
+                return Err(Error::format(
+                    &lp,
+                    "no such landmark file: with --landmarks every scan needs one (an empty list, {\"landmarks\": []}, where a frame has none)",
+                ));
+            }
+            let placed = super::landmarks::LandmarkSet::read(&lp)?.place(scan)?;
+            let pairs = super::landmarks::pair(rl, &placed);
+            let fig = LandmarkFigures {
+                file: Some(lp),
+                pairs: pairs.pairs.len(),
+                unpaired: pairs.unpaired.clone(),
+                ..Default::default()
+            };
+            (Some(fig), placed, pairs)
+        }
+        _ => (None, Vec::new(), super::landmarks::Pairs::default()),
+    };
+    let pairs3d = match ref_landmarks {
+        Some(rl) => super::geometry::landmark_pairs(rl, &placed),
+        None => Vec::new(),
+    };
+    Ok(ScanLandmarks {
+        figures,
+        placed,
+        pairs,
+        pairs3d,
+    })
+}
+
+/// The geometric stages' product: the pose and the fit, the fit's vertex normals, and the
+/// fit put on the scan.
+struct Fitted {
+    geo: super::geometry::Geometry,
+    normals: Vec<[f32; 3]>,
+    on_scan: Vec<[f32; 3]>,
+}
+
+/// The rigid alignment and the non-rigid fit (tracked: from the previous frame's shape),
+/// refused when the scan does not match the reference; the fit's normals and the fit put
+/// on the scan (where a vertex has a counterpart it lies on the scan's surface).
+fn geometry_stage(
+    reg: &Registration,
+    source: &super::bake::BakeSource,
+    path: &Path,
+    pairs3d: &[super::geometry::LandmarkPair],
+    opts: &SequenceOptions,
+    track: &Track,
+) -> Result<Fitted> {
+    let start = match (opts.mode, &track.positions, &track.pose) {
+        (Mode::Tracked, Some(p), Some(_)) => Some(p.as_slice()),
+        _ => None,
+    };
+    let mut geo = super::geometry::register_geometry(
+        &reg.reference,
+        &source.surface,
+        pairs3d,
+        None,
+        &reg.config.geometry,
+    )
+    .map_err(|e| Error::format(path, e.to_string()))?;
+    if let (Some(prev), Some(prev_pose)) = (start, &track.pose) {
+        // tracked: the fit starts from the previous frame's shape, carried into this
+        // frame's pose
+        let carry = geo.pose.compose(&prev_pose.inverse());
+        let moved: Vec<[f32; 3]> = prev.iter().map(|p| carry.apply(*p)).collect();
+        let (fit, matched, figures) = super::geometry::fit(
+            &reg.reference,
+            &geo.pose,
+            Some(&moved),
+            &source.surface,
+            pairs3d,
+            &[],
+            &reg.config.geometry,
+        )?;
+        geo.fit = fit;
+        geo.matched = matched;
+        geo.fit_figures = figures;
+    }
+    if let Some(why) = geo.failure(reg.diagonal) {
+        return Err(Error::format(path, why));
+    }
+    // the fit on the scan: where a vertex has a counterpart it lies on the scan's surface
+    let fit_normals = super::proxy::vertex_normals(&geo.fit, reg.reference.tris());
+    let mut fit_on_scan = geo.fit.clone();
+    super::proxy::onto_scan(source, &mut fit_on_scan, &fit_normals, &reg.space.bake);
+    Ok(Fitted {
+        geo,
+        normals: fit_normals,
+        on_scan: fit_on_scan,
+    })
 }
