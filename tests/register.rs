@@ -252,8 +252,8 @@ fn the_whole_sample_meets_the_accuracy_bounds_far_below_the_no_flow_baseline() {
     assert!(mean <= 0.3, "mean vertex error {mean}");
     assert!(p95 <= 1.0, "p95 vertex error {p95}");
     assert_eq!(folds, 0, "folds");
-    // confidence flags the worse vertices: measured 0.125 mm true error below 0.5 (4,654
-    // visible vertices) against 0.075 mm at or above it (22,474), 1.67 times. (It was 1.17 against
+    // confidence flags the worse vertices: measured 0.124 mm true error below 0.5 (4,654
+    // visible vertices) against 0.075 mm at or above it (22,474), 1.65 times. (It was 1.17 against
     // 0.18 mm when the fit stood alone where the flow is not followed; now those vertices
     // take the flow's correction carried in from around them, and keep confidence 0.)
     let (lm, hm) = (low.0 / low.1.max(1) as f64, high.0 / high.1.max(1) as f64);

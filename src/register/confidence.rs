@@ -156,23 +156,29 @@ pub fn backward_flow(
 }
 
 /// The confidence of a registration as the reference's configuration asks for it (`None`
-/// when it is off): the backward flow from `target` at the configured scale, then
-/// [`vertex_confidence`] of `reg`, whose scan map warped by the forward flow is `warped`.
+/// when it is off): with `backward`, the backward flow from `target` at the configured
+/// scale (the forward-backward cue), then [`vertex_confidence`] of `reg`, whose scan map
+/// warped by the forward flow is `warped`.
 pub fn registration_confidence(
     reference: &PreparedReference,
     target: &PreparedScan,
     reg: &Registered,
     warped: &Image,
+    backward: bool,
 ) -> Result<Option<VertexConfidence>> {
     let Some(cp) = &reference.config.confidence else {
         return Ok(None);
     };
-    let back = backward_flow(reference, target, cp.backward_scale)?;
+    let back = if backward {
+        Some(backward_flow(reference, target, cp.backward_scale)?)
+    } else {
+        None
+    };
     Ok(Some(vertex_confidence(
         reference,
         reg,
         warped,
-        Some(&back),
+        back.as_ref(),
         cp,
     )))
 }

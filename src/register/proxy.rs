@@ -388,6 +388,7 @@ impl PreparedSpace {
             &proxy,
             &followed,
             &after.warped,
+            true,
         )?;
         let n = proxy_pos.len();
         let mut confidence: Vec<f32> = match &vc {
@@ -471,6 +472,7 @@ impl PreparedSpace {
             &target,
             &followed,
             &after.warped,
+            true,
         )?;
         let fit = self.space.gather(fit_on_scan);
         let silhouette = &self.silhouette;
@@ -479,13 +481,31 @@ impl PreparedSpace {
             Some(c) => c.confidence.clone(),
             None => vec![1.0; n],
         };
+        // the gate on the flow takes the confidence without its forward-backward cue: on
+        // this path the flow's outliers (`carry`) and the other gates do that cue's work,
+        // and it held the fit where the flow was right (measured: atlas sample the same,
+        // hard sample 0.195 → 0.181 mm visible, 0.332 → 0.303 face); the reported
+        // confidence keeps all three cues
+        let gate: Vec<f32> = match &self.reference.config.confidence {
+            Some(cp) => {
+                super::confidence::vertex_confidence(
+                    &self.reference,
+                    &followed,
+                    &after.warped,
+                    None,
+                    cp,
+                )
+                .confidence
+            }
+            None => vec![1.0; n],
+        };
         let mut positions = fit.clone();
         let mut on_scan = vec![false; n];
         for v in 0..n {
             let p = followed.positions[v];
             let ok = followed.status[v] == VertexStatus::Inside
                 && !silhouette[v]
-                && confidence[v] >= min_confidence
+                && gate[v] >= min_confidence
                 && stretch.get(v).copied().unwrap_or(0.0) <= SPACE_MAX_STRETCH
                 && (super::dist(&p, &fit[v]) as f64) <= far;
             if ok {

@@ -975,7 +975,7 @@ fn flow_scan_layout(
     let r = prepared.resample(&target, &flow)?;
     let before = prepared.alignment(&target, &Flow::zeros(prepared.width, prepared.height));
     let after = prepared.alignment(&target, &flow);
-    let conf = registration_confidence(prepared, &target, &r, &after.warped)?;
+    let conf = registration_confidence(prepared, &target, &r, &after.warped, true)?;
     // the geometric fit where the flow is not confident, left the scan's
     // charts, or strayed from the fit
     let far = SCAN_PATH_MAX_FROM_FIT * reg.diagonal;
