@@ -268,6 +268,36 @@ fn the_whole_sample_meets_the_accuracy_bounds_far_below_the_no_flow_baseline() {
 #[test]
 #[cfg_attr(
     debug_assertions,
+    ignore = "registers 1024² UV maps: run with cargo test --release"
+)]
+fn the_fast_preset_stays_within_twice_the_default_error() {
+    let truth = Truth::read(&sample("truth.json")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (_, report) = register_whole_sample(&truth, &["--preset", "fast"], dir.path());
+    assert_eq!(report["run"]["preset"], "fast", "{}", report["run"]);
+    let (mut mean, mut p95, mut folds) = (0.0, 0.0, 0u64);
+    for (k, name) in SAMPLE_SCANS.iter().enumerate() {
+        let reg = uvtrack::mesh::load_scan(
+            &dir.path().join(format!("{name}.obj")),
+            &uvtrack::mesh::LoadOptions::geometry_only(),
+        )
+        .unwrap();
+        let (vis, _) = truth.evaluate(name, reg.positions()).unwrap();
+        mean += vis.mean / SAMPLE_SCANS.len() as f64;
+        p95 += vis.p95 / SAMPLE_SCANS.len() as f64;
+        folds += report["scans"][k]["folds"].as_u64().unwrap();
+    }
+    eprintln!("fast preset: visible mean {mean:.3} mm, p95 {p95:.3} mm, folds {folds}");
+    // measured 0.094 / 0.31 mm (pooled) against the default's 0.083 / 0.256: the bounds
+    // are twice the default's measured error
+    assert!(mean <= 0.17, "mean vertex error {mean}");
+    assert!(p95 <= 0.52, "p95 vertex error {p95}");
+    assert_eq!(folds, 0, "folds");
+}
+
+#[test]
+#[cfg_attr(
+    debug_assertions,
     ignore = "registers UV maps: run with cargo test --release"
 )]
 fn temporal_smoothing_writes_smoothed_meshes_that_share_the_textures() {

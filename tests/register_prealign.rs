@@ -30,7 +30,12 @@ fn prealign_is_recorded_and_lighting_runs() {
         ("none", "none"),
     ] {
         let out = dir.path().join(format!("{pre}_{lit}"));
-        let o = register(&out, &["--prealign", pre, "--lighting", lit]);
+        // the paper's path: the flow between the scans' own UV maps, which the
+        // pre-alignment serves
+        let o = register(
+            &out,
+            &["--prealign", pre, "--lighting", lit, "--uv-space", "scan"],
+        );
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(o.status.success(), "{pre} {lit}: {err}");
         let report: serde_json::Value =
@@ -54,8 +59,7 @@ fn prealign_is_recorded_and_lighting_runs() {
             assert!(a(0, 2).abs() < 20.0 && a(1, 2).abs() < 20.0, "{p}");
             assert_eq!(a(2, 2), 1.0);
             // the motion grows with the pyramid (translation, affine, then the model
-            // asked for): the registration space at 256 texels wide is 256 × 160, which
-            // holds two levels, so a homography is fitted as far as an affine
+            // asked for); a small map may hold too few levels to reach a homography
             let grown: Vec<&str> = if pre == "homography" {
                 vec!["affine", "homography"]
             } else {
@@ -77,6 +81,16 @@ fn prealign_is_recorded_and_lighting_runs() {
         eprintln!("{pre} {lit}: visible mean {:.3} mm", vis.mean);
         assert!(vis.mean < 1.5, "{pre} {lit}: {}", vis.mean);
     }
+    // the made registration space (the default) is aligned by the geometric fit: no
+    // pre-alignment is fitted there, whatever --prealign says
+    let out = dir.path().join("space");
+    let o = register(&out, &["--prealign", "affine"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let s = &report["scans"][0];
+    assert_eq!(s["uv_space"], "registration", "{s}");
+    assert!(s["prealign"].is_null(), "{}", s["prealign"]);
 }
 
 #[test]

@@ -21,6 +21,7 @@ fn main() {
     .collect();
     let mut spacing = 10.0f32;
     let mut grey = false;
+    let mut lighting = uvtrack::image::Lighting::None;
     let mut out: Option<String> = None;
     if std::env::args().any(|a| a == "hs=true") {
         p = VariationalParams::horn_schunck();
@@ -56,6 +57,10 @@ fn main() {
             "deformed" => p.deformed_weights = v.parse().unwrap(),
             "spacing" => spacing = v.parse().unwrap(),
             "grey" => grey = v.parse().unwrap(),
+            "lighting" => {
+                use clap::ValueEnum;
+                lighting = uvtrack::image::Lighting::from_str(v, true).unwrap()
+            }
             "out" => out = Some(v.to_string()),
             "hs" => {}
             "seqs" => seqs = v.split(',').map(|s| s.to_string()).collect(),
@@ -73,6 +78,10 @@ fn main() {
         }
         let gt = Flow::read_flo(&root.join(s).join("flow10.flo")).unwrap();
         let t = Instant::now();
+        let (i1, i2) = (
+            uvtrack::image::normalize(&i1, None, lighting).unwrap(),
+            uvtrack::image::normalize(&i2, None, lighting).unwrap(),
+        );
         let mesh = TriMesh2::regular_grid(i1.width, i1.height, spacing);
         let r = Reference::new(&i1, None, Some(&mesh), &p).unwrap();
         let f = r.flow_to(&i2, None, &mut |_, _| {}).unwrap();

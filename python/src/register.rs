@@ -35,7 +35,7 @@ const SIGNAL_POLL: Duration = Duration::from_millis(50);
 /// Largest side of the report pictures (as the CLI writes them).
 const PICTURE_SIZE: usize = 512;
 
-const KNOWN: &str = "resolution, prealign, lighting, matches, confidence, mask, untangle, seam_continuation, landmark_weight, alpha, gamma, zeta, warps, sor_iters, max_pixels, max_vertices, force, shard, temporal_smooth, scan_landmarks, threads, uv_space, space_layout, scale";
+const KNOWN: &str = "preset, resolution, prealign, lighting, matches, confidence, mask, untangle, seam_continuation, landmark_weight, alpha, gamma, zeta, warps, sor_iters, max_pixels, max_vertices, force, shard, temporal_smooth, scan_landmarks, threads, uv_space, space_layout, scale";
 
 /// The settings of one run, from the arguments and `**options`.
 struct Settings {
@@ -116,12 +116,30 @@ fn shard(v: &Bound<'_, PyAny>) -> PyResult<(usize, usize)> {
 impl Settings {
     fn new(mode_name: &str, method_name: &str, options: &Bound<'_, PyDict>) -> PyResult<Self> {
         let geometry = method_name == "geometry";
+        // the preset first: it makes the configuration that the other options change
+        let preset = match options.get_item("preset")? {
+            None => uvtrack::flow::Preset::Balanced,
+            Some(v) if v.is_none() => uvtrack::flow::Preset::Balanced,
+            Some(v) => match option::<String>("preset", &v)?.as_str() {
+                "fast" => uvtrack::flow::Preset::Fast,
+                "balanced" => uvtrack::flow::Preset::Balanced,
+                "accurate" => uvtrack::flow::Preset::Accurate,
+                o => {
+                    return Err(PyValueError::new_err(format!(
+                        "preset={o:?}: \"fast\", \"balanced\" or \"accurate\""
+                    )))
+                }
+            },
+        };
         let mut s = Settings {
-            cfg: RegisterConfig::new(if geometry {
-                uvtrack::flow::Method::Laplacian
-            } else {
-                method(method_name)?
-            }),
+            cfg: RegisterConfig::preset(
+                if geometry {
+                    uvtrack::flow::Method::Laplacian
+                } else {
+                    method(method_name)?
+                },
+                preset,
+            ),
             mode: mode(mode_name)?,
             force: false,
             shard: None,
@@ -139,6 +157,7 @@ impl Settings {
             let u = || option::<usize>(&key, &v);
             let b = || option::<bool>(&key, &v);
             match key.as_str() {
+                "preset" => {}
                 "resolution" => cfg.resolution = option::<Option<usize>>(&key, &v)?,
                 "prealign" => cfg.prealign = prealign(&v)?,
                 "lighting" => cfg.lighting = lighting(&v)?,

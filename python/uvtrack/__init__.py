@@ -209,7 +209,9 @@ def register(
         landmarks: the reference's landmark file; each scan's NAME.landmarks.json is
             beside it (or in ``scan_landmarks=DIR``).
         progress: print a line per scan to sys.stderr.
-        **options: as the CLI's flags: resolution (UV map width), prealign ("none",
+        **options: as the CLI's flags: preset ("fast", "balanced" (default),
+            "accurate"; applied first, the other options change it), resolution (UV map
+            width), prealign ("none",
             "translation", "affine" (default), "homography"), lighting ("none",
             "structure-texture", "local-norm"), matches (bool), confidence (bool), mask
             (path), untangle (bool), seam_continuation (bool), landmark_weight, alpha,

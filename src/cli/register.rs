@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 use uvtrack::flow::parametric::Motion;
-use uvtrack::flow::Method;
+use uvtrack::flow::{Method, Preset};
 use uvtrack::image::Lighting;
 use uvtrack::register::reference::Registration;
 use uvtrack::register::report::{write_run_reports, RunSettings};
@@ -37,6 +37,11 @@ pub struct RegisterArgs {
     /// geometry-only baseline).
     #[arg(long, value_enum, default_value_t = RegisterMethod::Laplacian)]
     pub method: RegisterMethod,
+    /// Speed against accuracy: `fast` (a preview: UV maps half the texture's width, the
+    /// flow's fast schedule, a shorter non-rigid fit, no backward flow), `balanced` (the
+    /// defaults), `accurate` (a finer pyramid, more warps and sweeps).
+    #[arg(long, value_enum, default_value_t = Preset::Balanced)]
+    pub preset: Preset,
     /// Where the flow runs: `registration` in one registration space (a cylindrical unwrap
     /// about the reference's head axis) into which every scan is unwrapped through its
     /// rigid pose, whatever its own layout; `scan` between the scans' own UV maps and the
@@ -78,7 +83,8 @@ pub struct RegisterArgs {
     #[arg(long, value_name = "DIR", requires = "landmarks")]
     pub scan_landmarks: Option<PathBuf>,
     /// Global pre-alignment of the UV maps before the dense flow (when it has no initial
-    /// flow: direct mode, first scan of tracked, chain steps).
+    /// flow: direct mode, first scan of tracked, chain steps) on the paper's path
+    /// (`--uv-space scan`); the made registration space is aligned by the geometric fit.
     #[arg(long, value_enum, default_value_t = PrealignArg::Affine)]
     pub prealign: PrealignArg,
     /// Lighting normalisation of both UV maps for the flow only (outputs keep the colours).
@@ -181,7 +187,7 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
     let max_pixels = limits.max_pixels;
     let t0 = Instant::now();
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
-    let mut cfg = RegisterConfig::new(a.method.flow());
+    let mut cfg = RegisterConfig::preset(a.method.flow(), a.preset);
     cfg.geometry_only = a.method == RegisterMethod::Geometry;
     cfg.uv_space = match a.uv_space {
         UvSpaceArg::Auto => UvSpace::Auto,

@@ -26,6 +26,9 @@ use rayon::prelude::*;
 /// Parameters of [`vertex_confidence`].
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct ConfidenceParams {
+    /// Compute the backward flow for the forward-backward cue (true); without it the
+    /// confidence has the texture and residual cues only (the `fast` preset).
+    pub backward: bool,
     /// Scale of the backward flow's UV map relative to the registration's (0 < s ≤ 1).
     pub backward_scale: f32,
     /// Forward-backward distance (texels of the registration map) at which the first
@@ -43,6 +46,7 @@ pub struct ConfidenceParams {
 impl Default for ConfidenceParams {
     fn default() -> Self {
         ConfidenceParams {
+            backward: true,
             backward_scale: 0.35,
             fb_tolerance: 3.0,
             window_radius: 4,
@@ -169,7 +173,7 @@ pub fn registration_confidence(
     let Some(cp) = &reference.config.confidence else {
         return Ok(None);
     };
-    let back = if backward {
+    let back = if backward && cp.backward {
         Some(backward_flow(reference, target, cp.backward_scale)?)
     } else {
         None

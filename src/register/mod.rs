@@ -34,7 +34,8 @@ use crate::flow::field::Flow;
 use crate::flow::metrics::{mutual_information, ncc};
 use crate::flow::parametric::{Motion, Parametric, ParametricParams};
 use crate::flow::{
-    detect_features, match_detected, FeatureParams, Features, FlowConfig, Match, Method, Reference,
+    detect_features, match_detected, FeatureParams, Features, FlowConfig, Match, Method, Preset,
+    Reference,
 };
 use crate::geom::Surface;
 use crate::image::{fill_outside, gaussian_blur, resize, sample_bilinear, warp, Image, Lighting};
@@ -119,8 +120,9 @@ pub struct RegisterConfig {
     pub confidence: Option<confidence::ConfidenceParams>,
     /// Global parametric pre-alignment of the UV maps ([`crate::flow::parametric`]), the
     /// dense flow's initial flow wherever it has none (direct mode, the first scan of
-    /// tracked mode, chain steps); `None` = start from zero. Not used by `lk`. Default
-    /// affine ([`REGISTER_PREALIGN`]).
+    /// tracked mode, chain steps); `None` = start from zero. Not used by `lk`, nor in a
+    /// made registration space, whose maps the geometric fit aligns. Default affine
+    /// ([`REGISTER_PREALIGN`]).
     pub prealign: Option<Motion>,
     /// Lighting normalisation of both UV maps for the flow (and the pre-alignment) only;
     /// output textures are resampled from the original maps.
@@ -143,6 +145,9 @@ pub struct RegisterConfig {
     pub geometry_only: bool,
     /// The rigid alignment and the non-rigid fit.
     pub geometry: geometry::GeometryConfig,
+    /// The speed/accuracy preset this configuration was made with
+    /// ([`RegisterConfig::preset`]; recorded in report.json).
+    pub preset: Preset,
 }
 
 /// Where the flow runs.
@@ -280,6 +285,60 @@ impl RegisterConfig {
             space_layout: None,
             geometry_only: false,
             geometry: geometry::GeometryConfig::default(),
+            preset: Preset::Balanced,
+        }
+    }
+
+    /// The defaults of `method` ([`RegisterConfig::new`], which is `balanced`) with a
+    /// speed/accuracy preset applied. Only the schedule changes, never the energy's weights
+    /// or the gates:
+    /// - `fast` (a preview on a capture day): the flow's `fast` schedule ([`Preset::apply`]:
+    ///   the finest level skipped, the plain median only) with three warps a level and a
+    ///   pyramid factor of 0.7, a three-step stiffness schedule of the non-rigid fit with two
+    ///   steps each, half the rigid alignment's samples, and no backward flow in the
+    ///   confidence (its other cues stay). The maps keep their size: maps of half the width
+    ///   were measured worse (shipped sample 0.219 mm visible against 0.113) for little time;
+    /// - `accurate` (the final run): the flow's `accurate` schedule (pyramid factor 0.8, a
+    ///   warp and a third of the sweeps more).
+    pub fn preset(method: Method, preset: Preset) -> Self {
+        let mut c = Self::new(method);
+        c.preset = preset;
+        if method != Method::Lk {
+            preset.apply(&mut c.flow.variational);
+        }
+        match preset {
+            Preset::Balanced | Preset::Accurate => {}
+            Preset::Fast => {
+                if method != Method::Lk {
+                    // three warps and a pyramid factor of 0.7 rather than the flow's fast
+                    // 2 and 0.6: an extreme jaw drop needs them (hard sample 0.430 ->
+                    // 0.356 mm visible, at 4 % more time)
+                    c.flow.variational.warps = 3;
+                    c.flow.variational.ratio = 0.7;
+                }
+                let nr = &mut c.geometry.nonrigid;
+                nr.stiffness = vec![0.2, 0.05, 0.0125];
+                nr.iterations = 2;
+                let rigid = &mut c.geometry.rigid;
+                rigid.samples /= 2;
+                rigid.coarse_samples /= 2;
+                if let Some(cp) = c.confidence.as_mut() {
+                    cp.backward = false;
+                }
+            }
+        }
+        c
+    }
+
+    /// The UV map width for a reference texture `texture_width` texels wide: `resolution`,
+    /// else the texture's width (at least 16).
+    pub fn map_width(&self, texture_width: usize) -> Result<usize> {
+        match self.resolution {
+            Some(r) if r < 16 => Err(Error::invalid(format!(
+                "--resolution {r} is too small (at least 16)"
+            ))),
+            Some(r) => Ok(r),
+            None => Ok(texture_width.max(16)),
         }
     }
 }
@@ -670,16 +729,14 @@ impl PreparedReference {
             .texture()
             .ok_or_else(|| Error::format(path, "mesh has no texture"))?;
         let (width, height) = match config.resolution {
-            Some(r) if r >= 16 => (
-                r,
-                ((r as f64 * tex.height as f64 / tex.width as f64).round() as usize).max(16),
-            ),
-            Some(r) => {
-                return Err(Error::invalid(format!(
-                    "--resolution {r} is too small (at least 16)"
-                )))
-            }
             None => (tex.width, tex.height),
+            Some(_) => {
+                let r = config.map_width(tex.width)?;
+                (
+                    r,
+                    ((r as f64 * tex.height as f64 / tex.width as f64).round() as usize).max(16),
+                )
+            }
         };
         let pixels = (width as u64).saturating_mul(height as u64);
         if pixels > config.max_texture_pixels {
@@ -1181,6 +1238,29 @@ pub fn vertex_error(est: &[[f32; 3]], truth: &[[f32; 3]], valid: Option<&[bool]>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn presets_change_the_schedule_only() {
+        let b = RegisterConfig::preset(Method::Laplacian, Preset::Balanced);
+        let n = RegisterConfig::new(Method::Laplacian);
+        assert_eq!(b.flow.variational.warps, n.flow.variational.warps);
+        assert_eq!(b.geometry.nonrigid.stiffness, n.geometry.nonrigid.stiffness);
+        let f = RegisterConfig::preset(Method::Laplacian, Preset::Fast);
+        assert_eq!(f.preset, Preset::Fast);
+        assert!(f.flow.variational.warps < n.flow.variational.warps);
+        assert_eq!(f.flow.variational.finest_level, 1);
+        assert!(f.geometry.nonrigid.stiffness.len() < n.geometry.nonrigid.stiffness.len());
+        assert!(!f.confidence.as_ref().unwrap().backward);
+        let a = RegisterConfig::preset(Method::Laplacian, Preset::Accurate);
+        assert!(a.flow.variational.warps > n.flow.variational.warps);
+        assert!(a.flow.variational.sor_iters > n.flow.variational.sor_iters);
+        for c in [&f, &a] {
+            // the energy is the same
+            assert_eq!(c.flow.variational.alpha, n.flow.variational.alpha);
+            assert_eq!(c.flow.variational.gamma, n.flow.variational.gamma);
+            assert_eq!(c.flow.variational.zeta, n.flow.variational.zeta);
+        }
+    }
 
     #[test]
     fn composing_with_zero_is_identity_and_translations_add() {

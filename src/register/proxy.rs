@@ -46,6 +46,10 @@ pub struct PreparedSpace {
     pub silhouette: Vec<bool>,
 }
 
+/// In a made registration space, the flow's coarsest pyramid level is at least this share
+/// of the map's width (and height) wide.
+pub const SPACE_COARSEST_FRACTION: f64 = 0.08;
+
 impl PreparedSpace {
     /// The registration space of `reference` (already loaded from `path`) at the map width
     /// of `config` (`resolution`, or the reference texture's), with the reference baked into
@@ -59,15 +63,7 @@ impl PreparedSpace {
         let tex = reference
             .texture()
             .ok_or_else(|| Error::format(path, "mesh has no texture"))?;
-        let width = match config.resolution {
-            Some(r) if r < 16 => {
-                return Err(Error::invalid(format!(
-                    "--resolution {r} is too small (at least 16)"
-                )))
-            }
-            Some(r) => r,
-            None => tex.width.max(16),
-        };
+        let width = config.map_width(tex.width)?;
         let own_h =
             ((width as f64 * tex.height as f64 / tex.width as f64).round() as usize).max(16);
         let space = RegistrationSpace::new(reference, width, own_h, force)
@@ -94,6 +90,16 @@ impl PreparedSpace {
         let mut cfg = config.clone();
         cfg.resolution = Some(space.width);
         if space.kind != SpaceKind::Own {
+            // a made space's maps are aligned by the rigid and non-rigid fit before the flow:
+            // no global pre-alignment (measured: the same figures on the shipped and hard
+            // samples with and without it) and no pyramid levels coarser than
+            // SPACE_COARSEST_FRACTION of the width (the residual motion is a few texels up
+            // to a few tens; measured at 1024 wide, 80 texels against 20: shipped sample
+            // 0.084 / 0.258 -> 0.083 / 0.256 mm visible, hard 0.181 / 0.444 -> 0.172 /
+            // 0.420, atlas 0.110 / 0.305 -> 0.110 / 0.303)
+            cfg.prealign = None;
+            let coarsest = (space.width as f64 * SPACE_COARSEST_FRACTION).round() as usize;
+            cfg.flow.variational.min_size = cfg.flow.variational.min_size.max(coarsest);
             // the user's mask is drawn in the reference's own layout: bake it into the space
             if let Some(m) = &config.mask {
                 let mut masked = reference.clone();
@@ -456,6 +462,7 @@ impl PreparedSpace {
             Error::invalid("the registration space has no cylinder to unwrap the scan by")
         })?;
         let (w, h) = (self.space.width, self.space.height);
+
         let (mesh, baked, depth) = super::bake::unwrap_scan(source, frame, &pose.inverse(), w, h)?;
         let target = PreparedScan::with_map_prioritised(
             mesh,

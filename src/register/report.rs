@@ -12,6 +12,8 @@ pub struct RunInfo {
     pub reference: String,
     pub mode: String,
     pub method: String,
+    /// `--preset` ("fast", "balanced", "accurate").
+    pub preset: String,
     /// Pre-alignment model ("none", "translation", "affine", "homography").
     pub prealign: String,
     /// Lighting normalisation of the UV maps for the flow.
@@ -257,6 +259,7 @@ pub fn write_run_reports(
         reference: settings.reference.display().to_string(),
         mode: format!("{:?}", settings.mode).to_lowercase(),
         method: settings.method.to_string(),
+        preset: cfg.preset.name().into(),
         prealign: cfg.prealign.map_or("none", |m| m.name()).into(),
         lighting: cfg.lighting.name().into(),
         width: prepared.width,

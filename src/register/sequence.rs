@@ -8,6 +8,7 @@ use super::{compose, Mode, PreparedReference, PreparedScan};
 use crate::error::{Error, Result};
 use crate::flow::field::Flow;
 use crate::mesh::Scan;
+use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -293,30 +294,76 @@ pub fn register_sequence_until(
     )?;
     let mut results = Vec::with_capacity(scans.len());
     let mut track = Track::default();
-    for path in &scans {
-        if stop() {
-            return Ok(results);
-        }
+    let one = |path: &PathBuf, track: &mut Track| -> ScanResult {
         let name = stem_of(path);
         let t0 = Instant::now();
-        let r = register_scan(reg, path, &name, opts, ref_landmarks.as_deref(), &mut track);
+        let r = register_scan(reg, path, &name, opts, ref_landmarks.as_deref(), track);
         let mut res = match r {
             Ok(r) => r,
             Err(e) => {
                 // a failed scan breaks the chain: the next one starts from the reference
-                track = Track::default();
+                *track = Track::default();
                 ScanResult::failed(name, path.clone(), format!("{e}"))
             }
         };
         res.seconds = t0.elapsed().as_secs_f64();
-        on_done(&res);
-        results.push(res);
+        res
+    };
+    let concurrent = concurrent_scans(reg, opts.mode);
+    let mut next = 0;
+    while next < scans.len() {
+        if stop() {
+            return Ok(results);
+        }
+        let k = concurrent.min(scans.len() - next);
+        let batch = &scans[next..next + k];
+        let done: Vec<ScanResult> = if k == 1 {
+            vec![one(&batch[0], &mut track)]
+        } else {
+            // direct mode: the scans are independent; each one's serial stages (the
+            // non-rigid fit's factorisations, untangling, PNG encoding) overlap the other's
+            // parallel loops on the same pool
+            batch
+                .par_iter()
+                .map(|p| one(p, &mut Track::default()))
+                .collect()
+        };
+        for res in done {
+            on_done(&res);
+            results.push(res);
+        }
+        next += k;
     }
     if let Some(tp) = opts.temporal.as_ref().filter(|_| !stop()) {
         smooth_outputs(reg, &mut results, &opts.out_dir, tp)?;
     }
     Ok(results)
 }
+
+/// Scans registered at once in direct mode: as many as the pool has threads, at most
+/// [`MAX_CONCURRENT_SCANS`], and no more than fit [`CONCURRENT_SCANS_BUDGET`] bytes at
+/// [`BYTES_PER_TEXEL`] bytes per texel of the registration map (so from about 2048² maps
+/// on, one at a time). Tracked and chain modes take one scan after another.
+pub fn concurrent_scans(reg: &Registration, mode: Mode) -> usize {
+    if mode != Mode::Direct {
+        return 1;
+    }
+    let p = reg.prepared();
+    let per_scan = (p.width * p.height) as f64 * BYTES_PER_TEXEL;
+    let by_memory = (CONCURRENT_SCANS_BUDGET / per_scan.max(1.0)).floor() as usize;
+    rayon::current_num_threads()
+        .min(MAX_CONCURRENT_SCANS)
+        .min(by_memory)
+        .max(1)
+}
+
+/// At most this many scans in flight at once ([`concurrent_scans`]).
+pub const MAX_CONCURRENT_SCANS: usize = 4;
+/// Memory that the scans in flight may take together, in bytes.
+pub const CONCURRENT_SCANS_BUDGET: f64 = 2.0e9;
+/// Peak memory of one scan's registration per texel of its registration map, in bytes
+/// (measured: about 530 at 4096×2560, 380 at 1024×640, the reference's share included).
+pub const BYTES_PER_TEXEL: f64 = 550.0;
 
 /// What tracked and chain modes carry from one scan to the next.
 #[derive(Default)]
