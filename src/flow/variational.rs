@@ -13,7 +13,7 @@ use super::sparse::{validate_matches, LevelMatches, Match};
 use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
 use crate::image::{
-    deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, resize, warp_into, Image, Pyramid,
+    deriv_x, deriv_y, gaussian_blur, gaussian_blur_with, resize, warp_into, Image, Pyramid,
 };
 use rayon::prelude::*;
 use wide::f32x8;
@@ -711,6 +711,8 @@ struct LevelSolver<'a> {
     nc: usize,
     warped: Image,
     warped_s: Image,
+    /// The pre-smoothing's buffer, kept across warps.
+    blur_tmp: Vec<f32>,
     /// Target data weight at this level, and warped by the current flow.
     tmask: Option<Vec<f32>>,
     tmask_w: Vec<f32>,
@@ -783,6 +785,7 @@ impl<'a> LevelSolver<'a> {
             nc,
             warped: Image::new(w, h, nc),
             warped_s: Image::new(w, h, nc),
+            blur_tmp: Vec::new(),
             tmask_w: if tmask.is_some() {
                 vec![1.0; n]
             } else {
@@ -897,7 +900,12 @@ impl<'a> LevelSolver<'a> {
         let (w, h, nc) = (self.w, self.h, self.nc);
         let n = w * h;
         warp_into(self.i2, u, v, &mut self.warped, Some(&mut self.outside));
-        gaussian_blur_into(&self.warped, self.p.presmooth, &mut self.warped_s);
+        gaussian_blur_with(
+            &self.warped,
+            self.p.presmooth,
+            &mut self.warped_s,
+            &mut self.blur_tmp,
+        );
         if let Some(tm) = &self.tmask {
             self.tmask_w
                 .par_chunks_mut(w)

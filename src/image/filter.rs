@@ -23,6 +23,13 @@ pub fn gaussian_blur(img: &Image, sigma: f32) -> Image {
 
 /// Gaussian blur into a caller-allocated image of the same shape.
 pub fn gaussian_blur_into(img: &Image, sigma: f32, out: &mut Image) {
+    gaussian_blur_with(img, sigma, out, &mut Vec::new());
+}
+
+/// [`gaussian_blur_into`] with the horizontal pass's buffer held by the caller (`tmp`,
+/// grown to the image's size when smaller): a loop that blurs an image of one size again
+/// and again (a flow's warps) allocates, and the kernel zeroes, no fresh pages.
+pub fn gaussian_blur_with(img: &Image, sigma: f32, out: &mut Image, tmp: &mut Vec<f32>) {
     assert_eq!(img.data.len(), out.data.len());
     if sigma <= 0.0 {
         out.data.copy_from_slice(&img.data);
@@ -30,7 +37,10 @@ pub fn gaussian_blur_into(img: &Image, sigma: f32, out: &mut Image) {
     }
     let k = gaussian_kernel(sigma);
     let (w, h) = (img.width, img.height);
-    let mut tmp = vec![0.0f32; img.data.len()];
+    if tmp.len() < img.data.len() {
+        tmp.resize(img.data.len(), 0.0);
+    }
+    let tmp = &mut tmp[..img.data.len()];
     let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
     // Horizontal pass.
     tmp.par_chunks_mut(w)
@@ -189,6 +199,25 @@ impl Pyramid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn blur_with_a_reused_larger_buffer_is_the_plain_blur() {
+        let mut img = Image::new(37, 23, 3);
+        for (i, v) in img.data.iter_mut().enumerate() {
+            *v = ((i * 7919) % 101) as f32 / 100.0;
+        }
+        let want = gaussian_blur(&img, 1.3);
+        // a buffer left larger and dirty by a bigger image, as across a flow's levels
+        let mut tmp = vec![5.0f32; 3 * 64 * 64];
+        let mut out = Image::new(37, 23, 3);
+        gaussian_blur_with(&img, 1.3, &mut out, &mut tmp);
+        assert_eq!(out.data, want.data);
+        // and one that must grow
+        let mut small = Vec::new();
+        gaussian_blur_with(&img, 1.3, &mut out, &mut small);
+        assert_eq!(out.data, want.data);
+        assert_eq!(small.len(), img.data.len());
+    }
 
     #[test]
     fn derivative_of_a_ramp_is_its_slope() {

@@ -10,7 +10,9 @@ mod normalize;
 mod sample;
 
 pub use fill::fill_outside;
-pub use filter::{deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, Pyramid};
+pub use filter::{
+    deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, gaussian_blur_with, Pyramid,
+};
 pub use io::{decode, load, load_with_limit, save_png, save_rgb8_png, DEFAULT_MAX_PIXELS};
 pub use normalize::{
     local_normalize, normalize, rof, structure_texture, Lighting, LOCAL_EPS_FRACTION,
