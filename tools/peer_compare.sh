@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Runs OpenCV's DeepFlow (and DIS medium) beside `uvtrack flow` on the same inputs, on the same
 # machine in the same run, and prints both: the eight Middlebury training pairs (EPE, AAE,
-# seconds, summed time and the ratio to DeepFlow) and a 1024² UV-map pair of the shipped
-# sample (seconds and the ratio).
+# seconds, summed time and the ratio to DeepFlow), a 1024² UV-map pair of the shipped
+# sample (seconds and the ratio), and `uvtrack register` of the shipped sample's five scans
+# (wall seconds a scan, everything counted, against DeepFlow's one flow of that pair).
 #
 #   tools/peer_compare.sh [MIDDLEBURY_DIR]
 #
 # MIDDLEBURY_DIR defaults to ../shared/data/middlebury, else tests/data/middlebury (two pairs).
-# Environment: THREADS (default 2, for both sides), PRESET (passed as `uvtrack flow --preset`),
+# Environment: THREADS (default 2, for both sides), PRESET (passed as `--preset` to `uvtrack flow` and `uvtrack register`),
 # REPEAT (each flow is run this many times and the best time kept, default 1; the pairs are
 # interleaved, uvtrack then the peers, so load changes hit both), PEER_VENV (the Python venv,
 # default target/peer-venv, created with numpy and opencv-contrib-python-headless from PyPI
@@ -82,6 +83,20 @@ for m in uvtrack deepflow dis-medium; do
         r=$("$PY" tools/peer_flow.py "$m" "$A" "$B" --threads "$THREADS" --repeat "$REPEAT"); fi
     echo "$r" | "$PY" -c "import json,sys; r=json.load(sys.stdin); r['pair']='uvmap-1024'; r['method']='$m'; print(json.dumps(r))" >>"$TMP/rows.jsonl"
 done
+# the whole registration: `uvtrack register` of the shipped sample's five scans, wall time
+# per scan with everything counted (loading, the reference's preparation, every stage,
+# writing the outputs and the report), best of REPEAT runs
+REG_SCANS=(meshes/sample/scan_0*.obj meshes/sample/scan_0*.glb)
+best=""
+for _ in $(seq "$REPEAT"); do
+    rm -rf "$TMP/reg"
+    t0=$("$PY" -c 'import time; print(time.time())')
+    "$UVTRACK" --quiet --threads "$THREADS" register "${PRESET_ARGS[@]}" \
+        --reference meshes/sample/neutral.obj --out "$TMP/reg" "${REG_SCANS[@]}"
+    s=$("$PY" -c "import time; print((time.time() - $t0) / ${#REG_SCANS[@]})")
+    if [ -z "$best" ] || "$PY" -c "import sys; sys.exit(0 if $s < $best else 1)"; then best=$s; fi
+done
+echo "{\"pair\": \"register\", \"method\": \"uvtrack\", \"seconds\": $best}" >>"$TMP/rows.jsonl"
 echo "load after: $(cut -d' ' -f1-3 /proc/loadavg)"
 
 "$PY" - "$TMP/rows.jsonl" "${PRESET:-default}" <<'EOF'
@@ -89,7 +104,7 @@ import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
 methods = ["uvtrack", "deepflow", "dis-medium"]
 label = {"uvtrack": f"uvtrack ({sys.argv[2]})", "deepflow": "DeepFlow", "dis-medium": "DIS medium"}
-pairs = [p for p in dict.fromkeys(r["pair"] for r in rows) if p != "uvmap-1024"]
+pairs = [p for p in dict.fromkeys(r["pair"] for r in rows) if p not in ("uvmap-1024", "register")]
 get = {(r["pair"], r["method"]): r for r in rows}
 print()
 print("| pair | " + " | ".join(f"{label[m]} EPE / s" for m in methods) + " |")
@@ -106,4 +121,7 @@ u = {m: get["uvmap-1024", m]["seconds"] for m in methods}
 print(f"1024² UV maps (neutral.jpg -> scan_01.jpg): uvtrack {u['uvtrack']:.2f} s, DeepFlow "
       f"{u['deepflow']:.2f} s, DIS medium {u['dis-medium']:.2f} s; uvtrack / DeepFlow "
       f"{u['uvtrack'] / u['deepflow']:.2f}x")
+r = get["register", "uvtrack"]["seconds"]
+print(f"uvtrack register of the shipped sample (5 scans, everything counted): {r:.2f} s a scan; "
+      f"against DeepFlow's one 1024² flow {r / u['deepflow']:.2f}x")
 EOF
