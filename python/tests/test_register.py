@@ -122,6 +122,9 @@ def test_options(tmp_path):
     assert all(s.smoothed is not None and s.smoothed.shape == s.vertices.shape for s in seq)
     shard = uvtrack.register(REFERENCE, ALL_SCANS, resolution=128, shard="1/3", progress=False)
     assert [s.name for s in shard] == [p.stem for p in ALL_SCANS[1::3]]
+    # a preset first, then the options that change it
+    fast = uvtrack.register(REFERENCE, SCANS[:1], preset="fast", resolution=128, progress=False)
+    assert fast[0].status == "ok" and fast[0].vertices.shape == (8844, 3)
 
 
 def test_a_failing_scan_does_not_stop_the_others(tmp_path):
@@ -152,6 +155,8 @@ def test_errors(tmp_path):
         uvtrack.register(REFERENCE, SCANS, method="farneback")
     with pytest.raises(ValueError, match="lighting"):
         uvtrack.register(REFERENCE, SCANS, lighting="dim")
+    with pytest.raises(ValueError, match="preset"):
+        uvtrack.register(REFERENCE, SCANS, preset="quick")
     with pytest.raises(ValueError, match="shard"):
         uvtrack.register(REFERENCE, SCANS, shard=(3, 2))
     with pytest.raises(ValueError, match="too small"):

@@ -315,7 +315,14 @@ pub fn register_sequence_until(
         if stop() {
             return Ok(results);
         }
-        let k = concurrent.min(scans.len() - next);
+        let left = scans.len() - next;
+        // a lone last scan joins the batch before it (it would run alone, its serial
+        // stages overlapping nothing)
+        let k = if left == concurrent + 1 && concurrent > 1 && left <= scans_in_memory(reg) {
+            left
+        } else {
+            concurrent.min(left)
+        };
         let batch = &scans[next..next + k];
         let done: Vec<ScanResult> = if k == 1 {
             vec![one(&batch[0], &mut track)]
@@ -343,18 +350,23 @@ pub fn register_sequence_until(
 /// Scans registered at once in direct mode: as many as the pool has threads, at most
 /// [`MAX_CONCURRENT_SCANS`], and no more than fit [`CONCURRENT_SCANS_BUDGET`] bytes at
 /// [`BYTES_PER_TEXEL`] bytes per texel of the registration map (so from about 2048² maps
-/// on, one at a time). Tracked and chain modes take one scan after another.
+/// on, one at a time); a lone last scan joins the batch before it where memory allows.
+/// Tracked and chain modes take one scan after another.
 pub fn concurrent_scans(reg: &Registration, mode: Mode) -> usize {
     if mode != Mode::Direct {
         return 1;
     }
-    let p = reg.prepared();
-    let per_scan = (p.width * p.height) as f64 * BYTES_PER_TEXEL;
-    let by_memory = (CONCURRENT_SCANS_BUDGET / per_scan.max(1.0)).floor() as usize;
     rayon::current_num_threads()
         .min(MAX_CONCURRENT_SCANS)
-        .min(by_memory)
+        .min(scans_in_memory(reg))
         .max(1)
+}
+
+/// How many scans of `reg`'s map size fit [`CONCURRENT_SCANS_BUDGET`] together.
+fn scans_in_memory(reg: &Registration) -> usize {
+    let p = reg.prepared();
+    let per_scan = (p.width * p.height) as f64 * BYTES_PER_TEXEL;
+    (CONCURRENT_SCANS_BUDGET / per_scan.max(1.0)).floor() as usize
 }
 
 /// At most this many scans in flight at once ([`concurrent_scans`]).
