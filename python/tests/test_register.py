@@ -173,9 +173,11 @@ def test_help_is_useful():
         assert word in doc
 
 
+# one thread: one scan at a time (with more, direct mode registers a few at once, and all
+# of those under way are finished)
 CHILD = """
 import sys, uvtrack
-uvtrack.register(sys.argv[1], sys.argv[3:], out=sys.argv[2], resolution=256)
+uvtrack.register(sys.argv[1], sys.argv[3:], out=sys.argv[2], resolution=256, threads=1)
 """
 
 

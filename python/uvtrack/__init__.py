@@ -230,8 +230,9 @@ def register(
         FileNotFoundError: the reference (or mask, or reference landmarks) is missing.
         Error: the reference cannot be used (the message names the file and the problem).
         ValueError, TypeError: bad arguments.
-        KeyboardInterrupt: on Ctrl-C: the scan under way is finished and no other is
-            started, so ``out`` holds only complete outputs (report.json is not rewritten).
+        KeyboardInterrupt: on Ctrl-C: the scans under way are finished (one, or in direct
+            mode with several threads the few registered at once) and no other is started,
+            so ``out`` holds only complete outputs (report.json is not rewritten).
     """
     if isinstance(scans, (str, bytes, _os.PathLike)):
         scans = [scans]
