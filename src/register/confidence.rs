@@ -61,6 +61,9 @@ impl Default for ConfidenceParams {
 pub struct VertexConfidence {
     /// Combined confidence in [0, 1].
     pub confidence: Vec<f32>,
+    /// The same without the forward-backward factor (the texture and residual cues alone;
+    /// equal to `confidence` without a backward flow).
+    pub without_fb: Vec<f32>,
     /// Forward-backward distance in texels (the largest over a vertex's UV points; NaN
     /// without a backward flow or without UV point).
     pub fb_error: Vec<f32>,
@@ -257,6 +260,7 @@ pub fn vertex_confidence(
     let nv = reference.scan.positions().len();
     let mut out = VertexConfidence {
         confidence: vec![0.0; nv],
+        without_fb: vec![0.0; nv],
         fb_error: vec![f32::NAN; nv],
         ncc: vec![f32::NAN; nv],
         residual: vec![f32::NAN; nv],
@@ -279,6 +283,7 @@ pub fn vertex_confidence(
             continue;
         }
         let mut c_min = f32::INFINITY;
+        let mut c_min_no_fb = f32::INFINITY;
         let (mut fb_max, mut ncc_min, mut res_max) = (f32::NAN, f32::NAN, f32::NAN);
         for &k in ks {
             let [fb, ncc, tw, res] = per_uv[k as usize];
@@ -294,6 +299,7 @@ pub fn vertex_confidence(
                 1.0
             };
             c_min = c_min.min(c_fb * c_ncc * c_res);
+            c_min_no_fb = c_min_no_fb.min(c_ncc * c_res);
             fb_max = if fb_max.is_nan() { fb } else { fb_max.max(fb) };
             ncc_min = if ncc_min.is_nan() {
                 ncc
@@ -306,8 +312,10 @@ pub fn vertex_confidence(
                 res_max.max(res)
             };
         }
-        out.confidence[v] = if reg.status[v] == VertexStatus::Inside {
-            c_min.clamp(0.0, 1.0)
+        let inside = reg.status[v] == VertexStatus::Inside;
+        out.confidence[v] = if inside { c_min.clamp(0.0, 1.0) } else { 0.0 };
+        out.without_fb[v] = if inside {
+            c_min_no_fb.clamp(0.0, 1.0)
         } else {
             0.0
         };

@@ -462,7 +462,6 @@ impl PreparedSpace {
             Error::invalid("the registration space has no cylinder to unwrap the scan by")
         })?;
         let (w, h) = (self.space.width, self.space.height);
-
         let (mesh, baked, depth) = super::bake::unwrap_scan(source, frame, &pose.inverse(), w, h)?;
         let target = PreparedScan::with_map_prioritised(
             mesh,
@@ -493,17 +492,8 @@ impl PreparedSpace {
         // and it held the fit where the flow was right (measured: atlas sample the same,
         // hard sample 0.195 → 0.181 mm visible, 0.332 → 0.303 face); the reported
         // confidence keeps all three cues
-        let gate: Vec<f32> = match &self.reference.config.confidence {
-            Some(cp) => {
-                super::confidence::vertex_confidence(
-                    &self.reference,
-                    &followed,
-                    &after.warped,
-                    None,
-                    cp,
-                )
-                .confidence
-            }
+        let gate: Vec<f32> = match &vc {
+            Some(c) => c.without_fb.clone(),
             None => vec![1.0; n],
         };
         let mut positions = fit.clone();
