@@ -938,8 +938,8 @@ impl PreparedReference {
         }
         let mut folds_before_untangling = 0;
         if self.config.untangle {
-            folds_before_untangling = untangle::count_folds(uvs, &self.good_uv_tris, &mapped_uv);
-            untangle(uvs, &self.good_uv_tris, &mut mapped_uv);
+            folds_before_untangling =
+                untangle::untangle_counted(uvs, &self.good_uv_tris, &mut mapped_uv).before;
         }
         for v in 0..nv {
             let ks = &self.vertex_uvs[v];

@@ -9,7 +9,7 @@
 use super::bake::{bake, texture_density, BakeParams, BakeSource, Baked};
 use super::space::{RegistrationSpace, SpaceKind};
 use super::walk::MeshWalker;
-use super::{area2, area2_f64, untangle, PreparedReference, PreparedScan, RegisterConfig};
+use super::{area2, area2_f64, PreparedReference, PreparedScan, RegisterConfig};
 use super::{Registered, VertexStatus};
 use crate::error::{Error, Result};
 use crate::flow::Flow;
@@ -175,8 +175,7 @@ impl PreparedSpace {
         let mut folds_before_untangling = 0;
         if r.config.untangle {
             folds_before_untangling =
-                super::untangle::count_folds(uvs, &r.good_uv_tris, &mapped_uv);
-            untangle(uvs, &r.good_uv_tris, &mut mapped_uv);
+                super::untangle::untangle_counted(uvs, &r.good_uv_tris, &mut mapped_uv).before;
         }
         let mut positions = vec![[0.0f32; 3]; nv];
         let mut status = vec![VertexStatus::Inside; nv];

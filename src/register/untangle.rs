@@ -46,23 +46,6 @@ fn tri_area2(q: &[[f64; 2]], t: &[u32; 3]) -> f64 {
     area2_f64(q[t[0] as usize], q[t[1] as usize], q[t[2] as usize])
 }
 
-/// How many triangles of `tris` (into `uvs`) have the opposite orientation (or none) when
-/// their corners are moved to `mapped`: the folds of a flow-mapped layout.
-pub fn count_folds(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &[[f64; 2]]) -> usize {
-    let n = uvs.len().min(mapped.len());
-    tris.iter()
-        .filter(|t| t.iter().all(|&k| (k as usize) < n))
-        .filter(|t| {
-            let a0 = area2_f64(
-                uvs[t[0] as usize].map(f64::from),
-                uvs[t[1] as usize].map(f64::from),
-                uvs[t[2] as usize].map(f64::from),
-            );
-            a0 * tri_area2(mapped, t) <= 0.0
-        })
-        .count()
-}
-
 /// Removes folds from a flow-mapped UV layout where a local repair can: first the
 /// displacement (`mapped − uvs`) of each corner of a triangle whose orientation flipped is
 /// replaced by the mean displacement of its neighbours in `tris` (Jacobi sweeps, at most
@@ -77,6 +60,31 @@ pub fn count_folds(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &[[f64; 2]]) -> 
 /// letting the kernel step move a corner farther (one or two ring sizes) left more folds and
 /// more error on the sample.
 pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) -> usize {
+    untangle_counted(uvs, tris, mapped).left
+}
+
+/// What [`untangle_counted`] found and left.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Untangled {
+    /// Folds of the flow-mapped layout before untangling.
+    pub before: usize,
+    /// Folds left.
+    pub left: usize,
+}
+
+/// [`untangle`], also saying how many folds there were before.
+pub fn untangle_counted(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) -> Untangled {
+    let mut before = 0;
+    let left = untangle_from(uvs, tris, mapped, &mut before);
+    Untangled { before, left }
+}
+
+fn untangle_from(
+    uvs: &[[f32; 2]],
+    tris: &[[u32; 3]],
+    mapped: &mut [[f64; 2]],
+    before: &mut usize,
+) -> usize {
     let uvs: Vec<[f64; 2]> = uvs.iter().map(|p| [p[0] as f64, p[1] as f64]).collect();
     let uvs = &uvs[..];
     let n = uvs.len().min(mapped.len());
@@ -89,6 +97,7 @@ pub fn untangle(uvs: &[[f32; 2]], tris: &[[u32; 3]], mapped: &mut [[f64; 2]]) ->
     let bad: Vec<usize> = (0..tris.len())
         .filter(|&f| folded(mapped, &tris[f]))
         .collect();
+    *before = bad.len();
     if bad.is_empty() {
         return 0;
     }
