@@ -120,16 +120,18 @@ impl Settings {
         let preset = match options.get_item("preset")? {
             None => uvtrack::flow::Preset::Balanced,
             Some(v) if v.is_none() => uvtrack::flow::Preset::Balanced,
-            Some(v) => match option::<String>("preset", &v)?.as_str() {
-                "fast" => uvtrack::flow::Preset::Fast,
-                "balanced" => uvtrack::flow::Preset::Balanced,
-                "accurate" => uvtrack::flow::Preset::Accurate,
-                o => {
-                    return Err(PyValueError::new_err(format!(
-                        "preset={o:?}: \"fast\", \"balanced\" or \"accurate\""
-                    )))
-                }
-            },
+            Some(v) => {
+                use uvtrack::flow::Preset;
+                let name = option::<String>("preset", &v)?;
+                [Preset::Fast, Preset::Balanced, Preset::Accurate]
+                    .into_iter()
+                    .find(|p| p.name() == name)
+                    .ok_or_else(|| {
+                        PyValueError::new_err(format!(
+                            "preset={name:?}: \"fast\", \"balanced\" or \"accurate\""
+                        ))
+                    })?
+            }
         };
         let mut s = Settings {
             cfg: RegisterConfig::preset(

@@ -37,9 +37,9 @@ pub struct RegisterArgs {
     /// geometry-only baseline).
     #[arg(long, value_enum, default_value_t = RegisterMethod::Laplacian)]
     pub method: RegisterMethod,
-    /// Speed against accuracy: `fast` (a preview: UV maps half the texture's width, the
-    /// flow's fast schedule, a shorter non-rigid fit, no backward flow), `balanced` (the
-    /// defaults), `accurate` (a finer pyramid, more warps and sweeps).
+    /// Speed against accuracy: `fast` (a preview: the flow's fast schedule with three warps
+    /// a level, a shorter non-rigid fit, no backward flow), `balanced` (the defaults),
+    /// `accurate` (a finer pyramid, more warps and sweeps).
     #[arg(long, value_enum, default_value_t = Preset::Balanced)]
     pub preset: Preset,
     /// Where the flow runs: `registration` in one registration space (a cylindrical unwrap
