@@ -13,7 +13,8 @@ use super::sparse::{validate_matches, LevelMatches, Match};
 use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
 use crate::image::{
-    deriv_x, deriv_y, gaussian_blur, gaussian_blur_with, resize, warp_into, Image, Pyramid,
+    deriv_x, deriv_x_row, deriv_y, deriv_y_row, gaussian_blur, gaussian_blur_plane, resize,
+    warp_into, Image, Pyramid,
 };
 use rayon::prelude::*;
 use wide::f32x8;
@@ -432,11 +433,24 @@ fn load8(s: &[f32], at: usize) -> f32x8 {
     f32x8::from(a)
 }
 
-/// The data term's inputs: the derivative planes and robust-penalty parameters.
+/// Planes of the colour-constancy motion tensor per pixel: Σ_c of ix², ix·iy, iy², ix·iz,
+/// iy·iz, iz² (the linearised residual's quadratic form in (du, dv, 1)).
+const COLOUR_TENSOR: usize = 6;
+/// Planes with the gradient-constancy tensor too: the same six sums of the residuals
+/// (ixz + ixx du + ixy dv, iyz + ixy du + iyy dv).
+const FULL_TENSOR: usize = 12;
+
+/// The data term's inputs: the motion tensors and robust-penalty parameters.
+///
+/// The linearised residuals are quadratic forms in the increment (du, dv, 1), so the data
+/// term needs, per pixel, only the six sums over channels of each form (`np` of them, row
+/// by row: row y of tensor plane k at `j[(y·np + k)·w ..]`) instead of the eight
+/// derivative planes of every channel: 12 planes for any number of channels instead of 24
+/// for three, and one pass over them per system instead of two.
 struct DataTerm<'a> {
-    d: &'a [f32],
-    n: usize,
-    nc: usize,
+    j: &'a [f32],
+    np: usize,
+    w: usize,
     du: &'a [f32],
     dv: &'a [f32],
     outside: &'a [u8],
@@ -447,157 +461,162 @@ struct DataTerm<'a> {
     penalty: Penalty,
 }
 
+/// The quadratic form `t` (J11, J12, J22, J13, J23, J33) at the increment (du, dv), never
+/// below zero (rounding of the expanded form).
+#[inline(always)]
+fn tensor_form(t: [f32x8; 6], du: f32x8, dv: f32x8) -> f32x8 {
+    let two = f32x8::splat(2.0);
+    let s = t[0] * du * du
+        + two * t[1] * du * dv
+        + t[2] * dv * dv
+        + two * (t[3] * du + t[4] * dv)
+        + t[5];
+    s.max(f32x8::ZERO)
+}
+
 impl DataTerm<'_> {
-    /// The data term's 2×2 blocks and right-hand sides of the pixels from `o` on (one row).
+    /// The data term's 2×2 blocks and right-hand sides of row `y`.
     #[inline(never)]
+    #[allow(clippy::too_many_arguments)]
     fn row(
         &self,
-        o: usize,
+        y: usize,
         a11: &mut [f32],
         a12: &mut [f32],
         a22: &mut [f32],
         b1: &mut [f32],
         b2: &mut [f32],
     ) {
-        let (d, n, nc, gamma, eps2, penalty) =
-            (self.d, self.n, self.nc, self.gamma, self.eps2, self.penalty);
-        let len = a11.len();
-        let full = len / 8 * 8;
+        let (w, np, gamma, eps2, penalty) = (self.w, self.np, self.gamma, self.eps2, self.penalty);
+        let o = y * w;
+        let jr = &self.j[y * np * w..(y + 1) * np * w];
+        let gradient = gamma > 0.0 && np == FULL_TENSOR;
         let (e2, half, g) = (f32x8::splat(eps2), f32x8::splat(0.5), f32x8::splat(gamma));
         let psi = |s: f32x8| match penalty {
             Penalty::Charbonnier => half / (s + e2).sqrt(),
             Penalty::Quadratic => f32x8::splat(1.0),
         };
-        // eight pixels at a time; a zero data weight gives zero blocks (ψ' is finite)
-        for x in (0..full).step_by(8) {
-            let i = o + x;
-            let mut mw = f32x8::from(std::array::from_fn::<f32, 8, _>(|l| {
-                (self.outside[i + l] == 0) as u8 as f32
-            }));
-            if let Some(m) = self.mask {
-                mw *= load8(m, i);
-            }
-            if let Some(m) = self.tmask {
-                mw *= load8(m, i);
-            }
-            let (dui, dvi) = (load8(self.du, i), load8(self.dv, i));
-            let (mut s0, mut s1) = (f32x8::ZERO, f32x8::ZERO);
-            for c in 0..nc {
-                let o = 8 * n * c + i;
-                let (ix, iy, iz) = (load8(d, o), load8(d, o + n), load8(d, o + 2 * n));
-                let r = iz + ix * dui + iy * dvi;
-                s0 += r * r;
-                if gamma > 0.0 {
-                    let (ixx, ixy, iyy) = (
-                        load8(d, o + 3 * n),
-                        load8(d, o + 4 * n),
-                        load8(d, o + 5 * n),
-                    );
-                    let (ixz, iyz) = (load8(d, o + 6 * n), load8(d, o + 7 * n));
-                    let rx = ixz + ixx * dui + ixy * dvi;
-                    let ry = iyz + ixy * dui + iyy * dvi;
-                    s1 += rx * rx + ry * ry;
-                }
-            }
-            let pd = mw * psi(s0);
-            let (mut c11, mut c12, mut c22, mut c1, mut c2) = (
-                f32x8::ZERO,
-                f32x8::ZERO,
-                f32x8::ZERO,
-                f32x8::ZERO,
-                f32x8::ZERO,
-            );
-            for c in 0..nc {
-                let o = 8 * n * c + i;
-                let (ix, iy, iz) = (load8(d, o), load8(d, o + n), load8(d, o + 2 * n));
-                c11 += pd * ix * ix;
-                c12 += pd * ix * iy;
-                c22 += pd * iy * iy;
-                c1 -= pd * ix * iz;
-                c2 -= pd * iy * iz;
-            }
-            if gamma > 0.0 {
-                let pg = mw * g * psi(s1);
-                for c in 0..nc {
-                    let o = 8 * n * c + i;
-                    let (ixx, ixy, iyy) = (
-                        load8(d, o + 3 * n),
-                        load8(d, o + 4 * n),
-                        load8(d, o + 5 * n),
-                    );
-                    let (ixz, iyz) = (load8(d, o + 6 * n), load8(d, o + 7 * n));
-                    c11 += pg * (ixx * ixx + ixy * ixy);
-                    c12 += pg * (ixx * ixy + ixy * iyy);
-                    c22 += pg * (ixy * ixy + iyy * iyy);
-                    c1 -= pg * (ixx * ixz + ixy * iyz);
-                    c2 -= pg * (ixy * ixz + iyy * iyz);
-                }
-            }
-            a11[x..x + 8].copy_from_slice(c11.as_array_ref());
-            a12[x..x + 8].copy_from_slice(c12.as_array_ref());
-            a22[x..x + 8].copy_from_slice(c22.as_array_ref());
-            b1[x..x + 8].copy_from_slice(c1.as_array_ref());
-            b2[x..x + 8].copy_from_slice(c2.as_array_ref());
-        }
-        for x in full..len {
-            let i = o + x;
-            let mw = if self.outside[i] != 0 {
+        let weight = |i: usize| -> f32 {
+            if self.outside[i] != 0 {
                 0.0
             } else {
                 self.mask.map_or(1.0, |m| m[i]) * self.tmask.map_or(1.0, |m| m[i])
-            };
-            if mw <= 0.0 {
-                a11[x] = 0.0;
-                a12[x] = 0.0;
-                a22[x] = 0.0;
-                b1[x] = 0.0;
-                b2[x] = 0.0;
-                continue;
             }
-            let (dui, dvi) = (self.du[i], self.dv[i]);
-            let (mut s0, mut s1) = (0.0f32, 0.0f32);
-            for c in 0..nc {
-                let o = 8 * n * c + i;
-                let (ix, iy, iz) = (d[o], d[o + n], d[o + 2 * n]);
-                let r = iz + ix * dui + iy * dvi;
-                s0 += r * r;
-                if gamma > 0.0 {
-                    let [ixx, ixy, iyy, ixz, iyz] = grad_terms(d, o, n);
-                    let rx = ixz + ixx * dui + ixy * dvi;
-                    let ry = iyz + ixy * dui + iyy * dvi;
-                    s1 += rx * rx + ry * ry;
+        };
+        // eight pixels at a time (the last group padded): a zero data weight gives zero
+        // blocks (ψ' is finite)
+        for x in (0..w).step_by(8) {
+            let lanes = (w - x).min(8);
+            let get = |s: &[f32], at: usize| -> f32x8 {
+                if lanes == 8 {
+                    load8(s, at)
+                } else {
+                    f32x8::from(std::array::from_fn::<f32, 8, _>(|l| {
+                        if l < lanes {
+                            s[at + l]
+                        } else {
+                            0.0
+                        }
+                    }))
                 }
-            }
-            let pd = mw * psi_deriv(s0, eps2, penalty);
-            let pg = if gamma > 0.0 {
-                mw * gamma * psi_deriv(s1, eps2, penalty)
-            } else {
-                0.0
             };
-            let (mut c11, mut c12, mut c22, mut c1, mut c2) = (0.0f32, 0.0, 0.0, 0.0, 0.0);
-            for c in 0..nc {
-                let o = 8 * n * c + i;
-                let (ix, iy, iz) = (d[o], d[o + n], d[o + 2 * n]);
-                c11 += pd * ix * ix;
-                c12 += pd * ix * iy;
-                c22 += pd * iy * iy;
-                c1 -= pd * ix * iz;
-                c2 -= pd * iy * iz;
-                if pg > 0.0 {
-                    let [ixx, ixy, iyy, ixz, iyz] = grad_terms(d, o, n);
-                    c11 += pg * (ixx * ixx + ixy * ixy);
-                    c12 += pg * (ixx * ixy + ixy * iyy);
-                    c22 += pg * (ixy * ixy + iyy * iyy);
-                    c1 -= pg * (ixx * ixz + ixy * iyz);
-                    c2 -= pg * (ixy * ixz + iyy * iyz);
+            let mw = f32x8::from(std::array::from_fn::<f32, 8, _>(|l| {
+                if l < lanes {
+                    weight(o + x + l)
+                } else {
+                    0.0
                 }
+            }));
+            let (dui, dvi) = (get(self.du, o + x), get(self.dv, o + x));
+            let t: [f32x8; 6] = std::array::from_fn(|k| get(jr, k * w + x));
+            let pd = mw * psi(tensor_form(t, dui, dvi));
+            let (mut c11, mut c12, mut c22) = (pd * t[0], pd * t[1], pd * t[2]);
+            let (mut c1, mut c2) = (-(pd * t[3]), -(pd * t[4]));
+            if gradient {
+                let q: [f32x8; 6] = std::array::from_fn(|k| get(jr, (COLOUR_TENSOR + k) * w + x));
+                let pg = mw * g * psi(tensor_form(q, dui, dvi));
+                c11 += pg * q[0];
+                c12 += pg * q[1];
+                c22 += pg * q[2];
+                c1 -= pg * q[3];
+                c2 -= pg * q[4];
             }
-            a11[x] = c11;
-            a12[x] = c12;
-            a22[x] = c22;
-            b1[x] = c1;
-            b2[x] = c2;
+            let (c11, c12, c22) = (c11.to_array(), c12.to_array(), c22.to_array());
+            let (c1, c2) = (c1.to_array(), c2.to_array());
+            a11[x..x + lanes].copy_from_slice(&c11[..lanes]);
+            a12[x..x + lanes].copy_from_slice(&c12[..lanes]);
+            a22[x..x + lanes].copy_from_slice(&c22[..lanes]);
+            b1[x..x + lanes].copy_from_slice(&c1[..lanes]);
+            b2[x..x + lanes].copy_from_slice(&c2[..lanes]);
         }
+    }
+}
+
+/// Adds (`first`: writes) channel's contribution to row `y` of the motion tensors (`out`,
+/// `np` sub-rows of `w`): from the channel's first derivatives `ix`, `iy` and temporal
+/// difference `iz` (whole planes), the second derivatives of the row with the same 5-point
+/// stencils ([`deriv_x_row`], [`deriv_y_row`]) into `scratch` (5·w).
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn tensor_row(
+    ix: &[f32],
+    iy: &[f32],
+    iz: &[f32],
+    w: usize,
+    h: usize,
+    y: usize,
+    first: bool,
+    out: &mut [f32],
+    scratch: &mut [f32],
+) {
+    let r = y * w..(y + 1) * w;
+    let (x0, y0, z0) = (&ix[r.clone()], &iy[r.clone()], &iz[r]);
+    if first {
+        out.iter_mut().for_each(|t| *t = 0.0);
+    }
+    {
+        let (a, rest) = out.split_at_mut(w);
+        let (b, rest) = rest.split_at_mut(w);
+        let (c, rest) = rest.split_at_mut(w);
+        let (d, rest) = rest.split_at_mut(w);
+        let (e, rest) = rest.split_at_mut(w);
+        let f = &mut rest[..w];
+        for x in 0..w {
+            let (gx, gy, gz) = (x0[x], y0[x], z0[x]);
+            a[x] += gx * gx;
+            b[x] += gx * gy;
+            c[x] += gy * gy;
+            d[x] += gx * gz;
+            e[x] += gy * gz;
+            f[x] += gz * gz;
+        }
+    }
+    if out.len() < FULL_TENSOR * w {
+        return;
+    }
+    let (ixx, rest) = scratch.split_at_mut(w);
+    let (ixy, rest) = rest.split_at_mut(w);
+    let (iyy, rest) = rest.split_at_mut(w);
+    let (ixz, iyz) = rest.split_at_mut(w);
+    deriv_x_row(x0, ixx);
+    deriv_y_row(ix, w, h, y, ixy);
+    deriv_y_row(iy, w, h, y, iyy);
+    deriv_x_row(z0, ixz);
+    deriv_y_row(iz, w, h, y, &mut iyz[..w]);
+    let g = &mut out[COLOUR_TENSOR * w..FULL_TENSOR * w];
+    let (a, rest) = g.split_at_mut(w);
+    let (b, rest) = rest.split_at_mut(w);
+    let (c, rest) = rest.split_at_mut(w);
+    let (d, rest) = rest.split_at_mut(w);
+    let (e, f) = rest.split_at_mut(w);
+    for x in 0..w {
+        let (xx, xy, yy, xz, yz) = (ixx[x], ixy[x], iyy[x], ixz[x], iyz[x]);
+        a[x] += xx * xx + xy * xy;
+        b[x] += xx * xy + xy * yy;
+        c[x] += xy * xy + yy * yy;
+        d[x] += xx * xz + xy * yz;
+        e[x] += xy * xz + yy * yz;
+        f[x] += xz * xz + yz * yz;
     }
 }
 
@@ -709,17 +728,20 @@ struct LevelSolver<'a> {
     w: usize,
     h: usize,
     nc: usize,
+    /// The target warped by the current flow; its planes are reused as each channel's
+    /// y-derivative once that channel is pre-smoothed.
     warped: Image,
-    warped_s: Image,
-    /// The pre-smoothing's buffer, kept across warps.
-    blur_tmp: Vec<f32>,
+    /// Three planes of scratch for one channel at a time (pre-smoothing buffer, blended
+    /// image, temporal difference, x-derivative); the first holds the smoothness weights.
+    t: [Vec<f32>; 3],
     /// Target data weight at this level, and warped by the current flow.
     tmask: Option<Vec<f32>>,
     tmask_w: Vec<f32>,
     outside: Vec<u8>,
-    // per channel planes: Ix Iy Iz Ixx Ixy Iyy Ixz Iyz
-    d: Vec<f32>,
-    tmp: Vec<f32>,
+    /// Motion tensors ([`DataTerm`]), row-interleaved.
+    j: Vec<f32>,
+    /// Tensor planes: [`FULL_TENSOR`] with the gradient term, else [`COLOUR_TENSOR`].
+    np: usize,
     // per pixel system
     a11: Vec<f32>,
     a12: Vec<f32>,
@@ -743,19 +765,6 @@ struct LevelSolver<'a> {
     psupport: Vec<u32>,
 }
 
-/// The gradient-constancy planes (Ixx, Ixy, Iyy, Ixz, Iyz) of one channel at pixel offset
-/// `o` of the derivative buffer (eight planes of `n` pixels per channel).
-#[inline]
-fn grad_terms(d: &[f32], o: usize, n: usize) -> [f32; 5] {
-    [
-        d[o + 3 * n],
-        d[o + 4 * n],
-        d[o + 5 * n],
-        d[o + 6 * n],
-        d[o + 7 * n],
-    ]
-}
-
 #[inline]
 fn psi_deriv(s2: f32, eps2: f32, penalty: Penalty) -> f32 {
     match penalty {
@@ -775,6 +784,11 @@ impl<'a> LevelSolver<'a> {
         let (w, h, nc) = (rl.img.width, rl.img.height, rl.img.channels);
         let n = w * h;
         let z = || vec![0.0f32; n];
+        let np = if p.gamma > 0.0 {
+            FULL_TENSOR
+        } else {
+            COLOUR_TENSOR
+        };
         LevelSolver {
             rl,
             i2,
@@ -784,8 +798,7 @@ impl<'a> LevelSolver<'a> {
             h,
             nc,
             warped: Image::new(w, h, nc),
-            warped_s: Image::new(w, h, nc),
-            blur_tmp: Vec::new(),
+            t: [z(), z(), z()],
             tmask_w: if tmask.is_some() {
                 vec![1.0; n]
             } else {
@@ -793,8 +806,8 @@ impl<'a> LevelSolver<'a> {
             },
             tmask,
             outside: vec![0; n],
-            d: vec![0.0; 8 * n * nc],
-            tmp: z(),
+            j: vec![0.0; np * n],
+            np,
             a11: z(),
             a12: z(),
             a22: z(),
@@ -895,17 +908,12 @@ impl<'a> LevelSolver<'a> {
         }
     }
 
-    /// Warps the target by the current flow and computes the derivative planes.
+    /// Warps the target by the current flow and computes the motion tensors, one channel
+    /// at a time.
     fn linearise(&mut self, u: &[f32], v: &[f32]) {
-        let (w, h, nc) = (self.w, self.h, self.nc);
+        let (w, h, nc, np) = (self.w, self.h, self.nc, self.np);
         let n = w * h;
         warp_into(self.i2, u, v, &mut self.warped, Some(&mut self.outside));
-        gaussian_blur_with(
-            &self.warped,
-            self.p.presmooth,
-            &mut self.warped_s,
-            &mut self.blur_tmp,
-        );
         if let Some(tm) = &self.tmask {
             self.tmask_w
                 .par_chunks_mut(w)
@@ -923,43 +931,43 @@ impl<'a> LevelSolver<'a> {
                     }
                 });
         }
+        let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
+        let [ta, tb, tc] = &mut self.t;
         for c in 0..nc {
             let i1 = self.rl.smooth.plane(c);
-            let i2w = self.warped_s.plane(c);
-            let base = 8 * n * c;
-            let (head, rest) = self.d[base..base + 8 * n].split_at_mut(3 * n);
-            let (ix, rest0) = head.split_at_mut(n);
-            let (iy, iz) = rest0.split_at_mut(n);
-            let (ixx, rest1) = rest.split_at_mut(n);
-            let (ixy, rest2) = rest1.split_at_mut(n);
-            let (iyy, rest3) = rest2.split_at_mut(n);
-            let (ixz, iyz) = rest3.split_at_mut(n);
-            // blended image for the spatial derivatives, temporal difference
-            self.tmp
-                .par_iter_mut()
-                .zip(iz.par_iter_mut())
+            let wp = &mut self.warped.data[c * n..(c + 1) * n];
+            // the warped channel pre-smoothed into tb (ta: the blur's buffer)
+            gaussian_blur_plane(wp, w, h, self.p.presmooth, tb, ta);
+            // blended image for the spatial derivatives (ta), temporal difference (tc)
+            let i2w = &*tb;
+            ta.par_iter_mut()
+                .zip(tc.par_iter_mut())
                 .enumerate()
+                .with_min_len(ROW_TASK_PIXELS)
                 .for_each(|(i, (b, z))| {
                     *b = 0.5 * (i1[i] + i2w[i]);
                     *z = i2w[i] - i1[i];
                 });
-            deriv_x(&self.tmp, w, ix);
-            deriv_y(&self.tmp, w, h, iy);
-            deriv_x(ix, w, ixx);
-            deriv_y(ix, w, h, ixy);
-            deriv_y(iy, w, h, iyy);
-            deriv_x(iz, w, ixz);
-            deriv_y(iz, w, h, iyz);
+            // ix into tb, iy into the warped channel's plane (both read only above)
+            deriv_x(ta, w, tb);
+            deriv_y(ta, w, h, wp);
+            let (ix, iy, iz) = (&*tb, &*wp, &*tc);
+            self.j
+                .par_chunks_mut(np * w)
+                .enumerate()
+                .with_min_len(rows)
+                .for_each_init(
+                    || vec![0.0f32; 5 * w],
+                    |scratch, (y, out)| tensor_row(ix, iy, iz, w, h, y, c == 0, out, scratch),
+                );
         }
     }
 
     /// Robust weights from the current iterate and the per-pixel 2×2 systems.
     fn build_system(&mut self, u: &[f32], v: &[f32], op: Option<&MeshOperator>) {
-        let (w, h, nc) = (self.w, self.h, self.nc);
-        let n = w * h;
+        let (w, h) = (self.w, self.h);
         let p = self.p;
         let eps2 = p.epsilon * p.epsilon;
-        let d = &self.d;
         let du = &self.du;
         let dv = &self.dv;
         let outside = &self.outside;
@@ -973,9 +981,9 @@ impl<'a> LevelSolver<'a> {
         let penalty = p.penalty;
         // data term
         let dt = DataTerm {
-            d,
-            n,
-            nc,
+            j: &self.j,
+            np: self.np,
+            w,
             du,
             dv,
             outside,
@@ -995,17 +1003,17 @@ impl<'a> LevelSolver<'a> {
             .into_par_iter()
             .enumerate()
             .with_min_len((ROW_TASK_PIXELS / w.max(1)).max(1))
-            .for_each(|(y, (a11, a12, a22, b1, b2))| dt.row(y * w, a11, a12, a22, b1, b2));
+            .for_each(|(y, (a11, a12, a22, b1, b2))| dt.row(y, a11, a12, a22, b1, b2));
         // smoothness weights: α ψ'(|∇(u+du)|² + |∇(v+dv)|²) per pixel (forward differences),
         // averaged onto the edges to the right (wx) and below (wy).
         let alpha = p.alpha;
         let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
-        self.tmp
+        self.t[0]
             .par_chunks_mut(w)
             .enumerate()
             .with_min_len(rows)
             .for_each(|(y, row)| smoothness_row(u, v, du, dv, w, h, y, alpha, eps2, penalty, row));
-        let phi = &self.tmp;
+        let phi = &self.t[0];
         (self.wx.par_chunks_mut(w), self.wy.par_chunks_mut(w))
             .into_par_iter()
             .enumerate()

@@ -59,6 +59,36 @@ pub fn gaussian_blur_with(img: &Image, sigma: f32, out: &mut Image, tmp: &mut Ve
         });
 }
 
+/// Gaussian blur of one `w`×`h` plane `src` into `out`, with the horizontal pass in `tmp`
+/// (each of `w·h` values): [`gaussian_blur_with`] for a single channel, so that a caller
+/// working plane by plane holds one plane of buffers, not one per channel.
+pub fn gaussian_blur_plane(
+    src: &[f32],
+    w: usize,
+    h: usize,
+    sigma: f32,
+    out: &mut [f32],
+    tmp: &mut [f32],
+) {
+    let n = w * h;
+    assert!(src.len() == n && out.len() == n && tmp.len() == n);
+    if sigma <= 0.0 {
+        out.copy_from_slice(src);
+        return;
+    }
+    let k = gaussian_kernel(sigma);
+    let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
+    tmp.par_chunks_mut(w)
+        .zip(src.par_chunks(w))
+        .with_min_len(rows)
+        .for_each(|(dst, s)| blur_row_h(s, &k, dst));
+    let tmp = &*tmp;
+    out.par_chunks_mut(w)
+        .enumerate()
+        .with_min_len(rows)
+        .for_each(|(y, dst)| blur_row_v(tmp, w, h, y, &k, dst));
+}
+
 /// Fewest pixels one rayon task of a row-wise filter takes.
 const ROW_TASK_PIXELS: usize = 8192;
 
@@ -119,7 +149,7 @@ pub fn deriv_x(src: &[f32], w: usize, dst: &mut [f32]) {
 /// One row of [`deriv_x`]: the interior from shifted slices (vectorised), two pixels at
 /// each end with clamped indices.
 #[inline(never)]
-fn deriv_x_row(s: &[f32], d: &mut [f32]) {
+pub(crate) fn deriv_x_row(s: &[f32], d: &mut [f32]) {
     let w = s.len();
     let at = |x: isize| s[x.clamp(0, w as isize - 1) as usize];
     let ends = |x: usize| {
@@ -152,7 +182,7 @@ pub fn deriv_y(src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
 
 /// Row `y` of [`deriv_y`].
 #[inline(never)]
-fn deriv_y_row(src: &[f32], w: usize, h: usize, y: usize, d: &mut [f32]) {
+pub(crate) fn deriv_y_row(src: &[f32], w: usize, h: usize, y: usize, d: &mut [f32]) {
     let row = |yy: isize| {
         let yy = yy.clamp(0, h as isize - 1) as usize;
         &src[yy * w..(yy + 1) * w]

@@ -11,8 +11,10 @@ mod sample;
 
 pub use fill::fill_outside;
 pub use filter::{
-    deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, gaussian_blur_with, Pyramid,
+    deriv_x, deriv_y, gaussian_blur, gaussian_blur_into, gaussian_blur_plane, gaussian_blur_with,
+    Pyramid,
 };
+pub(crate) use filter::{deriv_x_row, deriv_y_row};
 pub use io::{decode, load, load_with_limit, save_png, save_rgb8_png, DEFAULT_MAX_PIXELS};
 pub use normalize::{
     local_normalize, normalize, rof, structure_texture, Lighting, LOCAL_EPS_FRACTION,
