@@ -356,15 +356,28 @@ impl Reference {
                 ));
             }
         }
-        let tmask_img = target_mask.map(|m| Image::from_planes(w0, h0, 1, m.to_vec()));
         let p = &self.params;
-        let tp = Pyramid::new(
-            target,
-            p.ratio,
-            p.min_size.min(w0.min(h0)),
-            self.levels.len(),
-        );
         let nl = self.levels.len();
+        // the target's coarser levels and data weights, each dropped once its level is done
+        // (the finest level is the caller's target and mask, not copied)
+        let (mut coarse, _) =
+            Pyramid::coarse_levels(target, p.ratio, p.min_size.min(w0.min(h0)), nl);
+        if coarse.len() + 1 != nl {
+            return Err(Error::invalid(format!(
+                "the target's pyramid has {} levels, the reference's {nl}",
+                coarse.len() + 1
+            )));
+        }
+        let mut coarse_masks: Vec<Vec<f32>> = match target_mask {
+            Some(m) => {
+                let img = Image::from_planes(w0, h0, 1, m.to_vec());
+                self.levels[1..]
+                    .iter()
+                    .map(|rl| resize(&img, rl.img.width, rl.img.height).data)
+                    .collect()
+            }
+            None => Vec::new(),
+        };
         let mut u: Vec<f32> = Vec::new();
         let mut v: Vec<f32> = Vec::new();
         let (mut pw, mut ph) = (0usize, 0usize);
@@ -390,19 +403,20 @@ impl Reference {
                 .resized(w, h);
                 (u, v) = (g.u, g.v);
             }
-            let tmask = tmask_img.as_ref().map(|m| {
-                if l == 0 {
-                    m.data.clone()
-                } else {
-                    resize(m, w, h).data
-                }
-            });
+            // levels are popped coarsest first: the last one left is level l
+            let (level_img, level_mask) = if l == 0 {
+                (None, None)
+            } else {
+                (coarse.pop(), coarse_masks.pop())
+            };
+            let i2 = level_img.as_ref().unwrap_or(target);
+            let tmask = level_mask.as_deref().or(target_mask);
             let lm = if use_matches {
                 LevelMatches::new(matches, w0, h0, w, h, p.match_radius)
             } else {
                 LevelMatches::default()
             };
-            let mut solver = LevelSolver::new(rl, &tp.levels[l], tmask, &lm, p);
+            let mut solver = LevelSolver::new(rl, i2, tmask, &lm, p);
             solver.run(&mut u, &mut v);
             (pw, ph) = (w, h);
             progress(nl - l, nl);
@@ -735,7 +749,7 @@ struct LevelSolver<'a> {
     /// image, temporal difference, x-derivative); the first holds the smoothness weights.
     t: [Vec<f32>; 3],
     /// Target data weight at this level, and warped by the current flow.
-    tmask: Option<Vec<f32>>,
+    tmask: Option<&'a [f32]>,
     tmask_w: Vec<f32>,
     outside: Vec<u8>,
     /// Motion tensors ([`DataTerm`]), row-interleaved.
@@ -777,7 +791,7 @@ impl<'a> LevelSolver<'a> {
     fn new(
         rl: &'a RefLevel,
         i2: &'a Image,
-        tmask: Option<Vec<f32>>,
+        tmask: Option<&'a [f32]>,
         matches: &'a LevelMatches,
         p: &'a VariationalParams,
     ) -> Self {

@@ -207,12 +207,29 @@ impl Pyramid {
     /// resampling by `ratio` until the next level would be narrower or lower than `min_size`
     /// pixels, or `max_levels` is reached.
     pub fn new(img: &Image, ratio: f32, min_size: usize, max_levels: usize) -> Pyramid {
+        let (coarse, mut scales) = Pyramid::coarse_levels(img, ratio, min_size, max_levels);
+        scales.insert(0, 1.0);
+        let mut levels = Vec::with_capacity(coarse.len() + 1);
+        levels.push(img.clone());
+        levels.extend(coarse);
+        Pyramid { levels, scales }
+    }
+
+    /// The levels of [`Pyramid::new`] below the finest (the finest is `img` itself, not
+    /// copied), with their scales: for a caller that holds `img` already and drops each
+    /// coarse level once used.
+    pub fn coarse_levels(
+        img: &Image,
+        ratio: f32,
+        min_size: usize,
+        max_levels: usize,
+    ) -> (Vec<Image>, Vec<f32>) {
         let sigma = 0.6 * (1.0 / (ratio * ratio) - 1.0).sqrt();
-        let mut levels = vec![img.clone()];
-        let mut scales = vec![1.0f32];
-        while levels.len() < max_levels {
-            let prev = levels.last().unwrap();
-            let s = scales.last().unwrap() * ratio;
+        let mut levels: Vec<Image> = Vec::new();
+        let mut scales = Vec::new();
+        while levels.len() + 1 < max_levels {
+            let prev = levels.last().unwrap_or(img);
+            let s = scales.last().copied().unwrap_or(1.0f32) * ratio;
             let nw = (img.width as f32 * s).round() as usize;
             let nh = (img.height as f32 * s).round() as usize;
             if nw < min_size || nh < min_size {
@@ -222,7 +239,7 @@ impl Pyramid {
             levels.push(resize(&blurred, nw, nh));
             scales.push(nw as f32 / img.width as f32);
         }
-        Pyramid { levels, scales }
+        (levels, scales)
     }
 }
 

@@ -462,12 +462,11 @@ impl PreparedSpace {
         })?;
         let (w, h) = (self.space.width, self.space.height);
         let (mesh, baked, depth) = super::bake::unwrap_scan(source, frame, &pose.inverse(), w, h)?;
-        let target = PreparedScan::with_map_prioritised(
-            mesh,
-            baked.map.clone(),
-            baked.valid.clone(),
-            Some(&depth),
-        )?;
+        // the bake moves into the prepared scan (and its map back out at the end): no copy
+        // of the map lives beside the flow
+        let bake_valid = baked.valid_fraction;
+        let target =
+            PreparedScan::with_map_prioritised(mesh, baked.map, baked.valid, Some(&depth))?;
         let (flow, run) = self.reference.flow_to_with(&target, None, extra)?;
         let followed = self.reference.resample(&target, &flow)?;
         let before = self.reference.alignment(&target, &Flow::zeros(w, h));
@@ -521,8 +520,8 @@ impl PreparedSpace {
             vertex_confidence: vc,
             before,
             after,
-            bake_valid: baked.valid_fraction,
-            proxy_map: baked.map,
+            bake_valid,
+            proxy_map: target.map,
         })
     }
 

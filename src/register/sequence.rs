@@ -1079,9 +1079,9 @@ fn flow_space(
     let cfg = &reg.config;
     let nv = reg.reference.positions().len();
     let sp = &reg.space;
-    let (proxy, _) = sp.proxy(source, &geo.fit)?;
     let mut positions = fit_on_scan.to_vec();
     if uv_path == UvPath::Geometry {
+        let (proxy, _) = sp.proxy(source, &geo.fit)?;
         let zero = Flow::zeros(sp.space.width, sp.space.height);
         let before = prepared.alignment(&proxy, &zero);
         let after = before.clone();
@@ -1121,6 +1121,9 @@ fn flow_space(
         } else {
             sp.register(source, &geo.fit, None, extra, &reg.stretch)?
         };
+        // the scan baked onto the fit (the report's scan picture, the usable triangles),
+        // made after the flow so that it does not add to the flow's peak memory
+        let (proxy, _) = sp.proxy(source, &geo.fit)?;
         let (mut conf, mut followed) = scatter_space(reg, &sr, &mut positions);
         let carried = carry_onto_scan(
             reg,
