@@ -179,6 +179,15 @@ pub struct FlowOutput {
 /// Prepares the reference of a variational method (pyramid, mask, mesh operators), to be
 /// reused for many targets.
 pub fn prepare_reference(i1: &Image, mask: Option<&[f32]>, cfg: &FlowConfig) -> Result<Reference> {
+    prepare_reference_shared(std::sync::Arc::new(i1.clone()), mask, cfg)
+}
+
+/// [`prepare_reference`] keeping `i1` itself as the finest level ([`Reference::new_shared`]).
+pub fn prepare_reference_shared(
+    i1: std::sync::Arc<Image>,
+    mask: Option<&[f32]>,
+    cfg: &FlowConfig,
+) -> Result<Reference> {
     let mesh = match (&cfg.mesh, cfg.method) {
         (_, m) if m != Method::Laplacian => None,
         (MeshSpec::Grid(s), _) => {
@@ -191,7 +200,7 @@ pub fn prepare_reference(i1: &Image, mask: Option<&[f32]>, cfg: &FlowConfig) -> 
         }
         (MeshSpec::Mesh(m), _) => Some(m.clone()),
     };
-    Reference::new(i1, mask, mesh.as_ref(), &cfg.variational)
+    Reference::new_shared(i1, mask, mesh.as_ref(), &cfg.variational)
 }
 
 /// Flow from `i1` to `i2` with the configured method. `progress(done, total)` is called

@@ -99,6 +99,76 @@ pub struct System<'a> {
     pub dv: &'a [f32],
 }
 
+/// One row of a warp's system in natural layout, as [`RedBlack::load_rows`] asks for it.
+pub struct SystemRow {
+    /// The data term's blocks and right-hand side (the smoothness pull included).
+    pub a11: Vec<f32>,
+    pub a12: Vec<f32>,
+    pub a22: Vec<f32>,
+    pub b1: Vec<f32>,
+    pub b2: Vec<f32>,
+    /// Smoothness weights of the edges to the right (0 in the last column), above (to row
+    /// y − 1; unused in row 0) and below (0 in the last row).
+    pub wx: Vec<f32>,
+    pub wy_up: Vec<f32>,
+    pub wy: Vec<f32>,
+    /// Added to both diagonal entries pixel by pixel (0 for none).
+    pub diag: Vec<f32>,
+}
+
+impl SystemRow {
+    fn new(w: usize) -> Self {
+        let z = || vec![0.0f32; w];
+        SystemRow {
+            a11: z(),
+            a12: z(),
+            a22: z(),
+            b1: z(),
+            b2: z(),
+            wx: z(),
+            wy_up: z(),
+            wy: z(),
+            diag: z(),
+        }
+    }
+}
+
+/// Raw pointers to one colour's packed arrays, for [`RedBlack::load_rows`]'s workers that
+/// each write the packed row of their own natural row.
+#[derive(Clone, Copy)]
+struct PackedRows([*mut f32; 11]);
+unsafe impl Send for PackedRows {}
+unsafe impl Sync for PackedRows {}
+
+impl PackedRows {
+    fn of(c: &mut Colour) -> Self {
+        PackedRows([
+            c.du.as_mut_ptr(),
+            c.dv.as_mut_ptr(),
+            c.wl.as_mut_ptr(),
+            c.wr.as_mut_ptr(),
+            c.wu.as_mut_ptr(),
+            c.wd.as_mut_ptr(),
+            c.m11.as_mut_ptr(),
+            c.m12.as_mut_ptr(),
+            c.m22.as_mut_ptr(),
+            c.b1.as_mut_ptr(),
+            c.b2.as_mut_ptr(),
+        ])
+    }
+
+    /// Writes index `j` of the eleven arrays (du, dv, wl, wr, wu, wd, m11, m12, m22, b1, b2).
+    ///
+    /// # Safety
+    /// `j` is within every array, and no other thread reads or writes index `j` meanwhile.
+    #[inline(always)]
+    unsafe fn write(&self, j: usize, v: [f32; 11]) {
+        for (p, x) in self.0.iter().zip(v) {
+            *p.add(j) = x;
+        }
+    }
+}
+
 /// The packed red-black solver of one pyramid level; buffers are reused by every warp.
 pub struct RedBlack {
     w: usize,
@@ -137,70 +207,87 @@ impl RedBlack {
 
     /// Packs the system and the starting increment.
     pub fn load(&mut self, sys: &System) {
-        let (w, h, stride) = (self.w, self.h, self.stride);
-        for (c, col) in self.cols.iter_mut().enumerate() {
-            for (y, (dur, dvr)) in col
-                .du
-                .chunks_mut(stride)
-                .zip(col.dv.chunks_mut(stride))
-                .skip(1)
-                .take(h)
-                .enumerate()
-            {
-                for (k, x) in (((c + y) & 1)..w).step_by(2).enumerate() {
-                    dur[k + 1] = sys.du[y * w + x];
-                    dvr[k + 1] = sys.dv[y * w + x];
-                }
+        let w = self.w;
+        self.load_rows(sys.damp, sys.du, sys.dv, |y, row| {
+            let r = y * w..(y + 1) * w;
+            row.a11.copy_from_slice(&sys.a11[r.clone()]);
+            row.a12.copy_from_slice(&sys.a12[r.clone()]);
+            row.a22.copy_from_slice(&sys.a22[r.clone()]);
+            row.b1.copy_from_slice(&sys.b1[r.clone()]);
+            row.b2.copy_from_slice(&sys.b2[r.clone()]);
+            row.wx.copy_from_slice(&sys.wx[r.clone()]);
+            row.wy.copy_from_slice(&sys.wy[r.clone()]);
+            if y > 0 {
+                row.wy_up.copy_from_slice(&sys.wy[r.start - w..r.start]);
             }
-            let rows = (
-                col.wl.par_chunks_mut(stride),
-                col.wr.par_chunks_mut(stride),
-                col.wu.par_chunks_mut(stride),
-                col.wd.par_chunks_mut(stride),
-                col.m11.par_chunks_mut(stride),
-                col.m12.par_chunks_mut(stride),
-                col.m22.par_chunks_mut(stride),
-                col.b1.par_chunks_mut(stride),
-            );
-            rows.into_par_iter()
-                .zip(col.b2.par_chunks_mut(stride))
-                .enumerate()
-                .skip(1)
-                .take(h)
-                .with_min_len((TASK_PIXELS / w.max(1)).max(1))
-                .for_each(|(py, ((wl, wr, wu, wd, m11, m12, m22, b1), b2))| {
-                    let y = py - 1;
-                    let s = (c + y) & 1;
-                    for (k, x) in (s..w).step_by(2).enumerate() {
-                        let i = y * w + x;
-                        let j = k + 1;
-                        let l = if x > 0 { sys.wx[i - 1] } else { 0.0 };
-                        let r = sys.wx[i];
-                        let u = if y > 0 { sys.wy[i - w] } else { 0.0 };
-                        let d = sys.wy[i];
-                        let extra = sys.damp + sys.diag.map_or(0.0, |g| g[i]) + l + r + u + d;
-                        let d11 = sys.a11[i] + extra;
-                        let d22 = sys.a22[i] + extra;
-                        let o = sys.a12[i];
-                        let det = d11 * d22 - o * o;
-                        let (i11, i12, i22) = if det > 1e-20 {
-                            let inv = 1.0 / det;
-                            (d22 * inv, -o * inv, d11 * inv)
-                        } else {
-                            (0.0, 0.0, 0.0)
-                        };
-                        wl[j] = l;
-                        wr[j] = r;
-                        wu[j] = u;
-                        wd[j] = d;
-                        m11[j] = i11;
-                        m12[j] = i12;
-                        m22[j] = i22;
-                        b1[j] = sys.b1[i];
-                        b2[j] = sys.b2[i];
+            match sys.diag {
+                Some(g) => row.diag.copy_from_slice(&g[r]),
+                None => row.diag.iter_mut().for_each(|d| *d = 0.0),
+            }
+        });
+    }
+
+    /// Packs the system row by row as `fill(y, row)` makes it (into a row buffer of each
+    /// worker), with the starting increment `du`, `dv` (natural layout) and the damping
+    /// `damp`: the caller needs no image-sized planes of the system at all. `fill` sets
+    /// every value of the row ([`SystemRow`]); `wy_up` is not read in row 0.
+    pub fn load_rows<F>(&mut self, damp: f32, du: &[f32], dv: &[f32], fill: F)
+    where
+        F: Fn(usize, &mut SystemRow) + Sync,
+    {
+        let (w, h, stride) = (self.w, self.h, self.stride);
+        assert!(du.len() == w * h && dv.len() == w * h);
+        let dst = [
+            PackedRows::of(&mut self.cols[0]),
+            PackedRows::of(&mut self.cols[1]),
+        ];
+        let len = self.cols[0].du.len();
+        (0..h)
+            .into_par_iter()
+            .with_min_len((TASK_PIXELS / w.max(1)).max(1))
+            .for_each_init(
+                || SystemRow::new(w),
+                |row, y| {
+                    fill(y, row);
+                    let base = (y + 1) * stride + 1;
+                    // one colour at a time: eleven write streams, not twenty-two
+                    for c in 0..2 {
+                        let d = dst[c];
+                        for (k, x) in (((c + y) & 1)..w).step_by(2).enumerate() {
+                            let i = y * w + x;
+                            let l = if x > 0 { row.wx[x - 1] } else { 0.0 };
+                            let r = row.wx[x];
+                            let u = if y > 0 { row.wy_up[x] } else { 0.0 };
+                            let dn = row.wy[x];
+                            let extra = damp + row.diag[x] + l + r + u + dn;
+                            let d11 = row.a11[x] + extra;
+                            let d22 = row.a22[x] + extra;
+                            let o = row.a12[x];
+                            let det = d11 * d22 - o * o;
+                            let (i11, i12, i22) = if det > 1e-20 {
+                                let inv = 1.0 / det;
+                                (d22 * inv, -o * inv, d11 * inv)
+                            } else {
+                                (0.0, 0.0, 0.0)
+                            };
+                            let j = base + k;
+                            debug_assert!(j < len);
+                            // SAFETY: pixel (x, y) of colour c is packed at index j of row
+                            // y + 1 of colour c's arrays (all of length `len` > j); row y is
+                            // handled by one worker only.
+                            unsafe {
+                                d.write(
+                                    j,
+                                    [
+                                        du[i], dv[i], l, r, u, dn, i11, i12, i22, row.b1[x],
+                                        row.b2[x],
+                                    ],
+                                );
+                            }
+                        }
                     }
-                });
-        }
+                },
+            );
     }
 
     /// One number for the colour and packed index of pixel (x, y), for

@@ -106,9 +106,23 @@ impl LevelMatches {
         out
     }
 
-    /// No entries.
-    pub fn is_empty(&self) -> bool {
-        self.idx.is_empty()
+    /// Orders the entries by pixel (stably: entries of one pixel keep their order), so
+    /// that each row's entries are one run ([`LevelMatches::row`]).
+    pub fn sort_by_pixel(&mut self) {
+        let mut order: Vec<usize> = (0..self.idx.len()).collect();
+        order.sort_by_key(|&k| self.idx[k]);
+        let pick = |v: &[f32]| order.iter().map(|&k| v[k]).collect::<Vec<f32>>();
+        self.weight = pick(&self.weight);
+        self.du = pick(&self.du);
+        self.dv = pick(&self.dv);
+        self.idx = order.iter().map(|&k| self.idx[k]).collect();
+    }
+
+    /// The entries of pixels `lo..hi` (after [`LevelMatches::sort_by_pixel`]).
+    pub fn range(&self, lo: usize, hi: usize) -> std::ops::Range<usize> {
+        let a = self.idx.partition_point(|&i| (i as usize) < lo);
+        let b = self.idx.partition_point(|&i| (i as usize) < hi);
+        a..b
     }
 }
 

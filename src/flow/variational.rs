@@ -8,7 +8,7 @@
 use super::field::Flow;
 use super::laplacian::MeshOperator;
 use super::median::{filter_flow, MedianParams, MedianScratch};
-use super::sor::{RedBlack, System};
+use super::sor::{RedBlack, SystemRow};
 use super::sparse::{validate_matches, LevelMatches, Match};
 use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
@@ -17,6 +17,7 @@ use crate::image::{
     warp_into, Image, Pyramid,
 };
 use rayon::prelude::*;
+use std::sync::Arc;
 use wide::f32x8;
 
 /// Robust penalty ψ(s²).
@@ -179,7 +180,8 @@ impl VariationalParams {
 /// One level of the precomputed reference.
 #[derive(Clone, Debug)]
 struct RefLevel {
-    img: Image,
+    /// The level's image (the finest may be shared with the caller: [`Reference::new_shared`]).
+    img: Arc<Image>,
     /// `img` pre-smoothed for the data term.
     smooth: Image,
     /// Data-term weight per pixel (1 everywhere without a mask).
@@ -205,6 +207,17 @@ impl Reference {
         mesh: Option<&TriMesh2>,
         params: &VariationalParams,
     ) -> Result<Self> {
+        Self::new_shared(Arc::new(img.clone()), mask, mesh, params)
+    }
+
+    /// [`Reference::new`] keeping `img` itself as the finest level (no copy: a caller that
+    /// holds the image too shares it).
+    pub fn new_shared(
+        img: Arc<Image>,
+        mask: Option<&[f32]>,
+        mesh: Option<&TriMesh2>,
+        params: &VariationalParams,
+    ) -> Result<Self> {
         params.validate()?;
         if img.width < 2 || img.height < 2 {
             return Err(Error::invalid(format!(
@@ -220,16 +233,18 @@ impl Reference {
                 return Err(Error::invalid("mask size differs from the image size"));
             }
         }
-        let pyr = Pyramid::new(
-            img,
+        let (coarse, _) = Pyramid::coarse_levels(
+            &img,
             params.ratio,
             params.min_size.min(img.width.min(img.height)),
             64,
         );
-        let nl = pyr.levels.len();
+        let mut pyr_levels = vec![img.clone()];
+        pyr_levels.extend(coarse.into_iter().map(Arc::new));
+        let nl = pyr_levels.len();
         let mut levels = Vec::with_capacity(nl);
         let mask_img = mask.map(|m| Image::from_planes(img.width, img.height, 1, m.to_vec()));
-        for (l, level) in pyr.levels.into_iter().enumerate() {
+        for (l, level) in pyr_levels.into_iter().enumerate() {
             let (w, h) = (level.width, level.height);
             let lmask = mask_img.as_ref().map(|m| {
                 if l == 0 {
@@ -412,7 +427,10 @@ impl Reference {
             let i2 = level_img.as_ref().unwrap_or(target);
             let tmask = level_mask.as_deref().or(target_mask);
             let lm = if use_matches {
-                LevelMatches::new(matches, w0, h0, w, h, p.match_radius)
+                // by pixel: the solver takes each row's entries as one run
+                let mut lm = LevelMatches::new(matches, w0, h0, w, h, p.match_radius);
+                lm.sort_by_pixel();
+                lm
             } else {
                 LevelMatches::default()
             };
@@ -678,32 +696,16 @@ fn smoothness_row(
     }
 }
 
-/// Row `y` of the edge weights: the mean of the two pixels' weights, 0 across the borders.
-#[inline(never)]
-fn edge_weights_row(phi: &[f32], w: usize, h: usize, y: usize, wx: &mut [f32], wy: &mut [f32]) {
-    let o = y * w;
-    let p0 = &phi[o..o + w];
-    for x in 0..w - 1 {
-        wx[x] = 0.5 * (p0[x] + p0[x + 1]);
-    }
-    wx[w - 1] = 0.0;
-    if y + 1 < h {
-        let p1 = &phi[o + w..o + 2 * w];
-        for x in 0..w {
-            wy[x] = 0.5 * (p0[x] + p1[x]);
-        }
-    } else {
-        wy.iter_mut().for_each(|e| *e = 0.0);
-    }
-}
-
 /// Adds row `y` of the smoothness term's pull on the current flow component `f`,
-/// Σ_n w_n (f_n − f), to `b`.
+/// Σ_n w_n (f_n − f), to `b`, from the row's edge weights: to the right (`wx`), below
+/// (`wy`) and above (`wy_up`, unread in row 0).
+#[allow(clippy::too_many_arguments)]
 #[inline(never)]
 fn smoothness_rhs_row(
     f: &[f32],
     wx: &[f32],
     wy: &[f32],
+    wy_up: &[f32],
     w: usize,
     h: usize,
     y: usize,
@@ -711,23 +713,22 @@ fn smoothness_rhs_row(
 ) {
     let o = y * w;
     let f0 = &f[o..o + w];
-    let wx0 = &wx[o..o + w];
     for x in 0..w - 1 {
-        b[x] += wx0[x] * (f0[x + 1] - f0[x]);
+        b[x] += wx[x] * (f0[x + 1] - f0[x]);
     }
     for x in 1..w {
-        b[x] += wx0[x - 1] * (f0[x - 1] - f0[x]);
+        b[x] += wx[x - 1] * (f0[x - 1] - f0[x]);
     }
     if y + 1 < h {
-        let (f1, wy0) = (&f[o + w..o + 2 * w], &wy[o..o + w]);
+        let f1 = &f[o + w..o + 2 * w];
         for x in 0..w {
-            b[x] += wy0[x] * (f1[x] - f0[x]);
+            b[x] += wy[x] * (f1[x] - f0[x]);
         }
     }
     if y > 0 {
-        let (fm, wym) = (&f[o - w..o], &wy[o - w..o]);
+        let fm = &f[o - w..o];
         for x in 0..w {
-            b[x] += wym[x] * (fm[x] - f0[x]);
+            b[x] += wy_up[x] * (fm[x] - f0[x]);
         }
     }
 }
@@ -756,21 +757,17 @@ struct LevelSolver<'a> {
     j: Vec<f32>,
     /// Tensor planes: [`FULL_TENSOR`] with the gradient term, else [`COLOUR_TENSOR`].
     np: usize,
-    // per pixel system
-    a11: Vec<f32>,
-    a12: Vec<f32>,
-    a22: Vec<f32>,
-    b1: Vec<f32>,
-    b2: Vec<f32>,
-    wx: Vec<f32>,
-    wy: Vec<f32>,
+    /// The increment (natural layout) between the packed solver's sweeps.
     du: Vec<f32>,
     dv: Vec<f32>,
-    // mesh term
+    // mesh term, per pixel of the operator's support (in its order): the implicit
+    // diagonal and the explicit coupling; per operator row: the robust weight
     dm: Vec<f32>,
     gu: Vec<f32>,
     gv: Vec<f32>,
     cm: Vec<f32>,
+    /// Per entry of the operator: its column's position in the support.
+    scols: Vec<u32>,
     median: MedianScratch,
     /// The packed red-black solver of each warp's linear system.
     rb: RedBlack,
@@ -822,19 +819,13 @@ impl<'a> LevelSolver<'a> {
             outside: vec![0; n],
             j: vec![0.0; np * n],
             np,
-            a11: z(),
-            a12: z(),
-            a22: z(),
-            b1: z(),
-            b2: z(),
-            wx: z(),
-            wy: z(),
             du: z(),
             dv: z(),
-            dm: z(),
-            gu: z(),
-            gv: z(),
+            dm: Vec::new(),
+            gu: Vec::new(),
+            gv: Vec::new(),
             cm: Vec::new(),
+            scols: Vec::new(),
             median: MedianScratch::default(),
             rb: RedBlack::new(w, h, rl.mesh.is_some()),
             pcols: Vec::new(),
@@ -880,19 +871,6 @@ impl<'a> LevelSolver<'a> {
             }
             for _ in 0..self.p.inner {
                 self.build_system(u, v, op);
-                self.rb.load(&System {
-                    a11: &self.a11,
-                    a12: &self.a12,
-                    a22: &self.a22,
-                    b1: &self.b1,
-                    b2: &self.b2,
-                    wx: &self.wx,
-                    wy: &self.wy,
-                    damp: self.p.damping * self.p.alpha,
-                    diag: op.map(|_| &self.dm[..]),
-                    du: &self.du,
-                    dv: &self.dv,
-                });
                 for _ in 0..self.p.sor_iters {
                     if let Some(op) = op {
                         self.mesh_residual(u, v, op);
@@ -977,90 +955,16 @@ impl<'a> LevelSolver<'a> {
         }
     }
 
-    /// Robust weights from the current iterate and the per-pixel 2×2 systems.
+    /// Robust weights from the current iterate and the per-pixel 2×2 systems, packed into
+    /// the red-black solver row by row (no image-sized planes of the system).
     fn build_system(&mut self, u: &[f32], v: &[f32], op: Option<&MeshOperator>) {
         let (w, h) = (self.w, self.h);
         let p = self.p;
         let eps2 = p.epsilon * p.epsilon;
-        let du = &self.du;
-        let dv = &self.dv;
-        let outside = &self.outside;
-        let mask = self.rl.mask.as_deref();
-        let tmask = if self.tmask.is_some() {
-            Some(&self.tmask_w[..])
-        } else {
-            None
-        };
-        let gamma = p.gamma;
-        let penalty = p.penalty;
-        // data term
-        let dt = DataTerm {
-            j: &self.j,
-            np: self.np,
-            w,
-            du,
-            dv,
-            outside,
-            mask,
-            tmask,
-            gamma,
-            eps2,
-            penalty,
-        };
-        (
-            self.a11.par_chunks_mut(w),
-            self.a12.par_chunks_mut(w),
-            self.a22.par_chunks_mut(w),
-            self.b1.par_chunks_mut(w),
-            self.b2.par_chunks_mut(w),
-        )
-            .into_par_iter()
-            .enumerate()
-            .with_min_len((ROW_TASK_PIXELS / w.max(1)).max(1))
-            .for_each(|(y, (a11, a12, a22, b1, b2))| dt.row(y, a11, a12, a22, b1, b2));
-        // smoothness weights: α ψ'(|∇(u+du)|² + |∇(v+dv)|²) per pixel (forward differences),
-        // averaged onto the edges to the right (wx) and below (wy).
-        let alpha = p.alpha;
-        let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
-        self.t[0]
-            .par_chunks_mut(w)
-            .enumerate()
-            .with_min_len(rows)
-            .for_each(|(y, row)| smoothness_row(u, v, du, dv, w, h, y, alpha, eps2, penalty, row));
-        let phi = &self.t[0];
-        (self.wx.par_chunks_mut(w), self.wy.par_chunks_mut(w))
-            .into_par_iter()
-            .enumerate()
-            .with_min_len(rows)
-            .for_each(|(y, (wxr, wyr))| edge_weights_row(phi, w, h, y, wxr, wyr));
-        // right-hand side: subtract the smoothness gradient of the current flow u
-        let (wx, wy) = (&self.wx, &self.wy);
-        (self.b1.par_chunks_mut(w), self.b2.par_chunks_mut(w))
-            .into_par_iter()
-            .enumerate()
-            .with_min_len(rows)
-            .for_each(|(y, (b1r, b2r))| {
-                smoothness_rhs_row(u, wx, wy, w, h, y, b1r);
-                smoothness_rhs_row(v, wx, wy, w, h, y, b2r);
-            });
-        // match term: β ρ b ψ'(|u + du − d|²) on the diagonal, and its pull towards d
-        if !self.matches.is_empty() {
-            let lm = self.matches;
-            let (beta, me2) = (p.match_weight, p.match_epsilon * p.match_epsilon);
-            for k in 0..lm.idx.len() {
-                let i = lm.idx[k] as usize;
-                let (ru, rv) = (lm.du[k] - u[i], lm.dv[k] - v[i]);
-                let (eu, ev) = (du[i] - ru, dv[i] - rv);
-                let phi =
-                    beta * lm.weight[k] * psi_deriv(eu * eu + ev * ev, me2, Penalty::Charbonnier);
-                self.a11[i] += phi;
-                self.a22[i] += phi;
-                self.b1[i] += phi * ru;
-                self.b2[i] += phi * rv;
-            }
-        }
-        // mesh term: robust weights per vertex row and the diagonal of Mᵀ C M
+        // mesh term: robust weights per vertex row and the diagonal of Mᵀ C M (per support
+        // pixel)
         if let Some(op) = op {
+            let (du, dv) = (&self.du, &self.dv);
             let rows = op.rows();
             self.cm.resize(rows, 0.0);
             for k in 0..rows {
@@ -1078,30 +982,122 @@ impl<'a> LevelSolver<'a> {
                 self.cm[k] =
                     p.zeta * op.areas[k] * psi_deriv(mu * mu + mv * mv, eps2, Penalty::Charbonnier);
             }
-            for &c in &op.support {
-                self.dm[c as usize] = 0.0;
-            }
+            self.dm.clear();
+            self.dm.resize(op.support.len(), 0.0);
             // Gershgorin bound of Mᵀ C M: dm_i = Σ_k c_k |M_ki| ‖M_k‖₁ ≥ Σ_j |(MᵀCM)_ij|, so
             // the splitting (rest + diag(dm)) − (diag(dm) − MᵀCM) has a positive
             // semi-definite explicit part and the iteration converges.
             for k in 0..rows {
-                let (cols, vals) = op.row(k);
+                let (a, b) = (op.row_start[k] as usize, op.row_start[k + 1] as usize);
+                let vals = &op.vals[a..b];
                 let l1: f32 = vals.iter().map(|x| x.abs()).sum();
-                for (&c, &x) in cols.iter().zip(vals) {
-                    self.dm[c as usize] += self.cm[k] * x.abs() * l1;
+                for (&sc, &x) in self.scols[a..b].iter().zip(vals) {
+                    self.dm[sc as usize] += self.cm[k] * x.abs() * l1;
                 }
             }
         }
+        // smoothness weights: α ψ'(|∇(u+du)|² + |∇(v+dv)|²) per pixel (forward differences),
+        // averaged onto the edges to the right and below as each row is packed
+        let (alpha, penalty) = (p.alpha, p.penalty);
+        let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
+        {
+            let (du, dv) = (&self.du, &self.dv);
+            self.t[0]
+                .par_chunks_mut(w)
+                .enumerate()
+                .with_min_len(rows)
+                .for_each(|(y, row)| {
+                    smoothness_row(u, v, du, dv, w, h, y, alpha, eps2, penalty, row)
+                });
+        }
+        let dt = DataTerm {
+            j: &self.j,
+            np: self.np,
+            w,
+            du: &self.du,
+            dv: &self.dv,
+            outside: &self.outside,
+            mask: self.rl.mask.as_deref(),
+            tmask: self.tmask.map(|_| &self.tmask_w[..]),
+            gamma: p.gamma,
+            eps2,
+            penalty,
+        };
+        let phi = &self.t[0];
+        let (du, dv) = (&self.du, &self.dv);
+        let lm = self.matches;
+        let (beta, me2) = (p.match_weight, p.match_epsilon * p.match_epsilon);
+        let support = op.map(|o| &o.support[..]);
+        let dm = &self.dm;
+        self.rb
+            .load_rows(p.damping * p.alpha, du, dv, |y, row: &mut SystemRow| {
+                // data term
+                dt.row(
+                    y,
+                    &mut row.a11,
+                    &mut row.a12,
+                    &mut row.a22,
+                    &mut row.b1,
+                    &mut row.b2,
+                );
+                // edge weights: the mean of the two pixels' weights, 0 across the borders
+                let o = y * w;
+                let p0 = &phi[o..o + w];
+                for x in 0..w - 1 {
+                    row.wx[x] = 0.5 * (p0[x] + p0[x + 1]);
+                }
+                row.wx[w - 1] = 0.0;
+                if y + 1 < h {
+                    let p1 = &phi[o + w..o + 2 * w];
+                    for x in 0..w {
+                        row.wy[x] = 0.5 * (p0[x] + p1[x]);
+                    }
+                } else {
+                    row.wy.iter_mut().for_each(|e| *e = 0.0);
+                }
+                if y > 0 {
+                    let pm = &phi[o - w..o];
+                    for x in 0..w {
+                        row.wy_up[x] = 0.5 * (pm[x] + p0[x]);
+                    }
+                }
+                // right-hand side: subtract the smoothness gradient of the current flow
+                smoothness_rhs_row(u, &row.wx, &row.wy, &row.wy_up, w, h, y, &mut row.b1);
+                smoothness_rhs_row(v, &row.wx, &row.wy, &row.wy_up, w, h, y, &mut row.b2);
+                // match term: β ρ b ψ'(|u + du − d|²) on the diagonal, and its pull towards d
+                for k in lm.range(o, o + w) {
+                    let i = lm.idx[k] as usize;
+                    let (ru, rv) = (lm.du[k] - u[i], lm.dv[k] - v[i]);
+                    let (eu, ev) = (du[i] - ru, dv[i] - rv);
+                    let phi = beta
+                        * lm.weight[k]
+                        * psi_deriv(eu * eu + ev * ev, me2, Penalty::Charbonnier);
+                    let x = i - o;
+                    row.a11[x] += phi;
+                    row.a22[x] += phi;
+                    row.b1[x] += phi * ru;
+                    row.b2[x] += phi * rv;
+                }
+                // the mesh term's implicit diagonal
+                row.diag.iter_mut().for_each(|d| *d = 0.0);
+                if let Some(sup) = support {
+                    let a = sup.partition_point(|&c| (c as usize) < o);
+                    let b = sup.partition_point(|&c| (c as usize) < o + w);
+                    for s in a..b {
+                        row.diag[sup[s] as usize - o] = dm[s];
+                    }
+                }
+            });
     }
 
     /// gu, gv = Mᵀ C M (u + du) minus the diagonal part, for the current du (Jacobi
     /// treatment of the mesh coupling inside each SOR sweep), into the packed solver's
     /// explicit term.
     fn mesh_residual(&mut self, u: &[f32], v: &[f32], op: &MeshOperator) {
-        for &c in &op.support {
-            self.gu[c as usize] = 0.0;
-            self.gv[c as usize] = 0.0;
-        }
+        self.gu.clear();
+        self.gu.resize(op.support.len(), 0.0);
+        self.gv.clear();
+        self.gv.resize(op.support.len(), 0.0);
         let rb = &self.rb;
         let pcols = &self.pcols;
         for k in 0..op.rows() {
@@ -1118,16 +1114,15 @@ impl<'a> LevelSolver<'a> {
                 mu += x * (u[c] + du);
                 mv += x * (v[c] + dv);
             }
-            for (&c, &x) in cols.iter().zip(vals) {
-                self.gu[c as usize] += ck * x * mu;
-                self.gv[c as usize] += ck * x * mv;
+            for (&sc, &x) in self.scols[a..b].iter().zip(vals) {
+                self.gu[sc as usize] += ck * x * mu;
+                self.gv[sc as usize] += ck * x * mv;
             }
         }
-        for (&c, &f) in op.support.iter().zip(&self.psupport) {
-            let c = c as usize;
+        for (s, &f) in self.psupport.iter().enumerate() {
             let (du, dv) = self.rb.get_flat(f);
             // remove the diagonal part acting on du (it is treated implicitly)
-            let (gu, gv) = (self.gu[c] - self.dm[c] * du, self.gv[c] - self.dm[c] * dv);
+            let (gu, gv) = (self.gu[s] - self.dm[s] * du, self.gv[s] - self.dm[s] * dv);
             self.rb.set_explicit_flat(f, gu, gv);
         }
     }
@@ -1147,5 +1142,12 @@ impl<'a> LevelSolver<'a> {
                 .iter()
                 .map(|&c| rb.flat(c as usize % w, c as usize / w)),
         );
+        // the support is the operator's sorted, distinct columns
+        self.scols.clear();
+        self.scols.extend(op.cols.iter().map(|c| {
+            op.support
+                .binary_search(c)
+                .expect("every column of the operator is in its support") as u32
+        }));
     }
 }

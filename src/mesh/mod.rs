@@ -331,6 +331,12 @@ impl Scan {
     pub fn degenerate_triangles(&self) -> usize {
         self.degenerate
     }
+    /// Takes the texture out of the scan (its UVs and texture path unchanged): for a caller
+    /// that has made what it needs of it and would otherwise hold it for the scan's life.
+    pub fn take_texture(&mut self) -> Option<Image> {
+        self.parts.texture.take()
+    }
+
     /// Replaces the texture (e.g. after loading one given on the command line). A scan
     /// whose texture was a packed UDIM tile set gets its file's UVs back (the new texture
     /// is one image).

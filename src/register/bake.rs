@@ -38,7 +38,9 @@ pub struct BakeSource<'a> {
     /// of its texture in UV units.
     uv_per_unit: f64,
     uv_slack: f64,
-    texture: Image,
+    /// The scan's own texture where it is not denser than the layouts (borrowed, not
+    /// copied), else its prefiltered copy.
+    texture: std::borrow::Cow<'a, Image>,
 }
 
 impl<'a> BakeSource<'a> {
@@ -79,9 +81,12 @@ impl<'a> BakeSource<'a> {
             1.0
         };
         let texture = if ratio > 1.0 {
-            gaussian_blur(tex, 0.5 * (ratio * ratio - 1.0).sqrt() as f32)
+            std::borrow::Cow::Owned(gaussian_blur(
+                tex,
+                0.5 * (ratio * ratio - 1.0).sqrt() as f32,
+            ))
         } else {
-            tex.clone()
+            std::borrow::Cow::Borrowed(tex)
         };
         Ok(BakeSource {
             scan,
@@ -315,7 +320,8 @@ fn dist3(a: [f32; 3], b: [f32; 3]) -> f64 {
 /// rasterised into that layout at `w × h` from its own texture. This is the map that a
 /// scanner whose unwrap is the reference's would have written, whatever layout the scan
 /// came with, so the flow compares two projections of skin alike. The returned mesh keeps
-/// the scan's positions (its own frame) and holds the shown triangles; `valid` is 1 where a
+/// the scan's positions (its own frame) and holds the shown triangles, with the unwrap as
+/// its UVs and no texture (the map is the returned bake's); `valid` is 1 where a
 /// triangle covers the texel; last, each shown triangle's distance from the axis.
 pub fn unwrap_scan(
     source: &BakeSource,
@@ -340,7 +346,8 @@ pub fn unwrap_scan(
         tris,
         uvs: un.uvs,
         uv_tris: un.uv_tris,
-        texture: Some(baked.map.clone()),
+        // no texture: the map is `baked.map` (a copy here would double the largest buffer
+        // of the scan's flow stage)
         ..Default::default()
     })?;
     Ok((mesh, baked, un.depth))

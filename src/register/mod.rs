@@ -686,7 +686,9 @@ pub struct PreparedReference {
     pub path: PathBuf,
     pub width: usize,
     pub height: usize,
-    pub map: Image,
+    /// The reference's UV map (shared with the flow's finest level when no lighting
+    /// normalisation makes a second map for the flow).
+    pub map: std::sync::Arc<Image>,
     /// Data mask in the reference layout (charts × user mask).
     pub mask: Vec<f32>,
     pub flow: Reference,
@@ -781,8 +783,11 @@ impl PreparedReference {
         let mut cfg = config.flow.clone();
         cfg.mesh = crate::flow::MeshSpec::Mesh(mesh);
         let flow_map = lit(&map, &mask, config.lighting)?;
-        let flow =
-            crate::flow::prepare_reference(flow_map.as_ref().unwrap_or(&map), Some(&mask), &cfg)?;
+        let map = std::sync::Arc::new(map);
+        let flow = match &flow_map {
+            Some(f) => crate::flow::prepare_reference(f, Some(&mask), &cfg)?,
+            None => crate::flow::prepare_reference_shared(map.clone(), Some(&mask), &cfg)?,
+        };
         let features = if config.matches && config.flow.method != Method::Lk {
             Some(detect_features(&map, Some(&mask), &config.features)?)
         } else {

@@ -118,7 +118,11 @@ impl PreparedSpace {
         }
         let valid_fraction = baked.valid_fraction;
         let scan = space.mesh(space.gather(reference.positions()), Some(baked.map))?;
-        let prepared = PreparedReference::from_scan_masked(scan, path, &cfg, Some(&baked.valid))?;
+        let mut prepared =
+            PreparedReference::from_scan_masked(scan, path, &cfg, Some(&baked.valid))?;
+        // the space's mesh carried the bake as its texture only to make the prepared map
+        // from it: nothing reads it again, and it is as large as that map
+        drop(prepared.scan.take_texture());
         let walker = MeshWalker::new(
             prepared.scan.uvs(),
             prepared.scan.tris(),
