@@ -33,10 +33,10 @@ const TASK_PIXELS: usize = 4096;
 struct Colour {
     du: Vec<f32>,
     dv: Vec<f32>,
-    /// Edge weights to the left, right, upper and lower neighbour.
-    wl: Vec<f32>,
+    /// Edge weights to the right and lower neighbour. The edges to the left and above are
+    /// the other colour's right and lower edges of the left and upper neighbours, read from
+    /// there at the same packed offsets as those neighbours' unknowns.
     wr: Vec<f32>,
-    wu: Vec<f32>,
     wd: Vec<f32>,
     /// The inverse of the pixel's 2×2 diagonal block (symmetric: m11, m12, m22).
     m11: Vec<f32>,
@@ -56,9 +56,7 @@ impl Colour {
         for v in [
             &mut self.du,
             &mut self.dv,
-            &mut self.wl,
             &mut self.wr,
-            &mut self.wu,
             &mut self.wd,
             &mut self.m11,
             &mut self.m12,
@@ -136,7 +134,7 @@ impl SystemRow {
 /// Raw pointers to one colour's packed arrays, for [`RedBlack::load_rows`]'s workers that
 /// each write the packed row of their own natural row.
 #[derive(Clone, Copy)]
-struct PackedRows([*mut f32; 11]);
+struct PackedRows([*mut f32; 9]);
 unsafe impl Send for PackedRows {}
 unsafe impl Sync for PackedRows {}
 
@@ -145,9 +143,7 @@ impl PackedRows {
         PackedRows([
             c.du.as_mut_ptr(),
             c.dv.as_mut_ptr(),
-            c.wl.as_mut_ptr(),
             c.wr.as_mut_ptr(),
-            c.wu.as_mut_ptr(),
             c.wd.as_mut_ptr(),
             c.m11.as_mut_ptr(),
             c.m12.as_mut_ptr(),
@@ -157,12 +153,12 @@ impl PackedRows {
         ])
     }
 
-    /// Writes index `j` of the eleven arrays (du, dv, wl, wr, wu, wd, m11, m12, m22, b1, b2).
+    /// Writes index `j` of the nine arrays (du, dv, wr, wd, m11, m12, m22, b1, b2).
     ///
     /// # Safety
     /// `j` is within every array, and no other thread reads or writes index `j` meanwhile.
     #[inline(always)]
-    unsafe fn write(&self, j: usize, v: [f32; 11]) {
+    unsafe fn write(&self, j: usize, v: [f32; 9]) {
         for (p, x) in self.0.iter().zip(v) {
             *p.add(j) = x;
         }
@@ -250,7 +246,7 @@ impl RedBlack {
                 |row, y| {
                     fill(y, row);
                     let base = (y + 1) * stride + 1;
-                    // one colour at a time: eleven write streams, not twenty-two
+                    // one colour at a time: nine write streams, not eighteen
                     for c in 0..2 {
                         let d = dst[c];
                         for (k, x) in (((c + y) & 1)..w).step_by(2).enumerate() {
@@ -278,10 +274,7 @@ impl RedBlack {
                             unsafe {
                                 d.write(
                                     j,
-                                    [
-                                        du[i], dv[i], l, r, u, dn, i11, i12, i22, row.b1[x],
-                                        row.b2[x],
-                                    ],
+                                    [du[i], dv[i], r, dn, i11, i12, i22, row.b1[x], row.b2[x]],
                                 );
                             }
                         }
@@ -347,7 +340,9 @@ impl RedBlack {
         let mut dv = std::mem::take(&mut me.dv);
         let (ou, ov) = (&other.du[..], &other.dv[..]);
         let co = &*me;
-        let (wl, wr, wu, wd) = (&co.wl, &co.wr, &co.wu, &co.wd);
+        let (wr, wd) = (&co.wr, &co.wd);
+        // the left and upper edges: the other colour's right and lower ones
+        let (wl, wu) = (&other.wr[..], &other.wd[..]);
         let (m11, m12, m22, b1, b2) = (&co.m11, &co.m12, &co.m22, &co.b1, &co.b2);
         let (gu, gv) = (&co.gu, &co.gv);
         let om = f32x8::splat(omega);
@@ -366,8 +361,8 @@ impl RedBlack {
                     let at = o + j;
                     let (l, r) = (at + s - 1, at + s);
                     let (up, dn) = (at - stride, at + stride);
-                    let (el, er) = (load(wl, at), load(wr, at));
-                    let (eu, ed) = (load(wu, at), load(wd, at));
+                    let (el, er) = (load(wl, l), load(wr, at));
+                    let (eu, ed) = (load(wu, up), load(wd, at));
                     let mut r1 = load(b1, at)
                         + el * load(ou, l)
                         + er * load(ou, r)

@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
 use crate::image::{
     deriv_x, deriv_x_row, deriv_y, deriv_y_row, gaussian_blur, gaussian_blur_plane, resize,
-    warp_into, Image, Pyramid,
+    warp_channel_into, Image, Pyramid,
 };
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -743,12 +743,10 @@ struct LevelSolver<'a> {
     w: usize,
     h: usize,
     nc: usize,
-    /// The target warped by the current flow; its planes are reused as each channel's
-    /// y-derivative once that channel is pre-smoothed.
-    warped: Image,
-    /// Three planes of scratch for one channel at a time (pre-smoothing buffer, blended
-    /// image, temporal difference, x-derivative); the first holds the smoothness weights.
-    t: [Vec<f32>; 3],
+    /// Four planes of scratch for one channel at a time (the warped channel, the
+    /// pre-smoothing buffer, blended image, temporal difference, derivatives); the first
+    /// holds the smoothness weights.
+    t: [Vec<f32>; 4],
     /// Target data weight at this level, and warped by the current flow.
     tmask: Option<&'a [f32]>,
     tmask_w: Vec<f32>,
@@ -808,8 +806,7 @@ impl<'a> LevelSolver<'a> {
             w,
             h,
             nc,
-            warped: Image::new(w, h, nc),
-            t: [z(), z(), z()],
+            t: [z(), z(), z(), z()],
             tmask_w: if tmask.is_some() {
                 vec![1.0; n]
             } else {
@@ -904,8 +901,6 @@ impl<'a> LevelSolver<'a> {
     /// at a time.
     fn linearise(&mut self, u: &[f32], v: &[f32]) {
         let (w, h, nc, np) = (self.w, self.h, self.nc, self.np);
-        let n = w * h;
-        warp_into(self.i2, u, v, &mut self.warped, Some(&mut self.outside));
         if let Some(tm) = &self.tmask {
             self.tmask_w
                 .par_chunks_mut(w)
@@ -924,12 +919,18 @@ impl<'a> LevelSolver<'a> {
                 });
         }
         let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
-        let [ta, tb, tc] = &mut self.t;
+        let [ta, tb, tc, td] = &mut self.t;
         for c in 0..nc {
             let i1 = self.rl.smooth.plane(c);
-            let wp = &mut self.warped.data[c * n..(c + 1) * n];
-            // the warped channel pre-smoothed into tb (ta: the blur's buffer)
-            gaussian_blur_plane(wp, w, h, self.p.presmooth, tb, ta);
+            // the target's channel warped by the flow (td; the out-of-image flags with the
+            // first), pre-smoothed into tb (ta: the blur's buffer)
+            let flags = if c == 0 {
+                Some(&mut self.outside[..])
+            } else {
+                None
+            };
+            warp_channel_into(self.i2, c, u, v, td, flags);
+            gaussian_blur_plane(td, w, h, self.p.presmooth, tb, ta);
             // blended image for the spatial derivatives (ta), temporal difference (tc)
             let i2w = &*tb;
             ta.par_iter_mut()
@@ -940,10 +941,10 @@ impl<'a> LevelSolver<'a> {
                     *b = 0.5 * (i1[i] + i2w[i]);
                     *z = i2w[i] - i1[i];
                 });
-            // ix into tb, iy into the warped channel's plane (both read only above)
+            // ix into tb, iy into td (both read only above)
             deriv_x(ta, w, tb);
-            deriv_y(ta, w, h, wp);
-            let (ix, iy, iz) = (&*tb, &*wp, &*tc);
+            deriv_y(ta, w, h, td);
+            let (ix, iy, iz) = (&*tb, &*td, &*tc);
             self.j
                 .par_chunks_mut(np * w)
                 .enumerate()

@@ -126,14 +126,48 @@ pub fn warp_into(img: &Image, u: &[f32], v: &[f32], out: &mut Image, outside: Op
     (0..h)
         .into_par_iter()
         .with_min_len(rows)
-        .for_each(move |y| warp_row(src, (w, h, nc), u, v, y, dst, flag));
+        .for_each(move |y| warp_row(src, (w, h, nc), 0..nc, u, v, y, dst, flag));
+}
+
+/// [`warp_into`] of channel `c` of `img` alone, into the plane `out` (`w·h` values): for a
+/// caller that works one channel at a time and holds one plane, not one per channel.
+pub fn warp_channel_into(
+    img: &Image,
+    c: usize,
+    u: &[f32],
+    v: &[f32],
+    out: &mut [f32],
+    outside: Option<&mut [u8]>,
+) {
+    let (w, h, nc) = (img.width, img.height, img.channels);
+    let n = w * h;
+    assert!(c < nc);
+    assert_eq!(u.len(), n);
+    assert_eq!(v.len(), n);
+    assert_eq!(out.len(), n);
+    if n == 0 {
+        return;
+    }
+    let dst = RowWriter(out.as_mut_ptr());
+    let flag = outside.map(|m| {
+        assert_eq!(m.len(), n);
+        RowWriter(m.as_mut_ptr())
+    });
+    let src = &img.data[..];
+    let rows = (4096 / w).max(1);
+    (0..h)
+        .into_par_iter()
+        .with_min_len(rows)
+        .for_each(move |y| warp_row(src, (w, h, nc), c..c + 1, u, v, y, dst, flag));
 }
 
 /// Row `y` of [`warp_into`].
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn warp_row(
     src: &[f32],
-    (w, h, nc): (usize, usize, usize),
+    (w, h, _nc): (usize, usize, usize),
+    channels: std::ops::Range<usize>,
     u: &[f32],
     v: &[f32],
     y: usize,
@@ -157,7 +191,7 @@ fn warp_row(
         let wx = cubic_weights(px - xi as f32);
         let wy = cubic_weights(py - yi as f32);
         let inside = xi >= 1 && xi + 2 < w && yi >= 1 && yi + 2 < h;
-        for c in 0..nc {
+        for c in channels.clone() {
             let plane = &src[c * n..(c + 1) * n];
             let mut s = 0.0f32;
             if inside {
@@ -180,8 +214,8 @@ fn warp_row(
                 }
             }
             // SAFETY: each row y is written by one worker only, at its own pixels of
-            // each plane; c·n + i < nc·n = out.data.len().
-            unsafe { *dst.0.add(c * n + i) = s };
+            // each plane; (c − first)·n + i < (number of channels)·n = the output's length.
+            unsafe { *dst.0.add((c - channels.start) * n + i) = s };
         }
     }
 }
