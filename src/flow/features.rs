@@ -17,6 +17,7 @@ use super::sparse::Match;
 use crate::error::{Error, Result};
 use crate::image::{deriv_x, deriv_y, gaussian_blur, resize, sample_bilinear, Image};
 use rayon::prelude::*;
+use wide::f32x8;
 
 /// Parameters of [`match_features`]. Lengths are in pixels of the finest level unless said
 /// otherwise.
@@ -445,8 +446,27 @@ fn detect(img: &Image, mask: Option<&[f32]>, p: &FeatureParams) -> Features {
     out
 }
 
-fn dist2(a: &[f32; DESC], b: &[f32; DESC]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+/// Squared distance of two descriptors, eight lanes at a time, or a value at least
+/// `bound` as soon as the partial sum reaches it (the sum only grows, so a caller that
+/// wants the distances below `bound` loses nothing). Hand-written: the plain iterator sum
+/// is one sequential chain of 128 additions, and the matching of large maps compares tens
+/// of millions of pairs.
+#[inline]
+fn dist2_below(a: &[f32; DESC], b: &[f32; DESC], bound: f32) -> f32 {
+    let mut acc = f32x8::ZERO;
+    for q in 0..DESC / 32 {
+        for k in 4 * q..4 * q + 4 {
+            let x = f32x8::from(<[f32; 8]>::try_from(&a[8 * k..8 * k + 8]).unwrap());
+            let y = f32x8::from(<[f32; 8]>::try_from(&b[8 * k..8 * k + 8]).unwrap());
+            let d = x - y;
+            acc += d * d;
+        }
+        let partial = acc.reduce_add();
+        if partial >= bound {
+            return partial;
+        }
+    }
+    acc.reduce_add()
 }
 
 /// For each feature of `a` (octave k), the nearest and second nearest of `b` in the same
@@ -478,7 +498,7 @@ fn nearest(a: &Features, b: &Features, radius0: f32) -> Vec<(usize, f32, f32)> {
                 if dx * dx + dy * dy > r2 {
                     return;
                 }
-                let d = dist2(&a.desc[i], &b.desc[j]);
+                let d = dist2_below(&a.desc[i], &b.desc[j], d2);
                 if d < d1 {
                     d2 = d1;
                     d1 = d;
@@ -914,4 +934,31 @@ fn local_consistency(m: &[Match], p: &FeatureParams) -> Vec<bool> {
             },
         )
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn descriptor_distance_is_the_sum_of_squares_or_stops_at_its_bound() {
+        let a: [f32; DESC] = std::array::from_fn(|k| ((k * 37) % 11) as f32 / 11.0);
+        let b: [f32; DESC] = std::array::from_fn(|k| ((k * 53) % 7) as f32 / 7.0);
+        let want: f64 = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| ((x - y) as f64).powi(2))
+            .sum();
+        let d = dist2_below(&a, &b, f32::INFINITY) as f64;
+        assert!((d - want).abs() < 1e-4 * want, "{d} against {want}");
+        // stopped early: at least the bound, at most the whole sum
+        let bound = (want / 4.0) as f32;
+        let e = dist2_below(&a, &b, bound);
+        assert!(e >= bound && (e as f64) <= want + 1e-4 * want, "{e}");
+        assert!(
+            (e as f64) < want - 1e-3,
+            "the bound stops the sum early: {e} of {want}"
+        );
+        assert_eq!(dist2_below(&a, &a, f32::INFINITY), 0.0);
+    }
 }

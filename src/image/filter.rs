@@ -16,7 +16,8 @@ fn gaussian_kernel(sigma: f32) -> Vec<f32> {
 
 /// Gaussian blur of every channel (separable, border clamped).
 pub fn gaussian_blur(img: &Image, sigma: f32) -> Image {
-    let mut out = img.clone();
+    // a fresh image, not a copy of `img`: the blur writes every value
+    let mut out = Image::new(img.width, img.height, img.channels);
     gaussian_blur_into(img, sigma, &mut out);
     out
 }
