@@ -30,7 +30,10 @@ pub struct RegisterArgs {
     /// consecutive flows concatenated (drift accumulates).
     #[arg(long, value_enum, default_value_t = Mode::Direct)]
     pub mode: Mode,
-    /// UV map width in texels (default: the reference texture's).
+    /// UV map width in texels, and the output textures' (default: the reference texture's,
+    /// with the flow's map at most 1024 wide in a made registration space, where its
+    /// pixel-sized settings were measured best; the output textures keep the texture's
+    /// size).
     #[arg(long)]
     pub resolution: Option<usize>,
     /// Flow method; `geometry`: no flow, the rigid and non-rigid geometric fit alone (the

@@ -279,7 +279,7 @@ pub fn bake(
             }
         })
         .collect();
-    Ok(colour_texels(source, &raster, |hit| {
+    Ok(colour_texels(source, raster, |hit| {
         let bary = hit.bary.map(|v| v as f64);
         let q = match &fast[hit.tri as usize] {
             Some(uv) => {
@@ -369,7 +369,7 @@ pub fn transfer(
     let raster = rasterise(uvs, uv_tris, w, h)?;
     let suv = source.scan.uvs();
     let stris = source.scan.uv_tris();
-    Ok(colour_texels(source, &raster, |hit| {
+    Ok(colour_texels(source, raster, |hit| {
         let ut = tri_of
             .get(hit.tri as usize)
             .and_then(|&f| stris.get(f as usize))?;
@@ -381,49 +381,63 @@ pub fn transfer(
     }))
 }
 
+/// The planes of an image being written row by row by [`colour_texels`]'s workers.
+#[derive(Clone, Copy)]
+struct PlaneRows(*mut f32);
+unsafe impl Send for PlaneRows {}
+unsafe impl Sync for PlaneRows {}
+
+impl PlaneRows {
+    /// The value at index `i` (the caller keeps within the image and to its own texels).
+    #[inline]
+    fn at(&self, i: usize) -> *mut f32 {
+        self.0.wrapping_add(i)
+    }
+}
+
 /// The scan's colours at the texels of `raster` that `scan_uv` maps to a point of the scan's
 /// own layout (the rest invalid, filled by push-pull), rows in parallel; the valid fraction
 /// is over the covered texels. What [`bake`] and [`transfer`] share: they differ only in how
 /// a texel finds its scan UV.
-fn colour_texels<F>(source: &BakeSource, raster: &crate::uv::UvRaster, scan_uv: F) -> Baked
+fn colour_texels<F>(source: &BakeSource, raster: crate::uv::UvRaster, scan_uv: F) -> Baked
 where
     F: Fn(crate::uv::UvHit) -> Option<[f64; 2]> + Sync,
 {
     let (w, h) = (raster.width, raster.height);
     let ch = source.texture.channels;
     let n = w * h;
-    let rows: Vec<(Vec<f32>, Vec<f32>)> = (0..h)
-        .into_par_iter()
-        .map(|y| {
-            let mut col = vec![0.0f32; ch * w];
-            let mut val = vec![0.0f32; w];
-            let mut c = [0.0f32; 4];
-            for x in 0..w {
-                let hit = raster.at(x, y);
-                if hit.tri == u32::MAX {
-                    continue;
-                }
-                let Some(q) = scan_uv(hit) else {
-                    continue;
-                };
-                source.colour(q, &mut c[..ch]);
-                for k in 0..ch {
-                    col[k * w + x] = c[k];
-                }
-                val[x] = 1.0;
-            }
-            (col, val)
-        })
-        .collect();
     let mut map = Image::new(w, h, ch);
     let mut valid = vec![0.0f32; n];
-    for (y, (col, val)) in rows.into_iter().enumerate() {
-        for k in 0..ch {
-            map.data[k * n + y * w..k * n + (y + 1) * w].copy_from_slice(&col[k * w..(k + 1) * w]);
-        }
-        valid[y * w..(y + 1) * w].copy_from_slice(&val);
+    {
+        // each worker writes its own row of every plane (no row copies gathered first)
+        let planes = PlaneRows(map.data.as_mut_ptr());
+        let (raster, scan_uv) = (&raster, &scan_uv);
+        valid
+            .par_chunks_mut(w)
+            .enumerate()
+            .for_each(move |(y, val)| {
+                let mut c = [0.0f32; 4];
+                for x in 0..w {
+                    let hit = raster.at(x, y);
+                    if hit.tri == u32::MAX {
+                        continue;
+                    }
+                    let Some(q) = scan_uv(hit) else {
+                        continue;
+                    };
+                    source.colour(q, &mut c[..ch]);
+                    for (k, &v) in c[..ch].iter().enumerate() {
+                        // SAFETY: texel (x, y) of plane k is written by row y's worker
+                        // only; k·n + y·w + x < ch·n = map.data.len().
+                        unsafe { *planes.at(k * n + y * w + x) = v };
+                    }
+                    val[x] = 1.0;
+                }
+            });
     }
     let covered = raster.covered().max(1);
+    // the raster is done with before the push-pull fill, which needs memory of its own
+    drop(raster);
     let valid_fraction = valid.iter().filter(|v| **v > 0.5).count() as f64 / covered as f64;
     fill_outside(&mut map, &valid);
     Baked {

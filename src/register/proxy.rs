@@ -7,7 +7,7 @@
 //! the geometry could not see (skin sliding along the surface).
 
 use super::bake::{bake, texture_density, BakeParams, BakeSource, Baked};
-use super::space::{RegistrationSpace, SpaceKind};
+use super::space::{own_chart_share, RegistrationSpace, SpaceKind, OWN_LAYOUT_MIN_SHARE};
 use super::walk::MeshWalker;
 use super::{area2, area2_f64, PreparedReference, PreparedScan, RegisterConfig};
 use super::{Registered, VertexStatus};
@@ -35,6 +35,10 @@ pub struct PreparedSpace {
     pub reference: PreparedReference,
     /// Texels per mesh unit of the space.
     pub density: f64,
+    /// Texels per mesh unit of the space at the width asked for (the reference texture's,
+    /// or `--resolution`): above `density` where [`SPACE_MAX_WIDTH`] narrowed the space,
+    /// for the output textures, which keep the asked-for detail.
+    pub output_density: f64,
     /// The bake settings (also those of the scans).
     pub bake: BakeParams,
     /// The reference's bake validity.
@@ -45,6 +49,17 @@ pub struct PreparedSpace {
     /// ([`Self::silhouette_vertices`]), once per reference.
     pub silhouette: Vec<bool>,
 }
+
+/// Without `--resolution`, a made registration space is at most this many texels wide,
+/// whatever the size of the reference's texture. The flow's pixel-sized parameters (the
+/// pre-smoothing, the median windows, the corner grid and descriptor windows of the
+/// matches) are set for maps of about this width; on wider maps the flow degrades rather
+/// than gains (measured on the shipped sample's jaw-open scan with its textures resampled
+/// to 4096²: 0.330 mm mean visible error with a 4096-wide space, 0.088 at 2048, 0.067 at
+/// 1024, in 41, 12.5 and 5.3 s and 3.1, 1.3 and 0.91 GB), and its time and memory grow
+/// with the texels. The output textures are still baked at the reference texture's size
+/// from the scans' full textures ([`PreparedSpace::output_density`]).
+pub const SPACE_MAX_WIDTH: usize = 1024;
 
 /// In a made registration space, the flow's coarsest pyramid level is at least this share
 /// of the map's width (and height) wide.
@@ -63,10 +78,20 @@ impl PreparedSpace {
         let tex = reference
             .texture()
             .ok_or_else(|| Error::format(path, "mesh has no texture"))?;
-        let width = config.map_width(tex.width)?;
+        let kind = match force {
+            Some(k) => k,
+            None if own_chart_share(reference)? >= OWN_LAYOUT_MIN_SHARE => SpaceKind::Own,
+            None => SpaceKind::Cylindrical,
+        };
+        let asked = config.map_width(tex.width)?;
+        let width = if config.resolution.is_none() && kind != SpaceKind::Own {
+            asked.min(SPACE_MAX_WIDTH)
+        } else {
+            asked
+        };
         let own_h =
             ((width as f64 * tex.height as f64 / tex.width as f64).round() as usize).max(16);
-        let space = RegistrationSpace::new(reference, width, own_h, force)
+        let space = RegistrationSpace::new(reference, width, own_h, Some(kind))
             .map_err(|e| Error::format(path, format!("registration space: {e}")))?;
         let diag = diagonal(reference.positions());
         let bake_params = BakeParams {
@@ -75,6 +100,7 @@ impl PreparedSpace {
         };
         let mesh = space.mesh(space.gather(reference.positions()), None)?;
         let density = texture_density(&mesh, space.width, space.height);
+        let output_density = density * asked as f64 / width as f64;
         let source = BakeSource::new(reference, density)?;
         // the reference's colours in the space: carried from its own layout triangle by
         // triangle (a made layout lays out the reference's own triangles; its own layout
@@ -135,6 +161,7 @@ impl PreparedSpace {
             space,
             reference: prepared,
             density,
+            output_density,
             bake: bake_params,
             valid_fraction,
         };

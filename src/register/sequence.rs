@@ -637,7 +637,17 @@ fn register_scan(
             None => (tw, th),
         };
         let mesh = reg.registered_mesh(positions.clone(), None)?;
-        super::bake::bake(&mesh, &source, tw, th, &reg.space.bake)?.map
+        // the flow's source is prefiltered for the space; where the space is narrower
+        // than asked (SPACE_MAX_WIDTH), the output gets the scan's texture prefiltered
+        // for the width asked for (in place of the flow's, which is done with)
+        if reg.space.output_density > reg.space.density {
+            drop(source);
+            let wider = super::bake::BakeSource::new(&scan, reg.space.output_density)
+                .map_err(|e| Error::format(path, e.to_string()))?;
+            super::bake::bake(&mesh, &wider, tw, th, &reg.space.bake)?.map
+        } else {
+            super::bake::bake(&mesh, &source, tw, th, &reg.space.bake)?.map
+        }
     };
     let out_scan = reg.registered_mesh(positions.clone(), Some(texture))?;
     let conf_summary = conf
