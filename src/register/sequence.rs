@@ -349,9 +349,11 @@ pub fn register_sequence_until(
 
 /// Scans registered at once in direct mode: as many as the pool has threads, at most
 /// [`MAX_CONCURRENT_SCANS`], and no more than fit [`CONCURRENT_SCANS_BUDGET`] bytes at
-/// [`BYTES_PER_TEXEL`] bytes per texel of the registration map (so from about 2048² maps
-/// on, one at a time); a lone last scan joins the batch before it where memory allows.
-/// Tracked and chain modes take one scan after another.
+/// [`BYTES_PER_MAP_TEXEL`] per texel of the registration map and
+/// [`BYTES_PER_TEXTURE_TEXEL`] per texel of the reference's texture (the scans' are
+/// taken as large): two at a time up to about 2048² textures, one at 4096²; a lone last
+/// scan joins the batch before it where memory allows. Tracked and chain modes take one
+/// scan after another.
 pub fn concurrent_scans(reg: &Registration, mode: Mode) -> usize {
     if mode != Mode::Direct {
         return 1;
@@ -362,10 +364,16 @@ pub fn concurrent_scans(reg: &Registration, mode: Mode) -> usize {
         .max(1)
 }
 
-/// How many scans of `reg`'s map size fit [`CONCURRENT_SCANS_BUDGET`] together.
+/// How many scans of `reg`'s map and texture sizes fit [`CONCURRENT_SCANS_BUDGET`]
+/// together.
 fn scans_in_memory(reg: &Registration) -> usize {
     let p = reg.prepared();
-    let per_scan = (p.width * p.height) as f64 * BYTES_PER_TEXEL;
+    let texture = reg
+        .reference
+        .texture()
+        .map_or(0.0, |t| (t.width * t.height) as f64);
+    let per_scan =
+        (p.width * p.height) as f64 * BYTES_PER_MAP_TEXEL + texture * BYTES_PER_TEXTURE_TEXEL;
     (CONCURRENT_SCANS_BUDGET / per_scan.max(1.0)).floor() as usize
 }
 
@@ -373,9 +381,13 @@ fn scans_in_memory(reg: &Registration) -> usize {
 pub const MAX_CONCURRENT_SCANS: usize = 4;
 /// Memory that the scans in flight may take together, in bytes.
 pub const CONCURRENT_SCANS_BUDGET: f64 = 2.0e9;
-/// Peak memory of one scan's registration per texel of its registration map, in bytes
-/// (measured: about 530 at 4096×2560, 380 at 1024×640, the reference's share included).
-pub const BYTES_PER_TEXEL: f64 = 550.0;
+/// Peak memory of one scan's registration per texel of its registration map, and per
+/// texel of its texture, in bytes (fitted to the peaks of one scan: 236 MB with 1024²
+/// textures and 1.40 GB with 4096² ones, both with a 1024×640 map; 0.83 GB and 3.0 GB
+/// measured with 2048- and 4096-wide maps, below the 0.94 and 3.8 GB this gives).
+pub const BYTES_PER_MAP_TEXEL: f64 = 250.0;
+/// See [`BYTES_PER_MAP_TEXEL`].
+pub const BYTES_PER_TEXTURE_TEXEL: f64 = 75.0;
 
 /// What tracked and chain modes carry from one scan to the next.
 #[derive(Default)]
