@@ -105,11 +105,13 @@ pub fn fill_outside(img: &mut Image, mask: &[f32]) {
             }
         }
     }
-    let known = weight.clone();
-    let mut colour = vec![0.0f32; n * ch];
+    // level 0's premultiplied colour is the image itself (its weights are 0 or 1: the
+    // covered texels keep their values, the rest start at 0 and are filled by the pull),
+    // taken out and put back at the end rather than copied
+    let mut colour = std::mem::take(&mut img.data);
     for c in 0..ch {
-        for i in 0..n {
-            colour[c * n + i] = img.data[c * n + i] * weight[i];
+        for (v, wt) in colour[c * n..(c + 1) * n].iter_mut().zip(&weight) {
+            *v *= *wt;
         }
     }
     let mut levels = vec![Level {
@@ -201,14 +203,7 @@ pub fn fill_outside(img: &mut Image, mask: &[f32]) {
             }
         }
     }
-    let l0 = &levels[0];
-    for c in 0..ch {
-        for i in 0..n {
-            if known[i] <= 0.0 {
-                img.data[c * n + i] = l0.colour[c * n + i];
-            }
-        }
-    }
+    img.data = levels.swap_remove(0).colour;
 }
 
 #[cfg(test)]

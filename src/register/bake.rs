@@ -50,6 +50,21 @@ impl<'a> BakeSource<'a> {
         let tex = scan
             .texture()
             .ok_or_else(|| Error::invalid("the scan has no texture to bake"))?;
+        Self::from_texture(scan, std::borrow::Cow::Borrowed(tex), layout_density)
+    }
+
+    /// [`BakeSource::new`] with the scan's texture given apart (taken out of the scan by a
+    /// caller that needs it no more): prefiltered in place of it where it is denser than
+    /// the layouts, so that the two are not held at once.
+    pub fn with_texture(scan: &'a Scan, texture: Image, layout_density: f64) -> Result<Self> {
+        Self::from_texture(scan, std::borrow::Cow::Owned(texture), layout_density)
+    }
+
+    fn from_texture(
+        scan: &'a Scan,
+        tex: std::borrow::Cow<'a, Image>,
+        layout_density: f64,
+    ) -> Result<Self> {
         let surface = Surface::new(scan).map_err(Error::invalid)?;
         let pos = scan.positions();
         let normals = scan
@@ -80,13 +95,14 @@ impl<'a> BakeSource<'a> {
         } else {
             1.0
         };
+        let (tw, _) = (tex.width.max(1), tex.height);
         let texture = if ratio > 1.0 {
             std::borrow::Cow::Owned(gaussian_blur(
-                tex,
+                &tex,
                 0.5 * (ratio * ratio - 1.0).sqrt() as f32,
             ))
         } else {
-            std::borrow::Cow::Borrowed(tex)
+            tex
         };
         Ok(BakeSource {
             scan,
@@ -94,8 +110,8 @@ impl<'a> BakeSource<'a> {
             normals,
             rim,
             chart,
-            uv_per_unit: own / tex.width.max(1) as f64,
-            uv_slack: 2.0 / tex.width.max(1) as f64,
+            uv_per_unit: own / tw as f64,
+            uv_slack: 2.0 / tw as f64,
             texture,
         })
     }

@@ -13,8 +13,13 @@ use std::time::Instant;
 pub struct Registration {
     /// The reference's file.
     pub path: PathBuf,
-    /// The reference as loaded: its own faces and UVs are those of every output.
+    /// The reference as loaded: its own faces and UVs are those of every output. Its
+    /// texture is let go once the space is made (the flow works from the space's map; the
+    /// texture's size is kept in `texture_size`): at 4096² it is 200 MB held for the whole
+    /// sequence.
     pub reference: Scan,
+    /// The reference texture's width and height (the output textures' size by default).
+    pub texture_size: Option<(usize, usize)>,
     /// Its registration space; `space.reference` is the flow's reference there (in the
     /// reference's own layout when the space is [`super::space::SpaceKind::Own`]).
     pub space: PreparedSpace,
@@ -39,7 +44,7 @@ impl Registration {
 
     /// Prepares an already loaded reference (`t`: when the preparation started).
     pub fn from_scan(
-        reference: Scan,
+        mut reference: Scan,
         path: &Path,
         config: &RegisterConfig,
         t: Instant,
@@ -54,11 +59,14 @@ impl Registration {
                 super::space::SpaceKind::Cylindrical
             });
         let space = PreparedSpace::new(&reference, path, config, Some(kind))?;
+        let texture_size = reference.texture().map(|t| (t.width, t.height));
+        drop(reference.take_texture());
         let stretch = space.stretch();
         let diagonal = diagonal(reference.positions());
         Ok(Registration {
             path: path.to_path_buf(),
             reference,
+            texture_size,
             space,
             stretch,
             diagonal,

@@ -542,7 +542,8 @@ fn register_scan(
         return Ok(res);
     }
     // load
-    let scan = super::load_textured_with_limits(path, cfg.max_texture_pixels, cfg.max_vertices)?;
+    let mut scan =
+        super::load_textured_with_limits(path, cfg.max_texture_pixels, cfg.max_vertices)?;
     // this scan's landmarks, paired with the reference's (a missing or bad file fails the
     // scan)
     let ScanLandmarks {
@@ -639,7 +640,7 @@ fn register_scan(
     let texture = if reg.own_layout() && uv_path != UvPath::Geometry {
         after.warped.clone()
     } else {
-        let tex = reg.reference.texture().map(|t| (t.width, t.height));
+        let tex = reg.texture_size;
         let (tw, th) = tex.unwrap_or((prepared.width, prepared.height));
         let (tw, th) = match cfg.resolution {
             Some(r) => (
@@ -654,7 +655,12 @@ fn register_scan(
         // for the width asked for (in place of the flow's, which is done with)
         if reg.space.output_density > reg.space.density {
             drop(source);
-            let wider = super::bake::BakeSource::new(&scan, reg.space.output_density)
+            // the scan's texture is needed no more but for this bake: prefiltered in
+            // its place
+            let tex = scan
+                .take_texture()
+                .ok_or_else(|| Error::format(path, "the scan has no texture to bake"))?;
+            let wider = super::bake::BakeSource::with_texture(&scan, tex, reg.space.output_density)
                 .map_err(|e| Error::format(path, e.to_string()))?;
             super::bake::bake(&mesh, &wider, tw, th, &reg.space.bake)?.map
         } else {
