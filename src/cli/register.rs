@@ -43,7 +43,9 @@ pub struct RegisterArgs {
     /// Speed against accuracy: `fast` (a preview: the flow's fast schedule with three warps
     /// a level, a shorter non-rigid fit, no backward flow), `balanced` (the defaults),
     /// `accurate` (a finer pyramid, more warps and sweeps).
-    #[arg(long, value_enum, default_value_t = Preset::Balanced)]
+    // the values' own descriptions are the flow's presets' (`uvtrack flow --preset`); the
+    // text above says what each does here
+    #[arg(long, value_enum, default_value_t = Preset::Balanced, hide_possible_values = true)]
     pub preset: Preset,
     /// Where the flow runs: `registration` in one registration space (a cylindrical unwrap
     /// about the reference's head axis) into which every scan is unwrapped through its
