@@ -107,7 +107,7 @@ impl LevelMatches {
     }
 
     /// Orders the entries by pixel (stably: entries of one pixel keep their order), so
-    /// that each row's entries are one run ([`LevelMatches::row`]).
+    /// that each row's entries are one run ([`LevelMatches::range`]).
     pub fn sort_by_pixel(&mut self) {
         let mut order: Vec<usize> = (0..self.idx.len()).collect();
         order.sort_by_key(|&k| self.idx[k]);

@@ -696,6 +696,20 @@ fn smoothness_row(
     }
 }
 
+/// The smoothness weights of row `y`'s edges to the row below: the mean of the two
+/// pixels' weights `phi`, 0 in the last row.
+#[inline]
+fn edges_below(phi: &[f32], w: usize, h: usize, y: usize, out: &mut [f32]) {
+    if y + 1 < h {
+        let (p0, p1) = (&phi[y * w..(y + 1) * w], &phi[(y + 1) * w..(y + 2) * w]);
+        for x in 0..w {
+            out[x] = 0.5 * (p0[x] + p1[x]);
+        }
+    } else {
+        out.iter_mut().for_each(|e| *e = 0.0);
+    }
+}
+
 /// Adds row `y` of the smoothness term's pull on the current flow component `f`,
 /// Σ_n w_n (f_n − f), to `b`, from the row's edge weights: to the right (`wx`), below
 /// (`wy`) and above (`wy_up`, unread in row 0).
@@ -1048,19 +1062,9 @@ impl<'a> LevelSolver<'a> {
                     row.wx[x] = 0.5 * (p0[x] + p0[x + 1]);
                 }
                 row.wx[w - 1] = 0.0;
-                if y + 1 < h {
-                    let p1 = &phi[o + w..o + 2 * w];
-                    for x in 0..w {
-                        row.wy[x] = 0.5 * (p0[x] + p1[x]);
-                    }
-                } else {
-                    row.wy.iter_mut().for_each(|e| *e = 0.0);
-                }
+                edges_below(phi, w, h, y, &mut row.wy);
                 if y > 0 {
-                    let pm = &phi[o - w..o];
-                    for x in 0..w {
-                        row.wy_up[x] = 0.5 * (pm[x] + p0[x]);
-                    }
+                    edges_below(phi, w, h, y - 1, &mut row.wy_up);
                 }
                 // right-hand side: subtract the smoothness gradient of the current flow
                 smoothness_rhs_row(u, &row.wx, &row.wy, &row.wy_up, w, h, y, &mut row.b1);

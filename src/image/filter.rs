@@ -29,40 +29,23 @@ pub fn gaussian_blur_into(img: &Image, sigma: f32, out: &mut Image) {
 
 /// [`gaussian_blur_into`] with the horizontal pass's buffer held by the caller (`tmp`,
 /// grown to the image's size when smaller): a loop that blurs an image of one size again
-/// and again (a flow's warps) allocates, and the kernel zeroes, no fresh pages.
+/// and again allocates, and the kernel zeroes, no fresh pages. Channel by channel
+/// ([`gaussian_blur_plane`]).
 pub fn gaussian_blur_with(img: &Image, sigma: f32, out: &mut Image, tmp: &mut Vec<f32>) {
     assert_eq!(img.data.len(), out.data.len());
-    if sigma <= 0.0 {
-        out.data.copy_from_slice(&img.data);
-        return;
-    }
-    let k = gaussian_kernel(sigma);
     let (w, h) = (img.width, img.height);
+    let n = w * h;
     if tmp.len() < img.data.len() {
         tmp.resize(img.data.len(), 0.0);
     }
-    let tmp = &mut tmp[..img.data.len()];
-    let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
-    // Horizontal pass.
-    tmp.par_chunks_mut(w)
-        .zip(img.data.par_chunks(w))
-        .with_min_len(rows)
-        .for_each(|(dst, src)| blur_row_h(src, &k, dst));
-    // Vertical pass.
-    let n = w * h;
-    out.data
-        .par_chunks_mut(w)
-        .enumerate()
-        .with_min_len(rows)
-        .for_each(|(row, dst)| {
-            let c = row / h;
-            blur_row_v(&tmp[c * n..(c + 1) * n], w, h, row % h, &k, dst)
-        });
+    for (src, dst) in img.data.chunks(n.max(1)).zip(out.data.chunks_mut(n.max(1))) {
+        gaussian_blur_plane(src, w, h, sigma, dst, &mut tmp[..n]);
+    }
 }
 
 /// Gaussian blur of one `w`×`h` plane `src` into `out`, with the horizontal pass in `tmp`
-/// (each of `w·h` values): [`gaussian_blur_with`] for a single channel, so that a caller
-/// working plane by plane holds one plane of buffers, not one per channel.
+/// (each of `w·h` values): [`gaussian_blur_with`] for a single channel, for a caller
+/// working plane by plane.
 pub fn gaussian_blur_plane(
     src: &[f32],
     w: usize,

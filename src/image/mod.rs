@@ -20,6 +20,7 @@ pub use normalize::{
     local_normalize, normalize, rof, structure_texture, Lighting, LOCAL_EPS_FRACTION,
     LOCAL_SIGMA_FRACTION, OUTPUT_MEAN, OUTPUT_STD, ROF_ITERS, ROF_THETA, STRUCTURE_WEIGHT,
 };
+pub(crate) use sample::RowWriter;
 pub use sample::{
     bilinear_stencil, resize, sample_bicubic, sample_bilinear, warp, warp_channel_into, warp_into,
 };

@@ -108,25 +108,8 @@ pub fn warp(img: &Image, u: &[f32], v: &[f32]) -> Image {
 /// 4×4 stencil lies inside the image skip the border clamps (same sums, same order, so the
 /// result is that of [`sample_bicubic`] on each plane).
 pub fn warp_into(img: &Image, u: &[f32], v: &[f32], out: &mut Image, outside: Option<&mut [u8]>) {
-    let (w, h, nc) = (img.width, img.height, img.channels);
-    let n = w * h;
-    assert_eq!(u.len(), n);
-    assert_eq!(v.len(), n);
     assert_eq!(out.data.len(), img.data.len());
-    if n == 0 {
-        return;
-    }
-    let dst = RowWriter(out.data.as_mut_ptr());
-    let flag = outside.map(|m| {
-        assert_eq!(m.len(), n);
-        RowWriter(m.as_mut_ptr())
-    });
-    let src = &img.data[..];
-    let rows = (4096 / w).max(1);
-    (0..h)
-        .into_par_iter()
-        .with_min_len(rows)
-        .for_each(move |y| warp_row(src, (w, h, nc), 0..nc, u, v, y, dst, flag));
+    warp_channels(img, 0..img.channels, u, v, &mut out.data, outside);
 }
 
 /// [`warp_into`] of channel `c` of `img` alone, into the plane `out` (`w·h` values): for a
@@ -139,12 +122,25 @@ pub fn warp_channel_into(
     out: &mut [f32],
     outside: Option<&mut [u8]>,
 ) {
+    assert!(c < img.channels);
+    assert_eq!(out.len(), img.width * img.height);
+    warp_channels(img, c..c + 1, u, v, out, outside);
+}
+
+/// The channels `channels` of `img` warped into `out` (one plane per channel, in order):
+/// what [`warp_into`] and [`warp_channel_into`] share.
+fn warp_channels(
+    img: &Image,
+    channels: std::ops::Range<usize>,
+    u: &[f32],
+    v: &[f32],
+    out: &mut [f32],
+    outside: Option<&mut [u8]>,
+) {
     let (w, h, nc) = (img.width, img.height, img.channels);
     let n = w * h;
-    assert!(c < nc);
     assert_eq!(u.len(), n);
     assert_eq!(v.len(), n);
-    assert_eq!(out.len(), n);
     if n == 0 {
         return;
     }
@@ -158,11 +154,9 @@ pub fn warp_channel_into(
     (0..h)
         .into_par_iter()
         .with_min_len(rows)
-        .for_each(move |y| warp_row(src, (w, h, nc), c..c + 1, u, v, y, dst, flag));
+        .for_each(move |y| warp_row(src, (w, h, nc), channels.clone(), u, v, y, dst, flag));
 }
 
-/// Row `y` of [`warp_into`].
-#[inline(never)]
 #[allow(clippy::too_many_arguments)]
 fn warp_row(
     src: &[f32],
@@ -220,9 +214,17 @@ fn warp_row(
     }
 }
 
-/// An output of [`warp_into`] (the warped planes, the out-of-image flags), shared by the
-/// workers that each write their own rows.
-struct RowWriter<T>(*mut T);
+/// An output shared by workers that each write their own rows (the warped planes and
+/// out-of-image flags of [`warp_into`], the bake's planes in `register::bake`).
+pub(crate) struct RowWriter<T>(pub(crate) *mut T);
+
+impl<T> RowWriter<T> {
+    /// The element at index `i` (the caller keeps within the buffer and to its own rows).
+    #[inline]
+    pub(crate) fn at(&self, i: usize) -> *mut T {
+        self.0.wrapping_add(i)
+    }
+}
 impl<T> Clone for RowWriter<T> {
     fn clone(&self) -> Self {
         *self

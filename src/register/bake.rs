@@ -95,7 +95,7 @@ impl<'a> BakeSource<'a> {
         } else {
             1.0
         };
-        let (tw, _) = (tex.width.max(1), tex.height);
+        let tw = tex.width.max(1);
         let texture = if ratio > 1.0 {
             std::borrow::Cow::Owned(gaussian_blur(
                 &tex,
@@ -397,20 +397,6 @@ pub fn transfer(
     }))
 }
 
-/// The planes of an image being written row by row by [`colour_texels`]'s workers.
-#[derive(Clone, Copy)]
-struct PlaneRows(*mut f32);
-unsafe impl Send for PlaneRows {}
-unsafe impl Sync for PlaneRows {}
-
-impl PlaneRows {
-    /// The value at index `i` (the caller keeps within the image and to its own texels).
-    #[inline]
-    fn at(&self, i: usize) -> *mut f32 {
-        self.0.wrapping_add(i)
-    }
-}
-
 /// The scan's colours at the texels of `raster` that `scan_uv` maps to a point of the scan's
 /// own layout (the rest invalid, filled by push-pull), rows in parallel; the valid fraction
 /// is over the covered texels. What [`bake`] and [`transfer`] share: they differ only in how
@@ -426,7 +412,7 @@ where
     let mut valid = vec![0.0f32; n];
     {
         // each worker writes its own row of every plane (no row copies gathered first)
-        let planes = PlaneRows(map.data.as_mut_ptr());
+        let planes = crate::image::RowWriter(map.data.as_mut_ptr());
         let (raster, scan_uv) = (&raster, &scan_uv);
         valid
             .par_chunks_mut(w)

@@ -7,7 +7,7 @@
 //! the geometry could not see (skin sliding along the surface).
 
 use super::bake::{bake, texture_density, BakeParams, BakeSource, Baked};
-use super::space::{own_chart_share, RegistrationSpace, SpaceKind, OWN_LAYOUT_MIN_SHARE};
+use super::space::{own_chart_share, RegistrationSpace, SpaceKind};
 use super::walk::MeshWalker;
 use super::{area2, area2_f64, PreparedReference, PreparedScan, RegisterConfig};
 use super::{Registered, VertexStatus};
@@ -80,8 +80,7 @@ impl PreparedSpace {
             .ok_or_else(|| Error::format(path, "mesh has no texture"))?;
         let kind = match force {
             Some(k) => k,
-            None if own_chart_share(reference)? >= OWN_LAYOUT_MIN_SHARE => SpaceKind::Own,
-            None => SpaceKind::Cylindrical,
+            None => SpaceKind::for_chart_share(own_chart_share(reference)?),
         };
         let asked = config.map_width(tex.width)?;
         let width = if config.resolution.is_none() && kind != SpaceKind::Own {

@@ -57,6 +57,19 @@ pub enum SpaceKind {
     Cylindrical,
 }
 
+impl SpaceKind {
+    /// The kind of a reference whose largest UV chart holds `share` of its area, when none
+    /// is asked for: its own layout from [`OWN_LAYOUT_MIN_SHARE`] on, else a cylindrical
+    /// unwrap.
+    pub fn for_chart_share(share: f64) -> SpaceKind {
+        if share >= OWN_LAYOUT_MIN_SHARE {
+            SpaceKind::Own
+        } else {
+            SpaceKind::Cylindrical
+        }
+    }
+}
+
 /// The frame of a cylindrical unwrap: `u` is the angle about `axis` (the front, `front`,
 /// at u = 0.5 and the seam behind), `v` the height along it.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
@@ -128,11 +141,7 @@ impl RegistrationSpace {
         force: Option<SpaceKind>,
     ) -> Result<Self> {
         let share = own_chart_share(reference)?;
-        let kind = force.unwrap_or(if share >= OWN_LAYOUT_MIN_SHARE {
-            SpaceKind::Own
-        } else {
-            SpaceKind::Cylindrical
-        });
+        let kind = force.unwrap_or(SpaceKind::for_chart_share(share));
         match kind {
             SpaceKind::Own => Ok(RegistrationSpace {
                 kind,
