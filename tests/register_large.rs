@@ -5,7 +5,7 @@
 
 use uvtrack::register::truth::Truth;
 mod common;
-use common::{bin, sample};
+use common::{positions, register_report, sample};
 
 /// Copies `name`.obj and its .mtl from the shipped sample into `dir`, with its texture
 /// resampled to `size`².
@@ -39,17 +39,12 @@ fn a_large_texture_registers_in_a_space_of_at_most_1024_and_keeps_its_output_siz
         upscaled(name, dir.path(), 2048);
     }
     let out = dir.path().join("out");
-    let o = bin()
-        .args(["register", "--quiet", "--reference"])
-        .arg(dir.path().join("neutral.obj"))
-        .arg(dir.path().join("scan_01.obj"))
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let report: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let (code, report) = register_report(
+        &dir.path().join("neutral.obj"),
+        &[dir.path().join("scan_01.obj")],
+        &out,
+    );
+    assert_eq!(code, Some(0), "{report}");
     assert_eq!(report["run"]["width"], 1024, "{}", report["run"]);
     let tex = image::image_dimensions(out.join("scan_01.png")).unwrap();
     assert_eq!(
@@ -57,12 +52,9 @@ fn a_large_texture_registers_in_a_space_of_at_most_1024_and_keeps_its_output_siz
         (2048, 2048),
         "the output texture keeps the reference texture's size"
     );
-    let reg = uvtrack::mesh::load_scan(
-        &out.join("scan_01.obj"),
-        &uvtrack::mesh::LoadOptions::geometry_only(),
-    )
-    .unwrap();
-    let (vis, _) = truth.evaluate("scan_01", reg.positions()).unwrap();
+    let (vis, _) = truth
+        .evaluate("scan_01", &positions(&out.join("scan_01.obj")))
+        .unwrap();
     eprintln!(
         "2048² textures: visible mean {:.3} mm, p95 {:.3} mm",
         vis.mean, vis.p95
