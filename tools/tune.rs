@@ -23,6 +23,8 @@ fn main() {
     let mut grey = false;
     let mut lighting = uvtrack::image::Lighting::None;
     let mut out: Option<String> = None;
+    // each pair solved this many times, the fastest kept (timings on a noisy machine)
+    let mut reps = 1usize;
     if std::env::args().any(|a| a == "hs=true") {
         p = VariationalParams::horn_schunck();
     }
@@ -62,6 +64,7 @@ fn main() {
                 lighting = uvtrack::image::Lighting::from_str(v, true).unwrap()
             }
             "out" => out = Some(v.to_string()),
+            "reps" => reps = v.parse().unwrap(),
             "hs" => {}
             "seqs" => seqs = v.split(',').map(|s| s.to_string()).collect(),
             _ => panic!("unknown {k}"),
@@ -77,15 +80,21 @@ fn main() {
             i2 = i2.to_grey();
         }
         let gt = Flow::read_flo(&root.join(s).join("flow10.flo")).unwrap();
-        let t = Instant::now();
-        let (i1, i2) = (
-            uvtrack::image::normalize(&i1, None, lighting).unwrap(),
-            uvtrack::image::normalize(&i2, None, lighting).unwrap(),
-        );
-        let mesh = TriMesh2::regular_grid(i1.width, i1.height, spacing);
-        let r = Reference::new(&i1, None, Some(&mesh), &p).unwrap();
-        let f = r.flow_to(&i2, None, &mut |_, _| {}).unwrap();
-        let dt = t.elapsed().as_secs_f64();
+        let (mut dt, mut t_ref) = (f64::INFINITY, f64::INFINITY);
+        let mut f = None;
+        for _ in 0..reps.max(1) {
+            let t = Instant::now();
+            let (j1, j2) = (
+                uvtrack::image::normalize(&i1, None, lighting).unwrap(),
+                uvtrack::image::normalize(&i2, None, lighting).unwrap(),
+            );
+            let mesh = TriMesh2::regular_grid(j1.width, j1.height, spacing);
+            let r = Reference::new(&j1, None, Some(&mesh), &p).unwrap();
+            t_ref = t_ref.min(t.elapsed().as_secs_f64());
+            f = Some(r.flow_to(&j2, None, &mut |_, _| {}).unwrap());
+            dt = dt.min(t.elapsed().as_secs_f64());
+        }
+        let f = f.unwrap();
         let e = flow_error(&f, &gt).unwrap();
         if let Some(o) = &out {
             f.write_color_png(Path::new(&format!("{o}_{s}.png")), Some(gt.max_magnitude()))
@@ -93,14 +102,17 @@ fn main() {
             gt.write_color_png(Path::new(&format!("{o}_{s}_gt.png")), None)
                 .unwrap();
         }
-        println!("{s:12} epe {:.3} aae {:.2} t {:.2}", e.epe, e.aae, dt);
+        println!(
+            "{s:12} epe {:.3} aae {:.2} t {:.3} (reference {t_ref:.3})",
+            e.epe, e.aae, dt
+        );
         se += e.epe;
         sa += e.aae;
         st += dt;
     }
     let n = seqs.len() as f64;
     println!(
-        "MEAN epe {:.4} aae {:.3} t {:.2}  {:?}",
+        "MEAN epe {:.4} aae {:.3} t {:.4}  {:?}",
         se / n,
         sa / n,
         st / n,

@@ -27,6 +27,9 @@ const LANES: usize = 8;
 
 /// Fewest pixels of one colour that one rayon task of a half-sweep takes.
 const TASK_PIXELS: usize = 4096;
+/// The colour bit of a [`RedBlack::flat`] number (the packed index is below it: a colour
+/// holds half an image's pixels, and images are limited far below 2³² pixels).
+const FLAT_COLOUR: u32 = 1 << 31;
 
 /// One colour's unknowns and coefficients, packed (see the module doc).
 #[derive(Default)]
@@ -283,20 +286,26 @@ impl RedBlack {
             );
     }
 
-    /// One number for the colour and packed index of pixel (x, y), for
+    /// One number for the colour (the top bit) and packed index of pixel (x, y), for
     /// [`RedBlack::get_flat`] and [`RedBlack::set_explicit_flat`].
     #[inline]
     pub fn flat(&self, x: usize, y: usize) -> u32 {
         let (c, j) = self.index(x, y);
-        (c * self.cols[0].du.len() + j) as u32
+        debug_assert!(j < FLAT_COLOUR as usize);
+        j as u32 | if c == 1 { FLAT_COLOUR } else { 0 }
     }
 
     /// The increment at a pixel given by [`RedBlack::flat`].
     #[inline]
     pub fn get_flat(&self, f: u32) -> (f32, f32) {
-        let len = self.cols[0].du.len();
-        let (c, j) = ((f as usize) / len, (f as usize) % len);
+        let (c, j) = Self::unflat(f);
         (self.cols[c].du[j], self.cols[c].dv[j])
+    }
+
+    /// The colour and packed index of a [`RedBlack::flat`] number.
+    #[inline(always)]
+    fn unflat(f: u32) -> (usize, usize) {
+        ((f >> 31) as usize, (f & !FLAT_COLOUR) as usize)
     }
 
     /// Sets the explicit term (subtracted from the right-hand side at every sweep) at a pixel
@@ -304,8 +313,7 @@ impl RedBlack {
     /// construction.
     #[inline]
     pub fn set_explicit_flat(&mut self, f: u32, gu: f32, gv: f32) {
-        let len = self.cols[0].du.len();
-        let (c, j) = ((f as usize) / len, (f as usize) % len);
+        let (c, j) = Self::unflat(f);
         self.cols[c].gu[j] = gu;
         self.cols[c].gv[j] = gv;
     }

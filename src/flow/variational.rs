@@ -182,7 +182,9 @@ impl VariationalParams {
 struct RefLevel {
     /// The level's image (the finest may be shared with the caller: [`Reference::new_shared`]).
     img: Arc<Image>,
-    /// `img` pre-smoothed for the data term.
+    /// `img` pre-smoothed for the data term (empty on the levels finer than
+    /// [`VariationalParams::finest_level`], which are never solved; so are their mask and
+    /// mesh).
     smooth: Image,
     /// Data-term weight per pixel (1 everywhere without a mask).
     mask: Option<Vec<f32>>,
@@ -244,8 +246,19 @@ impl Reference {
         let nl = pyr_levels.len();
         let mut levels = Vec::with_capacity(nl);
         let mask_img = mask.map(|m| Image::from_planes(img.width, img.height, 1, m.to_vec()));
+        // the levels finer than `finest_level` are never solved: only their size is kept
+        let solved = params.finest_level.min(nl - 1);
         for (l, level) in pyr_levels.into_iter().enumerate() {
             let (w, h) = (level.width, level.height);
+            if l < solved {
+                levels.push(RefLevel {
+                    smooth: Image::new(0, 0, level.channels),
+                    img: level,
+                    mask: None,
+                    mesh: None,
+                });
+                continue;
+            }
             let lmask = mask_img.as_ref().map(|m| {
                 if l == 0 {
                     m.data.clone()
@@ -453,6 +466,9 @@ impl Reference {
         })
     }
 }
+
+/// Fewest operator rows (or support pixels) one rayon task of the mesh term takes.
+const MESH_TASK_ROWS: usize = 512;
 
 /// Fewest pixels one rayon task of a row-wise pass takes.
 const ROW_TASK_PIXELS: usize = 8192;
@@ -780,6 +796,13 @@ struct LevelSolver<'a> {
     cm: Vec<f32>,
     /// Per entry of the operator: its column's position in the support.
     scols: Vec<u32>,
+    /// The operator's transpose by support pixel (CSR: `tstart`, rows `trow`, values
+    /// `tval`), and M (u + du) per operator row.
+    tstart: Vec<u32>,
+    trow: Vec<u32>,
+    tval: Vec<f32>,
+    mu: Vec<f32>,
+    mv: Vec<f32>,
     median: MedianScratch,
     /// The packed red-black solver of each warp's linear system.
     rb: RedBlack,
@@ -837,6 +860,11 @@ impl<'a> LevelSolver<'a> {
             gv: Vec::new(),
             cm: Vec::new(),
             scols: Vec::new(),
+            tstart: Vec::new(),
+            trow: Vec::new(),
+            tval: Vec::new(),
+            mu: Vec::new(),
+            mv: Vec::new(),
             median: MedianScratch::default(),
             rb: RedBlack::new(w, h, rl.mesh.is_some()),
             pcols: Vec::new(),
@@ -1099,36 +1127,58 @@ impl<'a> LevelSolver<'a> {
     /// treatment of the mesh coupling inside each SOR sweep), into the packed solver's
     /// explicit term.
     fn mesh_residual(&mut self, u: &[f32], v: &[f32], op: &MeshOperator) {
-        self.gu.clear();
+        // (M (u + du))_k per operator row, then (Mᵀ C M (u + du))_s per support pixel
+        // through the transpose (its entries in increasing k: the sums in the same order as
+        // a scatter over the rows would make them)
+        let rows = op.rows();
+        self.mu.resize(rows, 0.0);
+        self.mv.resize(rows, 0.0);
         self.gu.resize(op.support.len(), 0.0);
-        self.gv.clear();
         self.gv.resize(op.support.len(), 0.0);
-        let rb = &self.rb;
-        let pcols = &self.pcols;
-        for k in 0..op.rows() {
-            let ck = self.cm[k];
-            if ck == 0.0 {
-                continue;
-            }
-            let (a, b) = (op.row_start[k] as usize, op.row_start[k + 1] as usize);
-            let (cols, vals, pc) = (&op.cols[a..b], &op.vals[a..b], &pcols[a..b]);
-            let (mut mu, mut mv) = (0.0f32, 0.0f32);
-            for ((&c, &x), &f) in cols.iter().zip(vals).zip(pc) {
-                let c = c as usize;
-                let (du, dv) = rb.get_flat(f);
-                mu += x * (u[c] + du);
-                mv += x * (v[c] + dv);
-            }
-            for (&sc, &x) in self.scols[a..b].iter().zip(vals) {
-                self.gu[sc as usize] += ck * x * mu;
-                self.gv[sc as usize] += ck * x * mv;
-            }
-        }
+        let (rb, pcols, cm) = (&self.rb, &self.pcols, &self.cm);
+        self.mu
+            .par_iter_mut()
+            .zip(self.mv.par_iter_mut())
+            .enumerate()
+            .with_min_len(MESH_TASK_ROWS)
+            .for_each(|(k, (mu, mv))| {
+                (*mu, *mv) = (0.0, 0.0);
+                if cm[k] == 0.0 {
+                    return;
+                }
+                let (a, b) = (op.row_start[k] as usize, op.row_start[k + 1] as usize);
+                let (cols, vals, pc) = (&op.cols[a..b], &op.vals[a..b], &pcols[a..b]);
+                for ((&c, &x), &f) in cols.iter().zip(vals).zip(pc) {
+                    let c = c as usize;
+                    let (du, dv) = rb.get_flat(f);
+                    *mu += x * (u[c] + du);
+                    *mv += x * (v[c] + dv);
+                }
+            });
+        let (mu, mv, dm) = (&self.mu, &self.mv, &self.dm);
+        let (tstart, trow, tval, psupport) = (&self.tstart, &self.trow, &self.tval, &self.psupport);
+        self.gu
+            .par_iter_mut()
+            .zip(self.gv.par_iter_mut())
+            .enumerate()
+            .with_min_len(MESH_TASK_ROWS)
+            .for_each(|(s, (gu, gv))| {
+                let (mut su, mut sv) = (0.0f32, 0.0f32);
+                for e in tstart[s] as usize..tstart[s + 1] as usize {
+                    let k = trow[e] as usize;
+                    let ck = cm[k];
+                    if ck == 0.0 {
+                        continue;
+                    }
+                    su += ck * tval[e] * mu[k];
+                    sv += ck * tval[e] * mv[k];
+                }
+                // remove the diagonal part acting on du (it is treated implicitly)
+                let (du, dv) = rb.get_flat(psupport[s]);
+                (*gu, *gv) = (su - dm[s] * du, sv - dm[s] * dv);
+            });
         for (s, &f) in self.psupport.iter().enumerate() {
-            let (du, dv) = self.rb.get_flat(f);
-            // remove the diagonal part acting on du (it is treated implicitly)
-            let (gu, gv) = (self.gu[s] - self.dm[s] * du, self.gv[s] - self.dm[s] * dv);
-            self.rb.set_explicit_flat(f, gu, gv);
+            self.rb.set_explicit_flat(f, self.gu[s], self.gv[s]);
         }
     }
 
@@ -1154,5 +1204,27 @@ impl<'a> LevelSolver<'a> {
                 .binary_search(c)
                 .expect("every column of the operator is in its support") as u32
         }));
+        // the transpose: per support pixel, its entries' rows and values, rows increasing
+        let ns = op.support.len();
+        self.tstart.clear();
+        self.tstart.resize(ns + 1, 0);
+        for &sc in &self.scols {
+            self.tstart[sc as usize + 1] += 1;
+        }
+        for s in 0..ns {
+            self.tstart[s + 1] += self.tstart[s];
+        }
+        let mut next = self.tstart[..ns].to_vec();
+        self.trow.resize(op.cols.len(), 0);
+        self.tval.resize(op.cols.len(), 0.0);
+        for k in 0..op.rows() {
+            for e in op.row_start[k] as usize..op.row_start[k + 1] as usize {
+                let s = self.scols[e] as usize;
+                let at = next[s] as usize;
+                next[s] += 1;
+                self.trow[at] = k as u32;
+                self.tval[at] = op.vals[e];
+            }
+        }
     }
 }
