@@ -72,11 +72,25 @@ pub fn sample_bicubic(p: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
 
 /// Resizes every channel to `nw × nh` by bilinear interpolation (pixel centres aligned).
 /// Downsampling should be preceded by a blur.
+///
+/// The result is [`sample_bilinear`] at each output pixel's centre; its stencil is
+/// separable, so the columns' (x0, x1, fx) are computed once for all rows and each row's
+/// (y0, y1, fy) once for the row.
 pub fn resize(img: &Image, nw: usize, nh: usize) -> Image {
     let mut out = Image::new(nw, nh, img.channels);
-    let sx = img.width as f32 / nw as f32;
-    let sy = img.height as f32 / nh as f32;
+    let (w, h) = (img.width, img.height);
+    let sx = w as f32 / nw as f32;
+    let sy = h as f32 / nh as f32;
     let n = img.len();
+    // the axis terms of bilinear_stencil: the lower and upper sample and the fraction
+    let axis = |t: f32, len: usize| -> (usize, usize, f32) {
+        let t = t.clamp(0.0, (len - 1) as f32);
+        let t0 = (t as usize).min(len.saturating_sub(2));
+        (t0, (t0 + 1).min(len - 1), t - t0 as f32)
+    };
+    let cols: Vec<(usize, usize, f32)> = (0..nw)
+        .map(|x| axis((x as f32 + 0.5) * sx - 0.5, w))
+        .collect();
     out.data
         .par_chunks_mut(nw)
         .enumerate()
@@ -84,10 +98,18 @@ pub fn resize(img: &Image, nw: usize, nh: usize) -> Image {
             let c = row / nh;
             let y = row % nh;
             let plane = &img.data[c * n..(c + 1) * n];
-            let fy = (y as f32 + 0.5) * sy - 0.5;
-            for (x, d) in dst.iter_mut().enumerate() {
-                let fx = (x as f32 + 0.5) * sx - 0.5;
-                *d = sample_bilinear(plane, img.width, img.height, fx, fy);
+            let (y0, y1, fy) = axis((y as f32 + 0.5) * sy - 0.5, h);
+            let (r0, r1) = (&plane[y0 * w..(y0 + 1) * w], &plane[y1 * w..(y1 + 1) * w]);
+            for (d, &(x0, x1, fx)) in dst.iter_mut().zip(&cols) {
+                // the four terms summed as sample_bilinear sums them
+                *d = [
+                    (1.0 - fx) * (1.0 - fy) * r0[x0],
+                    fx * (1.0 - fy) * r0[x1],
+                    (1.0 - fx) * fy * r1[x0],
+                    fx * fy * r1[x1],
+                ]
+                .iter()
+                .sum();
             }
         });
     out
