@@ -79,9 +79,10 @@ pub const DEFAULT_GRID_SPACING: f32 = 10.0;
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
-    /// About ten times faster than `balanced`: a coarser pyramid (factor 0.6), two warps per
-    /// level, the plain median only, and the finest level is skipped (the flow of 0.6 times
-    /// the resolution, interpolated). A preview.
+    /// About ten times faster than `balanced` (Middlebury, measured): the two finest
+    /// pyramid levels skipped (the flow solved at 0.75² ≈ 0.56 of the resolution, then
+    /// interpolated), two warps a level, about half the sweeps, a plain 3×3 median only. A
+    /// preview.
     Fast,
     /// The documented defaults of each method.
     Balanced,
@@ -107,11 +108,18 @@ impl Preset {
         match self {
             Preset::Balanced => {}
             Preset::Fast => {
-                p.ratio = 0.6;
-                p.warps = 2;
+                // measured on Middlebury (tools/tune; instructions on one thread, load
+                // excluded) against the schedules around it: these give mean EPE 0.441
+                // (1.85× balanced's) at 1/10.7 of balanced's instructions; the former
+                // schedule (ratio 0.6, one level skipped, two warps of 15 sweeps, 5×5
+                // median) 0.408 at about 1/8; a 5×5 median 0.428 at 1/8.9; one warp of 15
+                // sweeps 0.460 at 1/13
+                p.warps = p.warps.min(2);
+                p.sor_iters = p.sor_iters.div_ceil(2);
+                p.median.radius = p.median.radius.min(1);
                 p.median.weighted_radius = 0;
-                p.mesh_levels = p.mesh_levels.max(1);
-                p.finest_level = 1;
+                p.finest_level = 2;
+                p.mesh_levels = p.mesh_levels.max(p.finest_level + 1);
             }
             Preset::Accurate => {
                 p.ratio = 0.8;
@@ -270,14 +278,16 @@ mod tests {
     }
 
     #[test]
-    fn balanced_is_the_default_and_fast_skips_the_finest_level() {
+    fn balanced_is_the_default_and_fast_skips_the_two_finest_levels() {
         for m in [Method::Laplacian, Method::Brox, Method::Hs] {
             let d = FlowConfig::new(m).variational;
             let b = FlowConfig::preset(m, Preset::Balanced).variational;
             assert_eq!(format!("{d:?}"), format!("{b:?}"));
             let f = FlowConfig::preset(m, Preset::Fast).variational;
-            assert_eq!(f.finest_level, 1);
-            assert!(f.warps < d.warps && f.ratio < d.ratio);
+            assert_eq!(f.finest_level, 2);
+            assert!(f.warps < d.warps && f.sor_iters < d.sor_iters && f.ratio == d.ratio);
+            // the mesh term still acts on the finest level solved
+            assert!(m != Method::Laplacian || f.mesh_levels > f.finest_level);
             let a = FlowConfig::preset(m, Preset::Accurate).variational;
             assert!(a.warps > d.warps && a.ratio > d.ratio && a.sor_iters > d.sor_iters);
         }

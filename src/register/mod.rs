@@ -292,9 +292,8 @@ impl RegisterConfig {
     /// The defaults of `method` ([`RegisterConfig::new`], which is `balanced`) with a
     /// speed/accuracy preset applied. Only the schedule changes, never the energy's weights
     /// or the gates:
-    /// - `fast` (a preview on a capture day): the flow's `fast` schedule ([`Preset::apply`]:
-    ///   the finest level skipped, the plain median only) with three warps a level and a
-    ///   pyramid factor of 0.7, a three-step stiffness schedule of the non-rigid fit with two
+    /// - `fast` (a preview on a capture day): the flow's finest level skipped, the plain
+    ///   median only, three warps a level and a pyramid factor of 0.7, a three-step stiffness schedule of the non-rigid fit with two
     ///   steps each, half the rigid alignment's samples, and no backward flow in the
     ///   confidence (its other cues stay). The maps keep their size: maps of half the width
     ///   were measured worse (shipped sample 0.219 mm visible against 0.113) for little time;
@@ -303,18 +302,24 @@ impl RegisterConfig {
     pub fn preset(method: Method, preset: Preset) -> Self {
         let mut c = Self::new(method);
         c.preset = preset;
-        if method != Method::Lk {
+        if method != Method::Lk && preset != Preset::Fast {
             preset.apply(&mut c.flow.variational);
         }
         match preset {
             Preset::Balanced | Preset::Accurate => {}
             Preset::Fast => {
                 if method != Method::Lk {
-                    // three warps and a pyramid factor of 0.7 rather than the flow's fast
-                    // 2 and 0.6: an extreme jaw drop needs them (hard sample 0.430 ->
-                    // 0.356 mm visible, at 4 % more time)
-                    c.flow.variational.warps = 3;
-                    c.flow.variational.ratio = 0.7;
+                    // its own schedule, not the flow's fast: the finest level skipped
+                    // (the flow's fast skips two), three warps a level and a pyramid
+                    // factor of 0.7 (an extreme jaw drop needs them: hard sample 0.430 ->
+                    // 0.356 mm visible against two warps and 0.6, at 4 % more time), the
+                    // sweeps and the 5×5 plain median of balanced, no weighted median
+                    let v = &mut c.flow.variational;
+                    v.ratio = 0.7;
+                    v.warps = 3;
+                    v.median.weighted_radius = 0;
+                    v.finest_level = 1;
+                    v.mesh_levels = v.mesh_levels.max(v.finest_level + 1);
                 }
                 let nr = &mut c.geometry.nonrigid;
                 nr.stiffness = vec![0.2, 0.05, 0.0125];
