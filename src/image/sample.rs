@@ -2,6 +2,7 @@
 
 use super::Image;
 use rayon::prelude::*;
+use wide::f32x8;
 
 /// The four pixel indices and bilinear weights of the point (x, y) in a `w × h` plane,
 /// border clamped (the pixels and weights that [`sample_bilinear`] combines).
@@ -179,6 +180,24 @@ fn warp_channels(
         .for_each(move |y| warp_row(src, (w, h, nc), channels.clone(), u, v, y, dst, flag));
 }
 
+/// Pixels whose stencils [`warp_row`] computes together (eight f32 lanes).
+const WARP_LANES: usize = 8;
+
+/// [`cubic_weights`] of eight fractions at once (the same operations in the same order,
+/// so the same weights).
+#[inline(always)]
+fn cubic_weights8(t: f32x8) -> [f32x8; 4] {
+    let t2 = t * t;
+    let t3 = t2 * t;
+    let (half, one, onehalf) = (f32x8::splat(0.5), f32x8::splat(1.0), f32x8::splat(1.5));
+    [
+        -half * t3 + t2 - half * t,
+        onehalf * t3 - f32x8::splat(2.5) * t2 + one,
+        -onehalf * t3 + f32x8::splat(2.0) * t2 + half * t,
+        half * t3 - half * t2,
+    ]
+}
+
 #[allow(clippy::too_many_arguments)]
 fn warp_row(
     src: &[f32],
@@ -191,49 +210,107 @@ fn warp_row(
     flag: Option<RowWriter<u8>>,
 ) {
     let n = w * h;
-    for x in 0..w {
-        let i = y * w + x;
-        let (tx, ty) = (x as f32 + u[i], y as f32 + v[i]);
-        if let Some(f) = flag {
-            let out_of = tx < 0.0 || ty < 0.0 || tx > (w - 1) as f32 || ty > (h - 1) as f32;
-            // SAFETY: row y's flags are written by this worker only; i < n = m.len().
-            unsafe { *f.0.add(i) = out_of as u8 };
-        }
-        let px = tx.clamp(0.0, (w - 1) as f32);
-        let py = ty.clamp(0.0, (h - 1) as f32);
-        // px, py ≥ 0: truncation is the floor
-        let xi = px as usize;
-        let yi = py as usize;
-        let wx = cubic_weights(px - xi as f32);
-        let wy = cubic_weights(py - yi as f32);
-        let inside = xi >= 1 && xi + 2 < w && yi >= 1 && yi + 2 < h;
-        for c in channels.clone() {
-            let plane = &src[c * n..(c + 1) * n];
-            let mut s = 0.0f32;
-            if inside {
-                let base = (yi - 1) * w + xi - 1;
-                for (j, wyj) in wy.iter().enumerate() {
-                    let row = &plane[base + j * w..base + j * w + 4];
-                    let r = wx[0] * row[0] + wx[1] * row[1] + wx[2] * row[2] + wx[3] * row[3];
-                    s += wyj * r;
-                }
-            } else {
-                for (j, wyj) in wy.iter().enumerate() {
-                    let yy = (yi as isize + j as isize - 1).clamp(0, h as isize - 1) as usize;
-                    let row = &plane[yy * w..(yy + 1) * w];
-                    let mut r = 0.0;
-                    for (k, wxk) in wx.iter().enumerate() {
-                        let xx = (xi as isize + k as isize - 1).clamp(0, w as isize - 1) as usize;
-                        r += wxk * row[xx];
-                    }
-                    s += wyj * r;
-                }
-            }
-            // SAFETY: each row y is written by one worker only, at its own pixels of
-            // each plane; (c − first)·n + i < (number of channels)·n = the output's length.
-            unsafe { *dst.0.add((c - channels.start) * n + i) = s };
-        }
+    let (wm, hm) = ((w - 1) as f32, (h - 1) as f32);
+    let mut lane_x = [0.0f32; WARP_LANES];
+    for (l, x) in lane_x.iter_mut().enumerate() {
+        *x = l as f32;
     }
+    let lane_x = f32x8::from(lane_x);
+    let mut x0 = 0;
+    while x0 < w {
+        // the stencils of pixels x0 .. x0 + lanes, their weights eight at a time
+        let lanes = WARP_LANES.min(w - x0);
+        let i0 = y * w + x0;
+        let (mut su, mut sv) = ([0.0f32; WARP_LANES], [0.0f32; WARP_LANES]);
+        su[..lanes].copy_from_slice(&u[i0..i0 + lanes]);
+        sv[..lanes].copy_from_slice(&v[i0..i0 + lanes]);
+        let tx = f32x8::splat(x0 as f32) + lane_x + f32x8::from(su);
+        let ty = f32x8::splat(y as f32) + f32x8::from(sv);
+        if let Some(f) = flag {
+            let (txa, tya) = (tx.to_array(), ty.to_array());
+            for l in 0..lanes {
+                let out_of = txa[l] < 0.0 || tya[l] < 0.0 || txa[l] > wm || tya[l] > hm;
+                // SAFETY: row y's flags are written by this worker only; i0 + l < n.
+                unsafe { *f.0.add(i0 + l) = out_of as u8 };
+            }
+        }
+        let px = tx.max(f32x8::ZERO).min(f32x8::splat(wm));
+        let py = ty.max(f32x8::ZERO).min(f32x8::splat(hm));
+        // px, py ≥ 0: truncation is the floor
+        let (ix, iy) = (px.trunc_int(), py.trunc_int());
+        let wx = cubic_weights8(px - ix.round_float());
+        let wy = cubic_weights8(py - iy.round_float());
+        let (ix, iy) = (ix.to_array(), iy.to_array());
+        let wx = wx.map(|c| c.to_array());
+        let wy = wy.map(|c| c.to_array());
+        for l in 0..lanes {
+            let (xi, yi) = (ix[l] as usize, iy[l] as usize);
+            let (wxl, wyl) = (
+                [wx[0][l], wx[1][l], wx[2][l], wx[3][l]],
+                [wy[0][l], wy[1][l], wy[2][l], wy[3][l]],
+            );
+            let inside = xi >= 1 && xi + 2 < w && yi >= 1 && yi + 2 < h;
+            let i = i0 + l;
+            for c in channels.clone() {
+                let plane = &src[c * n..(c + 1) * n];
+                let s = if inside {
+                    bicubic_inside(plane, w, xi, yi, &wxl, &wyl)
+                } else {
+                    bicubic_clamped(plane, w, h, xi, yi, &wxl, &wyl)
+                };
+                // SAFETY: each row y is written by one worker only, at its own pixels of
+                // each plane; (c − first)·n + i < (number of channels)·n = the output's
+                // length.
+                unsafe { *dst.0.add((c - channels.start) * n + i) = s };
+            }
+        }
+        x0 += lanes;
+    }
+}
+
+/// The bicubic sum at (xi, yi) whose 4×4 stencil lies inside the plane.
+#[inline(always)]
+fn bicubic_inside(
+    plane: &[f32],
+    w: usize,
+    xi: usize,
+    yi: usize,
+    wx: &[f32; 4],
+    wy: &[f32; 4],
+) -> f32 {
+    let base = (yi - 1) * w + xi - 1;
+    let mut s = 0.0f32;
+    for (j, wyj) in wy.iter().enumerate() {
+        let row = &plane[base + j * w..base + j * w + 4];
+        let r = wx[0] * row[0] + wx[1] * row[1] + wx[2] * row[2] + wx[3] * row[3];
+        s += wyj * r;
+    }
+    s
+}
+
+/// The bicubic sum at (xi, yi), the stencil clamped to the plane.
+#[inline(always)]
+fn bicubic_clamped(
+    plane: &[f32],
+    w: usize,
+    h: usize,
+    xi: usize,
+    yi: usize,
+    wx: &[f32; 4],
+    wy: &[f32; 4],
+) -> f32 {
+    let mut s = 0.0f32;
+    for (j, wyj) in wy.iter().enumerate() {
+        let yy = (yi as isize + j as isize - 1).clamp(0, h as isize - 1) as usize;
+        let row = &plane[yy * w..(yy + 1) * w];
+        let mut r = 0.0;
+        for (k, wxk) in wx.iter().enumerate() {
+            let xx = (xi as isize + k as isize - 1).clamp(0, w as isize - 1) as usize;
+            r += wxk * row[xx];
+        }
+        s += wyj * r;
+    }
+    s
 }
 
 /// An output shared by workers that each write their own rows (the warped planes and
