@@ -376,7 +376,9 @@ fn plain_median_row(
 
 /// The weighted median of (value, weight) pairs (reorders them): the smallest value whose
 /// cumulative weight, in value order, reaches half the total. Weighted quickselect, linear
-/// expected time.
+/// expected time: each round partitions the range around a median-of-three pivot into
+/// smaller, equal and larger values, summing the smaller and equal weights in the same pass,
+/// and goes on in the part that holds the half weight; short ranges are insertion-sorted.
 pub fn weighted_median(pairs: &mut [(f32, f32)]) -> f32 {
     if pairs.is_empty() {
         return 0.0;
@@ -385,9 +387,15 @@ pub fn weighted_median(pairs: &mut [(f32, f32)]) -> f32 {
     let mut target = 0.5 * total; // weight still to be accumulated from the left
     let (mut lo, mut hi) = (0usize, pairs.len());
     loop {
-        if hi - lo <= 8 {
+        if hi - lo <= 12 {
             let s = &mut pairs[lo..hi];
-            s.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+            for i in 1..s.len() {
+                let mut j = i;
+                while j > 0 && s[j - 1].0 > s[j].0 {
+                    s.swap(j - 1, j);
+                    j -= 1;
+                }
+            }
             let mut acc = 0.0;
             for p in s.iter() {
                 acc += p.1;
@@ -407,11 +415,14 @@ pub fn weighted_median(pairs: &mut [(f32, f32)]) -> f32 {
         } else {
             c
         };
-        // three-way partition: [lo, lt) < pivot, [lt, gt) == pivot, [gt, hi) > pivot
+        // three-way partition: [lo, lt) < pivot, [lt, gt) == pivot, [gt, hi) > pivot, with
+        // the weights of the first two parts
         let (mut lt, mut i, mut gt) = (lo, lo, hi);
+        let (mut wl, mut we) = (0.0f32, 0.0f32);
         while i < gt {
-            let v = pairs[i].0;
+            let (v, wv) = pairs[i];
             if v < pivot {
+                wl += wv;
                 pairs.swap(lt, i);
                 lt += 1;
                 i += 1;
@@ -419,15 +430,14 @@ pub fn weighted_median(pairs: &mut [(f32, f32)]) -> f32 {
                 gt -= 1;
                 pairs.swap(i, gt);
             } else {
+                we += wv;
                 i += 1;
             }
         }
-        let wl: f32 = pairs[lo..lt].iter().map(|p| p.1).sum();
         if wl >= target {
             hi = lt;
             continue;
         }
-        let we: f32 = pairs[lt..gt].iter().map(|p| p.1).sum();
         if wl + we >= target {
             return pivot;
         }
