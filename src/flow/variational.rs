@@ -617,11 +617,40 @@ fn tensor_row(
     out: &mut [f32],
     scratch: &mut [f32],
 ) {
+    // the first channel's terms are written, the others' added (no zeroing pass)
+    if first {
+        tensor_terms::<true>(ix, iy, iz, w, h, y, out, scratch)
+    } else {
+        tensor_terms::<false>(ix, iy, iz, w, h, y, out, scratch)
+    }
+}
+
+/// `*t = v` for the first channel, `*t += v` for the others.
+#[inline(always)]
+fn put<const FIRST: bool>(t: &mut f32, v: f32) {
+    if FIRST {
+        *t = v;
+    } else {
+        *t += v;
+    }
+}
+
+/// [`tensor_row`]'s terms of one channel, written (`FIRST`) or added.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn tensor_terms<const FIRST: bool>(
+    ix: &[f32],
+    iy: &[f32],
+    iz: &[f32],
+    w: usize,
+    h: usize,
+    y: usize,
+    out: &mut [f32],
+    scratch: &mut [f32],
+) {
+    let put = put::<FIRST>;
     let r = y * w..(y + 1) * w;
     let (x0, y0, z0) = (&ix[r.clone()], &iy[r.clone()], &iz[r]);
-    if first {
-        out.iter_mut().for_each(|t| *t = 0.0);
-    }
     {
         let (a, rest) = out.split_at_mut(w);
         let (b, rest) = rest.split_at_mut(w);
@@ -631,12 +660,12 @@ fn tensor_row(
         let f = &mut rest[..w];
         for x in 0..w {
             let (gx, gy, gz) = (x0[x], y0[x], z0[x]);
-            a[x] += gx * gx;
-            b[x] += gx * gy;
-            c[x] += gy * gy;
-            d[x] += gx * gz;
-            e[x] += gy * gz;
-            f[x] += gz * gz;
+            put(&mut a[x], gx * gx);
+            put(&mut b[x], gx * gy);
+            put(&mut c[x], gy * gy);
+            put(&mut d[x], gx * gz);
+            put(&mut e[x], gy * gz);
+            put(&mut f[x], gz * gz);
         }
     }
     if out.len() < FULL_TENSOR * w {
@@ -659,12 +688,12 @@ fn tensor_row(
     let (e, f) = rest.split_at_mut(w);
     for x in 0..w {
         let (xx, xy, yy, xz, yz) = (ixx[x], ixy[x], iyy[x], ixz[x], iyz[x]);
-        a[x] += xx * xx + xy * xy;
-        b[x] += xx * xy + xy * yy;
-        c[x] += xy * xy + yy * yy;
-        d[x] += xx * xz + xy * yz;
-        e[x] += xy * xz + yy * yz;
-        f[x] += xz * xz + yz * yz;
+        put(&mut a[x], xx * xx + xy * xy);
+        put(&mut b[x], xx * xy + xy * yy);
+        put(&mut c[x], xy * xy + yy * yy);
+        put(&mut d[x], xx * xz + xy * yz);
+        put(&mut e[x], xy * xz + yy * yz);
+        put(&mut f[x], xz * xz + yz * yz);
     }
 }
 
