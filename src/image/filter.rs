@@ -98,8 +98,11 @@ fn blur_row_h(src: &[f32], k: &[f32], dst: &mut [f32]) {
         return;
     }
     let inner = &mut dst[r..w - r];
-    inner.iter_mut().for_each(|d| *d = 0.0);
-    for (i, kv) in k.iter().enumerate() {
+    // the first tap written, the others added (no zeroing pass)
+    for (d, s) in inner.iter_mut().zip(&src[..w - 2 * r]) {
+        *d = k[0] * s;
+    }
+    for (i, kv) in k.iter().enumerate().skip(1) {
         for (d, s) in inner.iter_mut().zip(&src[i..i + w - 2 * r]) {
             *d += kv * s;
         }
@@ -113,11 +116,14 @@ fn blur_row_h(src: &[f32], k: &[f32], dst: &mut [f32]) {
 #[inline(never)]
 fn blur_row_v(src: &[f32], w: usize, h: usize, y: usize, k: &[f32], dst: &mut [f32]) {
     let r = (k.len() / 2) as isize;
-    dst.iter_mut().for_each(|d| *d = 0.0);
+    // the first tap written, the others added (no zeroing pass)
     for (i, kv) in k.iter().enumerate() {
         let yy = (y as isize + i as isize - r).clamp(0, h as isize - 1) as usize;
-        for (d, s) in dst.iter_mut().zip(&src[yy * w..(yy + 1) * w]) {
-            *d += kv * s;
+        let row = dst.iter_mut().zip(&src[yy * w..(yy + 1) * w]);
+        if i == 0 {
+            row.for_each(|(d, s)| *d = kv * s);
+        } else {
+            row.for_each(|(d, s)| *d += kv * s);
         }
     }
 }
