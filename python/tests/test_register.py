@@ -175,39 +175,33 @@ def test_help_is_useful():
 
 # one thread: one scan at a time (with more, direct mode registers a few at once, and all
 # of those under way are finished)
+# SIGINT's default handler restored first: a child started from a shell's background job
+# inherits SIGINT ignored, and Python then installs no handler (a .ci/run started with `&`
+# failed so, with rc 0 and every scan done)
 CHILD = """
-import sys, uvtrack
+import signal, sys, uvtrack
+signal.signal(signal.SIGINT, signal.default_int_handler)
 uvtrack.register(sys.argv[1], sys.argv[3:], out=sys.argv[2], resolution=256, threads=1)
 """
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGINT")
 def test_ctrl_c_leaves_only_complete_outputs(tmp_path):
+    out = tmp_path / "out"
     scans = [str(s) for s in ALL_SCANS]
-    # on a loaded machine this process may read the first scan's line only after the child
-    # has finished all five (a CI run saw it): then the signal tests nothing, and the run
-    # is made again; a child still registering when the signal is sent must stop
-    for attempt in range(3):
-        out = tmp_path / f"out{attempt}"
-        p = subprocess.Popen(
-            [sys.executable, "-c", CHILD, str(REFERENCE), str(out)] + scans,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        lines = []
-        alive = False
-        for line in p.stderr:
-            lines.append(line)
-            if line.startswith("[1/5]"):
-                # still running and not yet at the report, written once all are done
-                alive = p.poll() is None and not (out / "report.json").exists()
-                p.send_signal(signal.SIGINT)
-                break
-        rest = p.stderr.read()
-        rc = p.wait(timeout=300)
-        if alive:
+    p = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(REFERENCE), str(out)] + scans,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines = []
+    for line in p.stderr:
+        lines.append(line)
+        if line.startswith("[1/5]"):
+            p.send_signal(signal.SIGINT)
             break
-    assert alive, "the child finished before the signal in all three runs"
+    rest = p.stderr.read()
+    rc = p.wait(timeout=300)
     assert rc != 0 and "KeyboardInterrupt" in rest, (rc, lines, rest)
     complete = [s.stem for s in ALL_SCANS if (out / f"{s.stem}.flo").exists()]
     # the scan under way when the signal came is finished, no other is started
