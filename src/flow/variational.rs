@@ -600,31 +600,6 @@ impl DataTerm<'_> {
     }
 }
 
-/// Adds (`first`: writes) channel's contribution to row `y` of the motion tensors (`out`,
-/// `np` sub-rows of `w`): from the channel's first derivatives `ix`, `iy` and temporal
-/// difference `iz` (whole planes), the second derivatives of the row with the same 5-point
-/// stencils ([`deriv_x_row`], [`deriv_y_row`]) into `scratch` (5·w).
-#[allow(clippy::too_many_arguments)]
-#[inline(never)]
-fn tensor_row(
-    ix: &[f32],
-    iy: &[f32],
-    iz: &[f32],
-    w: usize,
-    h: usize,
-    y: usize,
-    first: bool,
-    out: &mut [f32],
-    scratch: &mut [f32],
-) {
-    // the first channel's terms are written, the others' added (no zeroing pass)
-    if first {
-        tensor_terms::<true>(ix, iy, iz, w, h, y, out, scratch)
-    } else {
-        tensor_terms::<false>(ix, iy, iz, w, h, y, out, scratch)
-    }
-}
-
 /// `*t = v` for the first channel, `*t += v` for the others.
 #[inline(always)]
 fn put<const FIRST: bool>(t: &mut f32, v: f32) {
@@ -635,10 +610,13 @@ fn put<const FIRST: bool>(t: &mut f32, v: f32) {
     }
 }
 
-/// [`tensor_row`]'s terms of one channel, written (`FIRST`) or added.
+/// Adds (`FIRST`: writes, with no zeroing pass) a channel's contribution to row `y` of the
+/// motion tensors (`out`, `np` sub-rows of `w`): from the channel's first derivatives `ix`,
+/// `iy` and temporal difference `iz` (whole planes), the second derivatives of the row with
+/// the same 5-point stencils ([`deriv_x_row`], [`deriv_y_row`]) into `scratch` (5·w).
 #[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn tensor_terms<const FIRST: bool>(
+#[inline(never)]
+fn tensor_row<const FIRST: bool>(
     ix: &[f32],
     iy: &[f32],
     iz: &[f32],
@@ -1022,7 +1000,13 @@ impl<'a> LevelSolver<'a> {
                 .with_min_len(rows)
                 .for_each_init(
                     || vec![0.0f32; 5 * w],
-                    |scratch, (y, out)| tensor_row(ix, iy, iz, w, h, y, c == 0, out, scratch),
+                    |scratch, (y, out)| {
+                        if c == 0 {
+                            tensor_row::<true>(ix, iy, iz, w, h, y, out, scratch)
+                        } else {
+                            tensor_row::<false>(ix, iy, iz, w, h, y, out, scratch)
+                        }
+                    },
                 );
         }
     }
