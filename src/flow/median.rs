@@ -311,6 +311,91 @@ fn compare_exchange_all(v: &mut [f32x8], pairs: &[(u16, u16)]) {
     }
 }
 
+/// The pruned network of a median of `$n` inputs as straight-line code: with constant
+/// indices the values stay in registers (no index loads or bounds checks per comparator).
+/// The pairs are those [`network`] builds (a test holds them equal), written out because
+/// the compiler cannot unroll a loop over a table of this length.
+macro_rules! median_network {
+    ($name:ident, $pairs:ident, $n:literal: $(($a:literal, $b:literal)),* $(,)?) => {
+        #[cfg(test)]
+        const $pairs: &[(u16, u16)] = &[$(($a, $b)),*];
+        #[inline(always)]
+        fn $name(v: &mut [f32x8; $n]) {
+            $(
+                let (x, y) = (v[$a], v[$b]);
+                v[$a] = x.fast_min(y);
+                v[$b] = x.fast_max(y);
+            )*
+        }
+    };
+}
+
+median_network!(median9, MEDIAN9_PAIRS, 9:
+    (0, 8), (0, 4), (1, 5), (2, 6), (3, 7), (4, 8), (0, 2), (1, 3), (4, 6), (5, 7), (2, 8),
+    (2, 4), (3, 5), (6, 8), (0, 1), (2, 3), (4, 5), (6, 7), (1, 8), (1, 4), (3, 6), (3, 4),
+);
+
+median_network!(median25, MEDIAN25_PAIRS, 25:
+    (0, 16), (1, 17), (2, 18), (3, 19), (4, 20), (5, 21), (6, 22), (7, 23), (8, 24),
+    (0, 8), (1, 9), (2, 10), (3, 11), (4, 12), (5, 13), (6, 14), (7, 15), (16, 24),
+    (8, 16), (9, 17), (10, 18), (11, 19), (12, 20), (13, 21), (14, 22), (15, 23), (0, 4),
+    (1, 5), (2, 6), (3, 7), (8, 12), (9, 13), (10, 14), (11, 15), (16, 20), (17, 21),
+    (18, 22), (19, 23), (4, 16), (5, 17), (6, 18), (7, 19), (12, 24), (4, 8), (5, 9),
+    (6, 10), (7, 11), (12, 16), (13, 17), (14, 18), (15, 19), (20, 24), (0, 2), (1, 3),
+    (4, 6), (5, 7), (8, 10), (9, 11), (12, 14), (13, 15), (16, 18), (17, 19), (20, 22),
+    (21, 23), (2, 16), (3, 17), (6, 20), (7, 21), (10, 24), (2, 8), (3, 9), (6, 12),
+    (7, 13), (10, 16), (11, 17), (14, 20), (15, 21), (18, 24), (2, 4), (3, 5), (6, 8),
+    (7, 9), (10, 12), (11, 13), (14, 16), (15, 17), (18, 20), (19, 21), (22, 24), (0, 1),
+    (2, 3), (4, 5), (6, 7), (8, 9), (10, 11), (12, 13), (14, 15), (16, 17), (18, 19),
+    (20, 21), (22, 23), (1, 16), (3, 18), (5, 20), (7, 22), (9, 24), (5, 12), (7, 14),
+    (9, 16), (11, 18), (9, 12), (11, 14), (11, 12),
+);
+
+/// [`plain_median_row`] for a window side known at compile time (3 or 5), through an
+/// unrolled network (`N` = `SIDE`²).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn fixed_median_row<const SIDE: usize, const N: usize>(
+    src: &[f32],
+    w: usize,
+    h: usize,
+    y: usize,
+    out: &mut [f32],
+    sort: fn(&mut [f32x8; N]),
+) {
+    let r = SIDE / 2;
+    let mut rows = [0usize; SIDE];
+    for (k, ro) in rows.iter_mut().enumerate() {
+        *ro = (y as isize + k as isize - r as isize).clamp(0, h as isize - 1) as usize * w;
+    }
+    let mut x0 = 0;
+    while x0 < w {
+        let lanes = LANES.min(w - x0);
+        let mut v = [f32x8::ZERO; N];
+        if x0 >= r && x0 + LANES + r <= w {
+            for (j, &ro) in rows.iter().enumerate() {
+                for dx in 0..SIDE {
+                    v[j * SIDE + dx] = load8(src, ro + x0 + dx - r);
+                }
+            }
+        } else {
+            for (j, &ro) in rows.iter().enumerate() {
+                for dx in 0..SIDE {
+                    let mut a = [0.0f32; LANES];
+                    for (l, item) in a.iter_mut().enumerate() {
+                        let xx = (x0 + l.min(lanes - 1) + dx) as isize - r as isize;
+                        *item = src[ro + xx.clamp(0, w as isize - 1) as usize];
+                    }
+                    v[j * SIDE + dx] = f32x8::from(a);
+                }
+            }
+        }
+        sort(&mut v);
+        out[x0..x0 + lanes].copy_from_slice(&v[N / 2].as_array_ref()[..lanes]);
+        x0 += lanes;
+    }
+}
+
 /// Eight consecutive values of `s` from `at`.
 #[inline(always)]
 fn load8(s: &[f32], at: usize) -> f32x8 {
@@ -332,6 +417,11 @@ fn plain_median_row(
     out: &mut [f32],
 ) {
     let r = r.min(MAX_PLAIN_RADIUS);
+    match r {
+        1 => return fixed_median_row::<3, 9>(src, w, h, y, out, median9),
+        2 => return fixed_median_row::<5, 25>(src, w, h, y, out, median25),
+        _ => {}
+    }
     let side = 2 * r + 1;
     let mut rows = [0usize; 2 * MAX_PLAIN_RADIUS + 1];
     for (k, ro) in rows.iter_mut().enumerate().take(side) {
@@ -518,6 +608,12 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn unrolled_networks_are_the_built_ones() {
+        assert_eq!(network(1).pairs, MEDIAN9_PAIRS);
+        assert_eq!(network(2).pairs, MEDIAN25_PAIRS);
     }
 
     #[test]

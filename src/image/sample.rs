@@ -2,7 +2,7 @@
 
 use super::Image;
 use rayon::prelude::*;
-use wide::f32x8;
+use wide::{f32x4, f32x8};
 
 /// The four pixel indices and bilinear weights of the point (x, y) in a `w × h` plane,
 /// border clamped (the pixels and weights that [`sample_bilinear`] combines).
@@ -55,20 +55,15 @@ pub fn sample_bicubic(p: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
     let yf = y.floor();
     let wx = cubic_weights(x - xf);
     let wy = cubic_weights(y - yf);
-    let xi = xf as isize;
-    let yi = yf as isize;
-    let mut s = 0.0;
-    for (j, wyj) in wy.iter().enumerate() {
-        let yy = (yi + j as isize - 1).clamp(0, h as isize - 1) as usize;
-        let row = &p[yy * w..(yy + 1) * w];
-        let mut r = 0.0;
-        for (i, wxi) in wx.iter().enumerate() {
-            let xx = (xi + i as isize - 1).clamp(0, w as isize - 1) as usize;
-            r += wxi * row[xx];
-        }
-        s += wyj * r;
-    }
-    s
+    bicubic_clamped(p, w, h, xf as usize, yf as usize, &wx, &wy)
+}
+
+/// The stencil's weighted sum: the four columns' sums weighted by `wy` first (one SIMD row
+/// operation each in [`bicubic_inside`]), then their sum weighted by `wx`, pairwise; every
+/// bicubic sample of this module adds in this order, so all give the same value.
+#[inline(always)]
+fn stencil_sum(columns: [f32; 4], wx: &[f32; 4]) -> f32 {
+    (columns[0] * wx[0] + columns[1] * wx[1]) + (columns[2] * wx[2] + columns[3] * wx[3])
 }
 
 /// Resizes every channel to `nw × nh` by bilinear interpolation (pixel centres aligned).
@@ -279,13 +274,15 @@ fn bicubic_inside(
     wy: &[f32; 4],
 ) -> f32 {
     let base = (yi - 1) * w + xi - 1;
-    let mut s = 0.0f32;
-    for (j, wyj) in wy.iter().enumerate() {
-        let row = &plane[base + j * w..base + j * w + 4];
-        let r = wx[0] * row[0] + wx[1] * row[1] + wx[2] * row[2] + wx[3] * row[3];
-        s += wyj * r;
-    }
-    s
+    let row = |j: usize| -> f32x4 {
+        let r: [f32; 4] = plane[base + j * w..base + j * w + 4].try_into().unwrap();
+        f32x4::from(r)
+    };
+    let columns = row(0) * f32x4::splat(wy[0])
+        + row(1) * f32x4::splat(wy[1])
+        + row(2) * f32x4::splat(wy[2])
+        + row(3) * f32x4::splat(wy[3]);
+    stencil_sum(columns.to_array(), wx)
 }
 
 /// The bicubic sum at (xi, yi), the stencil clamped to the plane.
@@ -299,18 +296,20 @@ fn bicubic_clamped(
     wx: &[f32; 4],
     wy: &[f32; 4],
 ) -> f32 {
-    let mut s = 0.0f32;
+    let mut columns = [0.0f32; 4];
     for (j, wyj) in wy.iter().enumerate() {
         let yy = (yi as isize + j as isize - 1).clamp(0, h as isize - 1) as usize;
         let row = &plane[yy * w..(yy + 1) * w];
-        let mut r = 0.0;
-        for (k, wxk) in wx.iter().enumerate() {
+        for (k, c) in columns.iter_mut().enumerate() {
             let xx = (xi as isize + k as isize - 1).clamp(0, w as isize - 1) as usize;
-            r += wxk * row[xx];
+            *c = if j == 0 {
+                row[xx] * wyj
+            } else {
+                *c + row[xx] * wyj
+            };
         }
-        s += wyj * r;
     }
-    s
+    stencil_sum(columns, wx)
 }
 
 /// An output shared by workers that each write their own rows (the warped planes and
