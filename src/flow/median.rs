@@ -26,6 +26,12 @@ pub struct MedianParams {
     /// Apply the weighted median on every this-many-th warp of a level (and always on the
     /// last); the other warps use the plain median only. 1 = every warp.
     pub weighted_every: usize,
+    /// The solver's warps of a level before this one (0-based) get no median at all
+    /// unless they are weighted-median warps (0 = every warp is filtered, the default).
+    /// Skipping the first warp of each level measured slightly better on Middlebury (mean
+    /// EPE 0.2378 against 0.2386) at a fifth less median work, but it weakens the sparse
+    /// matches of [`super::Reference::flow_with`] (their outliers are no longer outvoted).
+    pub plain_from: usize,
 }
 
 impl Default for MedianParams {
@@ -37,6 +43,7 @@ impl Default for MedianParams {
             sigma_colour: 7.0 / 255.0,
             boundary_threshold: 0.5,
             weighted_every: 3,
+            plain_from: 0,
         }
     }
 }

@@ -49,6 +49,15 @@ pub struct VariationalParams {
     pub epsilon: f32,
     /// Penalty of the data and smoothness terms.
     pub penalty: Penalty,
+    /// Exponent `a` of the data term's generalised Charbonnier penalty, ψ(s²) = (s² + ε²)^a
+    /// (with [`Penalty::Charbonnier`]; 0.5 is the Charbonnier itself, which the smoothness
+    /// term keeps). Below 0.5 it is more robust to outliers of the colour and gradient
+    /// constancy (occlusions, specularities), as Sun, Roth and Black found (0.45 there):
+    /// on Middlebury 0.375 with α = 0.018 gives mean EPE 0.2336 against the default's
+    /// 0.2386, but the data term then outweighs the sparse matches of
+    /// [`Reference::flow_with`] (a 33-pixel move no longer recovered from 9 matches), so the
+    /// default stays 0.5. Exponents k/8 are computed with square roots, others with `powf`.
+    pub data_exponent: f32,
     /// Pyramid down-sampling factor.
     pub ratio: f32,
     /// The coarsest level is the last whose width and height are both at least this.
@@ -99,6 +108,7 @@ impl VariationalParams {
             zeta: 0.02,
             epsilon: 0.001,
             penalty: Penalty::Charbonnier,
+            data_exponent: 0.5,
             ratio: 0.75,
             min_size: 20,
             warps: 5,
@@ -145,6 +155,8 @@ impl VariationalParams {
             && self.gamma >= 0.0
             && self.zeta >= 0.0
             && self.epsilon > 0.0
+            && self.data_exponent > 0.0
+            && self.data_exponent <= 1.0
             && self.ratio > 0.1
             && self.ratio < 0.99
             && self.min_size >= 4
@@ -507,6 +519,15 @@ struct DataTerm<'a> {
     gamma: f32,
     eps2: f32,
     penalty: Penalty,
+    /// [`VariationalParams::data_exponent`].
+    exponent: f32,
+}
+
+/// `Some(m)` where `1 − exponent` is `m / 8` with `m` in 1..=7 (the data term's ψ' is then
+/// a product of square roots).
+fn eighths_below_one(exponent: f32) -> Option<u32> {
+    let m = (1.0 - exponent) * 8.0;
+    (m.fract() == 0.0 && (1.0..=7.0).contains(&m)).then_some(m as u32)
 }
 
 /// The quadratic form `t` (J11, J12, J22, J13, J23, J33) at the increment (du, dv), never
@@ -539,10 +560,26 @@ impl DataTerm<'_> {
         let o = y * w;
         let jr = &self.j[y * np * w..(y + 1) * np * w];
         let gradient = gamma > 0.0 && np == FULL_TENSOR;
-        let (e2, half, g) = (f32x8::splat(eps2), f32x8::splat(0.5), f32x8::splat(gamma));
-        let psi = |s: f32x8| match penalty {
-            Penalty::Charbonnier => half / (s + e2).sqrt(),
-            Penalty::Quadratic => f32x8::splat(1.0),
+        let (e2, g) = (f32x8::splat(eps2), f32x8::splat(gamma));
+        let (a, am1) = (f32x8::splat(self.exponent), self.exponent - 1.0);
+        let eighths = eighths_below_one(self.exponent);
+        let psi = |s: f32x8| match (penalty, eighths) {
+            // ψ'(s²) = a (s² + ε²)^(a − 1); for a = k/8, 1 − a = m/8 is a product of the
+            // roots x^(1/2), x^(1/4), x^(1/8) (exact, and a third of `powf`'s work)
+            (Penalty::Charbonnier, Some(m)) => {
+                let r2 = (s + e2).sqrt();
+                let r4 = if m & 3 != 0 { r2.sqrt() } else { r2 };
+                let mut den = if m & 4 != 0 { r2 } else { f32x8::splat(1.0) };
+                if m & 2 != 0 {
+                    den *= r4;
+                }
+                if m & 1 != 0 {
+                    den *= r4.sqrt();
+                }
+                a / den
+            }
+            (Penalty::Charbonnier, None) => a * (s + e2).powf(am1),
+            (Penalty::Quadratic, _) => f32x8::splat(1.0),
         };
         let weight = |i: usize| -> f32 {
             if self.outside[i] != 0 {
@@ -942,7 +979,9 @@ impl<'a> LevelSolver<'a> {
             }
             let every = self.p.median.weighted_every.max(1);
             let weighted = warp + 1 == self.p.warps || (warp + 1) % every == 0;
-            filter_flow(u, v, &rl.img, &self.p.median, weighted, &mut self.median);
+            if weighted || warp >= self.p.median.plain_from {
+                filter_flow(u, v, &rl.img, &self.p.median, weighted, &mut self.median);
+            }
         }
     }
 
@@ -1078,6 +1117,7 @@ impl<'a> LevelSolver<'a> {
             gamma: p.gamma,
             eps2,
             penalty,
+            exponent: p.data_exponent,
         };
         let phi = &self.t[0];
         let (du, dv) = (&self.du, &self.dv);
