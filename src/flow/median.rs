@@ -188,6 +188,32 @@ pub fn filter_flow(
                 }
                 for yy in y0..=y1 {
                     let krow = (yy + wr - y) * side;
+                    if guide.channels == 3 {
+                        // three-channel guides (colour images) row slice by row slice: no
+                        // per-neighbour bounds checks; the same sums in the same order
+                        let (a, b) = (yy * w + x0, yy * w + x1 + 1);
+                        let m = b - a;
+                        let sp = &spatial[krow + x0 + wr - x..][..m];
+                        let (ru, rv) = (&su[a..b], &sv[a..b]);
+                        let g = &guide.data;
+                        let (g0, g1, g2) = (&g[a..b], &g[n + a..n + b], &g[2 * n + a..2 * n + b]);
+                        for k in 0..m {
+                            let (e0, e1, e2) =
+                                (centre[0] - g0[k], centre[1] - g1[k], centre[2] - g2[k]);
+                            let f = (e0 * e0 + e1 * e1 + e2 * e2) * inv2c * lut_scale;
+                            // f ≥ 0; beyond the table (or NaN) the weight is below 1e-5
+                            if f.is_nan() || f >= COLOUR_LUT_SIZE as f32 {
+                                continue;
+                            }
+                            // SAFETY: 0 ≤ f < COLOUR_LUT_SIZE, so it truncates to an index
+                            // of the table (the saturating `as` costs several instructions)
+                            let t = unsafe { f.to_int_unchecked::<u32>() } as usize;
+                            let wt = sp[k] * lut[t];
+                            pu.push((ru[k], wt));
+                            pv.push((rv[k], wt));
+                        }
+                        continue;
+                    }
                     for xx in x0..=x1 {
                         let ks = krow + xx + wr - x;
                         let j = yy * w + xx;
