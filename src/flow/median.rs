@@ -405,27 +405,46 @@ fn fixed_median_row<const SIDE: usize, const N: usize>(
     while x0 < w {
         let lanes = LANES.min(w - x0);
         let mut v = [f32x8::ZERO; N];
-        if x0 >= r && x0 + LANES + r <= w {
-            for (j, &ro) in rows.iter().enumerate() {
-                for dx in 0..SIDE {
-                    v[j * SIDE + dx] = load8(src, ro + x0 + dx - r);
-                }
-            }
-        } else {
-            for (j, &ro) in rows.iter().enumerate() {
-                for dx in 0..SIDE {
-                    let mut a = [0.0f32; LANES];
-                    for (l, item) in a.iter_mut().enumerate() {
-                        let xx = (x0 + l.min(lanes - 1) + dx) as isize - r as isize;
-                        *item = src[ro + xx.clamp(0, w as isize - 1) as usize];
-                    }
-                    v[j * SIDE + dx] = f32x8::from(a);
-                }
-            }
-        }
+        load_window(src, w, &rows, x0, lanes, |k, x| v[k] = x);
         sort(&mut v);
         out[x0..x0 + lanes].copy_from_slice(&v[N / 2].as_array_ref()[..lanes]);
         x0 += lanes;
+    }
+}
+
+/// The window values of pixels `x0 .. x0 + LANES` (the last `LANES − lanes` lanes repeat
+/// the last pixel), one vector per window position `k` in row-major order, handed to
+/// `put(k, values)`; `rows` are the window's row offsets (clamped at the top and bottom), the
+/// window as wide as it is high. Interior chunks load each window column with one vector
+/// load; chunks at the left and right borders gather clamped lanes.
+#[inline(always)]
+fn load_window(
+    src: &[f32],
+    w: usize,
+    rows: &[usize],
+    x0: usize,
+    lanes: usize,
+    mut put: impl FnMut(usize, f32x8),
+) {
+    let side = rows.len();
+    let r = side / 2;
+    if x0 >= r && x0 + LANES + r <= w {
+        for (j, &ro) in rows.iter().enumerate() {
+            for dx in 0..side {
+                put(j * side + dx, load8(src, ro + x0 + dx - r));
+            }
+        }
+    } else {
+        for (j, &ro) in rows.iter().enumerate() {
+            for dx in 0..side {
+                let mut a = [0.0f32; LANES];
+                for (l, item) in a.iter_mut().enumerate() {
+                    let xx = (x0 + l.min(lanes - 1) + dx) as isize - r as isize;
+                    *item = src[ro + xx.clamp(0, w as isize - 1) as usize];
+                }
+                put(j * side + dx, f32x8::from(a));
+            }
+        }
     }
 }
 
@@ -470,27 +489,7 @@ fn plain_median_row(
         for slot in v.iter_mut().skip(net.inputs) {
             *slot = f32x8::splat(f32::INFINITY);
         }
-        let mut k = 0;
-        if x0 >= r && x0 + LANES + r <= w {
-            for &ro in rows {
-                for dx in 0..side {
-                    v[k] = load8(src, ro + x0 + dx - r);
-                    k += 1;
-                }
-            }
-        } else {
-            for &ro in rows {
-                for dx in 0..side {
-                    let mut a = [0.0f32; LANES];
-                    for (l, item) in a.iter_mut().enumerate() {
-                        let xx = (x0 + l.min(lanes - 1) + dx) as isize - r as isize;
-                        *item = src[ro + xx.clamp(0, w as isize - 1) as usize];
-                    }
-                    v[k] = f32x8::from(a);
-                    k += 1;
-                }
-            }
-        }
+        load_window(src, w, rows, x0, lanes, |k, x| v[k] = x);
         compare_exchange_all(v, &net.pairs);
         out[x0..x0 + lanes].copy_from_slice(&v[mid].as_array_ref()[..lanes]);
         x0 += lanes;
