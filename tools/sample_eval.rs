@@ -114,6 +114,9 @@ fn main() -> anyhow::Result<()> {
         if let Ok(v) = std::env::var("UVT_PRE") {
             cfg.flow.variational.presmooth = v.parse()?;
         }
+        if let Ok(v) = std::env::var("UVT_NORM") {
+            cfg.flow.variational.normalise = v.parse()?;
+        }
         if let Ok(v) = std::env::var("UVT_GAMMA") {
             cfg.flow.variational.gamma = v.parse()?;
         }

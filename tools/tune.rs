@@ -49,6 +49,7 @@ fn main() {
             "min" => p.min_size = v.parse().unwrap(),
             "ratio" => p.ratio = v.parse().unwrap(),
             "exponent" => p.data_exponent = v.parse().unwrap(),
+            "norm" => p.normalise = v.parse().unwrap(),
             "pfrom" => p.median.plain_from = v.parse().unwrap(),
             "levels" => p.mesh_levels = v.parse().unwrap(),
             "finest" => p.finest_level = v.parse().unwrap(),

@@ -118,6 +118,7 @@ fn flow_params(cfg: &mut FlowConfig, params: &Bound<'_, PyDict>) -> PyResult<Opt
             "zeta" => vp.zeta = f()?,
             "epsilon" => vp.epsilon = f()?,
             "data_exponent" => vp.data_exponent = f()?,
+            "normalise" => vp.normalise = f()?,
             "ratio" => {
                 vp.ratio = f()?;
                 lk.ratio = vp.ratio;
@@ -148,7 +149,7 @@ fn flow_params(cfg: &mut FlowConfig, params: &Bound<'_, PyDict>) -> PyResult<Opt
     arrays::refuse_unknown(
         "flow",
         &unknown,
-        "alpha, gamma, zeta, epsilon, data_exponent, ratio, min_size, warps, inner, sor_iters, omega, damping, presmooth, mesh_levels, median_radius, window_sigma, iterations, min_eigenvalue, spacing, threads",
+        "alpha, gamma, zeta, epsilon, data_exponent, normalise, ratio, min_size, warps, inner, sor_iters, omega, damping, presmooth, mesh_levels, median_radius, window_sigma, iterations, min_eigenvalue, spacing, threads",
     )?;
     Ok(threads)
 }

@@ -147,8 +147,8 @@ def flow(image1, image2, method="laplacian", mesh=None, **params):
         mesh: optional ``(points, triangles)``: points (N, 2) in texels of the images
             (x right, y down, pixel centres at integers), triangles (T, 3) vertex indices;
             the Laplacian term's mesh. Default: a regular grid of ``spacing`` pixels.
-        **params: the method's parameters: alpha, gamma, zeta, epsilon, data_exponent, ratio,
-            min_size, warps, inner, sor_iters, omega, damping, presmooth, mesh_levels,
+        **params: the method's parameters: alpha, gamma, zeta, epsilon, data_exponent,
+            normalise, ratio, min_size, warps, inner, sor_iters, omega, damping, presmooth, mesh_levels,
             median_radius, spacing (grid mesh, default 10); for "lk": window_sigma, iterations,
             min_eigenvalue, ratio, min_size, median_radius. ``threads=N`` runs on N threads
             (default: all cores). Unknown names raise TypeError.

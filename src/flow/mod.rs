@@ -110,8 +110,9 @@ impl Preset {
             Preset::Balanced => {}
             Preset::Fast => {
                 // measured on Middlebury (tools/tune; instructions on one thread, load
-                // excluded) against the schedules around it: these give mean EPE 0.441
-                // (1.85× balanced's) at 1/10.7 of balanced's instructions; the former
+                // excluded) against the schedules around it: these give mean EPE 0.415
+                // (1.82× balanced's 0.228; 0.441 against 0.239 before the data term's
+                // normalisation) at 1/10.7 of balanced's instructions; the former
                 // schedule (ratio 0.6, one level skipped, two warps of 15 sweeps, 5×5
                 // median) 0.408 at about 1/8; a 5×5 median 0.428 at 1/8.9; one warp of 15
                 // sweeps 0.460 at 1/13

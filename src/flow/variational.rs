@@ -29,8 +29,14 @@ pub enum Penalty {
     Quadratic,
 }
 
-/// Default β of the match term (see [`VariationalParams::match_weight`]).
-pub const DEFAULT_MATCH_WEIGHT: f32 = 100.0;
+/// Default β of the match term (see [`VariationalParams::match_weight`]), for the
+/// normalised data term of the defaults ([`VariationalParams::normalise`]): the matches of
+/// tests/sparse.rs recover their 33-pixel move from β = 3,000 to 30,000 (not at 1,000).
+pub const DEFAULT_MATCH_WEIGHT: f32 = 6000.0;
+
+/// β of the match term where the data term is not normalised (intensity units: `hs`, and
+/// the registration flow): the former default, in the same proportion to α.
+pub const UNNORMALISED_MATCH_WEIGHT: f32 = 100.0;
 /// Default Charbonnier ε of the match term (pixels).
 pub const DEFAULT_MATCH_EPSILON: f32 = 0.5;
 /// Default footprint half-width of a match (pixels of each level).
@@ -53,11 +59,17 @@ pub struct VariationalParams {
     /// (with [`Penalty::Charbonnier`]; 0.5 is the Charbonnier itself, which the smoothness
     /// term keeps). Below 0.5 it is more robust to outliers of the colour and gradient
     /// constancy (occlusions, specularities), as Sun, Roth and Black found (0.45 there):
-    /// on Middlebury 0.375 with α = 0.018 gives mean EPE 0.2336 against the default's
-    /// 0.2386, but the data term then outweighs the sparse matches of
-    /// [`Reference::flow_with`] (a 33-pixel move no longer recovered from 9 matches), so the
-    /// default stays 0.5. Exponents k/8 are computed with square roots, others with `powf`.
+    /// on Middlebury, without [`Self::normalise`], 0.375 with α = 0.018 gave mean EPE 0.2336
+    /// against 0.2386 for 0.5. With the normalised data term of the defaults it no longer
+    /// helps (0.45: 0.2295, 0.4 with α 0.5: 0.2286, against 0.2279 for 0.5), so the default
+    /// stays 0.5. Exponents k/8 are computed with square roots, others with `powf`.
     pub data_exponent: f32,
+    /// ζ of the data term's constraint normalisation (Zimmer, Bruhn and Weickert's "Optic
+    /// flow in harmony", as DeepFlow uses it): each channel's colour constraint divided by
+    /// |∇I|² + ζ², each gradient constraint by |∇I_x|² + ζ² (resp. |∇I_y|² + ζ²), so that a
+    /// constraint weighs the distance of the flow from its line in pixels, not in intensity;
+    /// 0 = none (intensity units, 0-1).
+    pub normalise: f32,
     /// Pyramid down-sampling factor.
     pub ratio: f32,
     /// The coarsest level is the last whose width and height are both at least this.
@@ -103,12 +115,13 @@ impl VariationalParams {
     /// Defaults of the `laplacian` method.
     pub fn laplacian() -> Self {
         VariationalParams {
-            alpha: 0.012,
+            alpha: 0.7,
             gamma: 1.0,
             zeta: 0.02,
             epsilon: 0.001,
             penalty: Penalty::Charbonnier,
             data_exponent: 0.5,
+            normalise: 0.01,
             ratio: 0.75,
             min_size: 20,
             warps: 5,
@@ -142,6 +155,8 @@ impl VariationalParams {
             gamma: 0.0,
             zeta: 0.0,
             penalty: Penalty::Quadratic,
+            normalise: 0.0,
+            match_weight: UNNORMALISED_MATCH_WEIGHT,
             median: MedianParams {
                 radius: 0,
                 ..MedianParams::default()
@@ -157,6 +172,7 @@ impl VariationalParams {
             && self.epsilon > 0.0
             && self.data_exponent > 0.0
             && self.data_exponent <= 1.0
+            && self.normalise >= 0.0
             && self.ratio > 0.1
             && self.ratio < 0.99
             && self.min_size >= 4
@@ -175,6 +191,7 @@ impl VariationalParams {
                 self.gamma,
                 self.zeta,
                 self.epsilon,
+                self.normalise,
                 self.match_weight,
                 self.match_epsilon,
                 self.match_radius,
@@ -662,6 +679,7 @@ fn tensor_row<const FIRST: bool>(
     y: usize,
     out: &mut [f32],
     scratch: &mut [f32],
+    z2: f32,
 ) {
     let put = put::<FIRST>;
     let r = y * w..(y + 1) * w;
@@ -674,7 +692,11 @@ fn tensor_row<const FIRST: bool>(
         let (e, rest) = rest.split_at_mut(w);
         let f = &mut rest[..w];
         for x in 0..w {
-            let (gx, gy, gz) = (x0[x], y0[x], z0[x]);
+            let (mut gx, mut gy, mut gz) = (x0[x], y0[x], z0[x]);
+            if z2 > 0.0 {
+                let n = (gx * gx + gy * gy + z2).sqrt().recip();
+                (gx, gy, gz) = (gx * n, gy * n, gz * n);
+            }
             put(&mut a[x], gx * gx);
             put(&mut b[x], gx * gy);
             put(&mut c[x], gy * gy);
@@ -703,12 +725,21 @@ fn tensor_row<const FIRST: bool>(
     let (e, f) = rest.split_at_mut(w);
     for x in 0..w {
         let (xx, xy, yy, xz, yz) = (ixx[x], ixy[x], iyy[x], ixz[x], iyz[x]);
-        put(&mut a[x], xx * xx + xy * xy);
-        put(&mut b[x], xx * xy + xy * yy);
-        put(&mut c[x], xy * xy + yy * yy);
-        put(&mut d[x], xx * xz + xy * yz);
-        put(&mut e[x], xy * xz + yy * yz);
-        put(&mut f[x], xz * xz + yz * yz);
+        // the x-derivative's constraint p = (xx, xy | xz) and the y-derivative's
+        // q = (xy, yy | yz), each normalised on its own
+        let (mut p, mut q) = ([xx, xy, xz], [xy, yy, yz]);
+        if z2 > 0.0 {
+            let n1 = (xx * xx + xy * xy + z2).sqrt().recip();
+            let n2 = (xy * xy + yy * yy + z2).sqrt().recip();
+            p = p.map(|t| t * n1);
+            q = q.map(|t| t * n2);
+        }
+        put(&mut a[x], p[0] * p[0] + q[0] * q[0]);
+        put(&mut b[x], p[0] * p[1] + q[0] * q[1]);
+        put(&mut c[x], p[1] * p[1] + q[1] * q[1]);
+        put(&mut d[x], p[0] * p[2] + q[0] * q[2]);
+        put(&mut e[x], p[1] * p[2] + q[1] * q[2]);
+        put(&mut f[x], p[2] * p[2] + q[2] * q[2]);
     }
 }
 
@@ -1033,6 +1064,7 @@ impl<'a> LevelSolver<'a> {
             deriv_x(ta, w, tb);
             deriv_y(ta, w, h, td);
             let (ix, iy, iz) = (&*tb, &*td, &*tc);
+            let z2 = self.p.normalise * self.p.normalise;
             self.j
                 .par_chunks_mut(np * w)
                 .enumerate()
@@ -1041,9 +1073,9 @@ impl<'a> LevelSolver<'a> {
                     || vec![0.0f32; 5 * w],
                     |scratch, (y, out)| {
                         if c == 0 {
-                            tensor_row::<true>(ix, iy, iz, w, h, y, out, scratch)
+                            tensor_row::<true>(ix, iy, iz, w, h, y, out, scratch, z2)
                         } else {
-                            tensor_row::<false>(ix, iy, iz, w, h, y, out, scratch)
+                            tensor_row::<false>(ix, iy, iz, w, h, y, out, scratch, z2)
                         }
                     },
                 );

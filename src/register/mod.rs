@@ -58,6 +58,10 @@ pub enum Mode {
     Chain,
 }
 
+/// Constraint normalisation of the registration flow's data term (see
+/// [`RegisterConfig::new`]).
+pub const REGISTER_NORMALISE: f32 = 0.0;
+
 /// Smoothness weight of the registration flow (see [`RegisterConfig::new`]).
 pub const REGISTER_ALPHA: f32 = 0.05;
 /// Gradient-constancy weight of the registration flow.
@@ -254,7 +258,10 @@ impl RegisterConfig {
     ///   scenes (folds about 1,000 → 31 at γ = 1);
     /// - a stronger mesh term (ζ = 0.5): fewer folds (80 → 60 at γ = 10) at equal error;
     /// - 4 warps a level and 10 SOR sweeps (instead of 5 and 15): the same error within
-    ///   0.01 mm, a fifth less time at 1024².
+    ///   0.01 mm, a fifth less time at 1024²;
+    /// - the unnormalised data term (ζₙ = 0, β = 100): the weights above were measured with
+    ///   it, and the normalised term that the Middlebury defaults use has not been re-tuned
+    ///   for UV maps, so registration keeps the term it was measured with.
     pub fn new(method: Method) -> Self {
         let mut flow = FlowConfig::new(method);
         flow.variational.median.weighted_radius = 0;
@@ -263,6 +270,8 @@ impl RegisterConfig {
         if method == Method::Laplacian || method == Method::Brox {
             flow.variational.alpha = REGISTER_ALPHA;
             flow.variational.gamma = REGISTER_GAMMA;
+            flow.variational.normalise = REGISTER_NORMALISE;
+            flow.variational.match_weight = crate::flow::variational::UNNORMALISED_MATCH_WEIGHT;
         }
         if method == Method::Laplacian {
             flow.variational.zeta = REGISTER_ZETA;
