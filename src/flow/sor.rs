@@ -355,6 +355,13 @@ impl RedBlack {
         let (gu, gv) = (&co.gu, &co.gv);
         let om = f32x8::splat(omega);
         let body = stride * h;
+        // Every array the sweep reads is (h + 2)·stride long (one pad row above and below,
+        // rows of `stride` values), which is what lets the loop below read without bounds
+        // checks: see the SAFETY note there.
+        let len = (h + 2) * stride;
+        let arrays: [&[f32]; 13] = [&du, &dv, ou, ov, wr, wd, wl, wu, m11, m12, m22, b1, b2];
+        assert!(arrays.iter().all(|a| a.len() == len));
+        assert!(!explicit || (gu.len() == len && gv.len() == len));
         du[stride..stride + body]
             .par_chunks_mut(stride)
             .zip(dv[stride..stride + body].par_chunks_mut(stride))
@@ -364,34 +371,42 @@ impl RedBlack {
                 let s = (c + y) & 1;
                 let count = (w - s).div_ceil(2);
                 let o = (y + 1) * stride;
+                assert!(dur.len() == stride && dvr.len() == stride && y < h);
                 let mut j = 1;
                 while j < 1 + count {
                     let at = o + j;
                     let (l, r) = (at + s - 1, at + s);
                     let (up, dn) = (at - stride, at + stride);
-                    let (el, er) = (load(wl, l), load(wr, at));
-                    let (eu, ed) = (load(wu, up), load(wd, at));
-                    let mut r1 = load(b1, at)
-                        + el * load(ou, l)
-                        + er * load(ou, r)
-                        + eu * load(ou, up)
-                        + ed * load(ou, dn);
-                    let mut r2 = load(b2, at)
-                        + el * load(ov, l)
-                        + er * load(ov, r)
-                        + eu * load(ov, up)
-                        + ed * load(ov, dn);
-                    if explicit {
-                        r1 -= load(gu, at);
-                        r2 -= load(gv, at);
+                    // SAFETY: j ≤ 1 + 8·⌊(count − 1)/8⌋ with count ≤ ⌈w/2⌉ ≤ stride − 2
+                    // rounded up to eight, so j + s + 7 < stride: every load of row o (l, at,
+                    // r, each eight wide) stays in row y + 1, `up` in row y ≥ 0 and `dn` in
+                    // row y + 2 ≤ h + 1, all within the (h + 2)·stride values asserted
+                    // above; dur and dvr are that row's `stride` values (j + 7 < stride).
+                    unsafe {
+                        let (el, er) = (load(wl, l), load(wr, at));
+                        let (eu, ed) = (load(wu, up), load(wd, at));
+                        let mut r1 = load(b1, at)
+                            + el * load(ou, l)
+                            + er * load(ou, r)
+                            + eu * load(ou, up)
+                            + ed * load(ou, dn);
+                        let mut r2 = load(b2, at)
+                            + el * load(ov, l)
+                            + er * load(ov, r)
+                            + eu * load(ov, up)
+                            + ed * load(ov, dn);
+                        if explicit {
+                            r1 -= load(gu, at);
+                            r2 -= load(gv, at);
+                        }
+                        let (i11, i12, i22) = (load(m11, at), load(m12, at), load(m22, at));
+                        let nu = i11 * r1 + i12 * r2;
+                        let nv = i12 * r1 + i22 * r2;
+                        let pu = load(dur, j);
+                        let pv = load(dvr, j);
+                        store(dur, j, pu + om * (nu - pu));
+                        store(dvr, j, pv + om * (nv - pv));
                     }
-                    let (i11, i12, i22) = (load(m11, at), load(m12, at), load(m22, at));
-                    let nu = i11 * r1 + i12 * r2;
-                    let nv = i12 * r1 + i22 * r2;
-                    let pu = load(dur, j);
-                    let pv = load(dvr, j);
-                    store(dur, j, pu + om * (nu - pu));
-                    store(dvr, j, pv + om * (nv - pv));
                     j += LANES;
                 }
             });
@@ -418,16 +433,28 @@ impl RedBlack {
     }
 }
 
+/// Eight values of `s` from `at`, unchecked (the half-sweep checks its bounds once per
+/// sweep and row instead of at each of its 21 loads: callgrind counted the per-load checks
+/// at about a third of the sweep's instructions).
+///
+/// # Safety
+/// `at + LANES <= s.len()`.
 #[inline(always)]
-fn load(s: &[f32], at: usize) -> f32x8 {
-    let mut a = [0.0f32; LANES];
-    a.copy_from_slice(&s[at..at + LANES]);
-    f32x8::from(a)
+unsafe fn load(s: &[f32], at: usize) -> f32x8 {
+    debug_assert!(at + LANES <= s.len());
+    f32x8::from(std::ptr::read_unaligned(
+        s.as_ptr().add(at) as *const [f32; LANES]
+    ))
 }
 
+/// Writes eight values of `s` from `at`, unchecked.
+///
+/// # Safety
+/// `at + LANES <= s.len()`.
 #[inline(always)]
-fn store(s: &mut [f32], at: usize, v: f32x8) {
-    s[at..at + LANES].copy_from_slice(v.as_array_ref());
+unsafe fn store(s: &mut [f32], at: usize, v: f32x8) {
+    debug_assert!(at + LANES <= s.len());
+    std::ptr::write_unaligned(s.as_mut_ptr().add(at) as *mut [f32; LANES], v.to_array());
 }
 
 #[cfg(test)]
