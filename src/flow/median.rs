@@ -27,10 +27,13 @@ pub struct MedianParams {
     /// last); the other warps use the plain median only. 1 = every warp.
     pub weighted_every: usize,
     /// The solver's warps of a level before this one (0-based) get no median at all
-    /// unless they are weighted-median warps (0 = every warp is filtered, the default).
-    /// Skipping the first warp of each level measured slightly better on Middlebury (mean
-    /// EPE 0.2378 against 0.2386) at a fifth less median work, but it weakens the sparse
-    /// matches of [`super::Reference::flow_with`] (their outliers are no longer outvoted).
+    /// unless they are weighted-median warps (0 = every warp is filtered). The default, 2,
+    /// leaves the first two of each level's five warps unfiltered: Middlebury mean EPE
+    /// 0.2278 against 0.2279 with every warp filtered (0.2282 from 1, 0.2340 with the plain
+    /// median on the weighted-median warps alone) at two fifths less plain-median work.
+    /// It is ignored (every warp filtered) when [`super::Reference::flow_with`] is given
+    /// sparse matches: unfiltered warps let the matches' outliers through
+    /// (tests/sparse.rs).
     pub plain_from: usize,
 }
 
@@ -43,7 +46,7 @@ impl Default for MedianParams {
             sigma_colour: 7.0 / 255.0,
             boundary_threshold: 0.5,
             weighted_every: 3,
-            plain_from: 0,
+            plain_from: 2,
         }
     }
 }

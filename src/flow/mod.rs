@@ -120,6 +120,9 @@ impl Preset {
                 p.sor_iters = p.sor_iters.div_ceil(2);
                 p.median.radius = p.median.radius.min(1);
                 p.median.weighted_radius = 0;
+                // both warps filtered (leaving the first unfiltered, as balanced leaves
+                // its first two: 0.418 against 0.415)
+                p.median.plain_from = 0;
                 p.finest_level = 2;
                 p.mesh_levels = p.mesh_levels.max(p.finest_level + 1);
             }

@@ -413,7 +413,18 @@ impl Reference {
                 ));
             }
         }
-        let p = &self.params;
+        // With matches every warp is median filtered: the plain median outvotes the
+        // matches' outliers, which skipping the first warps of a level lets through
+        // (tests/sparse.rs).
+        let with_matches;
+        let p = if use_matches && self.params.median.plain_from > 0 {
+            let mut q = self.params.clone();
+            q.median.plain_from = 0;
+            with_matches = q;
+            &with_matches
+        } else {
+            &self.params
+        };
         let nl = self.levels.len();
         // the target's coarser levels and data weights, each dropped once its level is done
         // (the finest level is the caller's target and mask, not copied)

@@ -62,6 +62,10 @@ pub enum Mode {
 /// [`RegisterConfig::new`]).
 pub const REGISTER_NORMALISE: f32 = 0.0;
 
+/// The registration flow filters every warp with the plain median (see
+/// [`RegisterConfig::new`]).
+pub const REGISTER_PLAIN_FROM: usize = 0;
+
 /// Smoothness weight of the registration flow (see [`RegisterConfig::new`]).
 pub const REGISTER_ALPHA: f32 = 0.05;
 /// Gradient-constancy weight of the registration flow.
@@ -261,10 +265,13 @@ impl RegisterConfig {
     ///   0.01 mm, a fifth less time at 1024²;
     /// - the unnormalised data term (ζₙ = 0, β = 100): the weights above were measured with
     ///   it, and the normalised term that the Middlebury defaults use has not been re-tuned
-    ///   for UV maps, so registration keeps the term it was measured with.
+    ///   for UV maps, so registration keeps the term it was measured with; likewise the
+    ///   plain median on every warp (the Middlebury defaults skip the first two of a
+    ///   level), which the sparse matches need.
     pub fn new(method: Method) -> Self {
         let mut flow = FlowConfig::new(method);
         flow.variational.median.weighted_radius = 0;
+        flow.variational.median.plain_from = REGISTER_PLAIN_FROM;
         flow.variational.warps = REGISTER_WARPS;
         flow.variational.sor_iters = REGISTER_SOR_ITERS;
         if method == Method::Laplacian || method == Method::Brox {
