@@ -171,16 +171,16 @@ pub fn filter_flow(
             if wr == 0 {
                 return;
             }
-            let mut pu: Vec<(f32, f32)> = Vec::with_capacity(spatial.len());
-            let mut pv: Vec<(f32, f32)> = Vec::with_capacity(spatial.len());
+            // the window's (value, weight) pairs: `cnt` of them kept, written in place
+            let mut pu = vec![(0.0f32, 0.0f32); spatial.len()];
+            let mut pv = vec![(0.0f32, 0.0f32); spatial.len()];
             let mut scratch: Vec<(f32, f32)> = Vec::with_capacity(spatial.len());
             for x in 0..w {
                 let i = y * w + x;
                 if edge[i] == 0 {
                     continue;
                 }
-                pu.clear();
-                pv.clear();
+                let mut cnt = 0usize;
                 // the window clipped to the image; k indexes the full window's spatial table
                 let side = 2 * wr + 1;
                 let (x0, x1) = (x.saturating_sub(wr), (x + wr).min(w - 1));
@@ -205,16 +205,22 @@ pub fn filter_flow(
                             let (e0, e1, e2) =
                                 (centre[0] - g0[k], centre[1] - g1[k], centre[2] - g2[k]);
                             let f = (e0 * e0 + e1 * e1 + e2 * e2) * inv2c * lut_scale;
-                            // f ≥ 0; beyond the table (or NaN) the weight is below 1e-5
-                            if f.is_nan() || f >= COLOUR_LUT_SIZE as f32 {
-                                continue;
-                            }
-                            // SAFETY: 0 ≤ f < COLOUR_LUT_SIZE, so it truncates to an index
-                            // of the table (the saturating `as` costs several instructions)
-                            let t = unsafe { f.to_int_unchecked::<u32>() } as usize;
+                            // f ≥ 0; beyond the table (or NaN) the weight is below 1e-5 and
+                            // the pair is dropped: written anyway, and kept by advancing
+                            // the count or not (no branch on the colours)
+                            let keep = f < COLOUR_LUT_SIZE as f32;
+                            // SAFETY: f ≥ 0 or NaN, and min(NaN, x) = x, so the argument is
+                            // in [0, COLOUR_LUT_SIZE − 1] and truncates to an index of the
+                            // table (the saturating `as` costs several instructions); where
+                            // f < COLOUR_LUT_SIZE it truncates as f itself does
+                            let t = unsafe {
+                                f.min((COLOUR_LUT_SIZE - 1) as f32)
+                                    .to_int_unchecked::<u32>()
+                            } as usize;
                             let wt = sp[k] * lut[t];
-                            pu.push((ru[k], wt));
-                            pv.push((rv[k], wt));
+                            pu[cnt] = (ru[k], wt);
+                            pv[cnt] = (rv[k], wt);
+                            cnt += keep as usize;
                         }
                         continue;
                     }
@@ -235,12 +241,13 @@ pub fn filter_flow(
                             continue;
                         }
                         let wt = spatial[ks] * lut[t];
-                        pu.push((su[j], wt));
-                        pv.push((sv[j], wt));
+                        pu[cnt] = (su[j], wt);
+                        pv[cnt] = (sv[j], wt);
+                        cnt += 1;
                     }
                 }
-                ur[x] = weighted_median_with(&mut pu, &mut scratch);
-                vr[x] = weighted_median_with(&mut pv, &mut scratch);
+                ur[x] = weighted_median_with(&mut pu[..cnt], &mut scratch);
+                vr[x] = weighted_median_with(&mut pv[..cnt], &mut scratch);
             }
         });
 }
