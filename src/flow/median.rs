@@ -6,7 +6,7 @@
 
 use crate::image::Image;
 use rayon::prelude::*;
-use wide::f32x8;
+use wide::{f32x8, CmpLt};
 
 /// Parameters of the flow median filter.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -201,7 +201,35 @@ pub fn filter_flow(
                         let (ru, rv) = (&su[a..b], &sv[a..b]);
                         let g = &guide.data;
                         let (g0, g1, g2) = (&g[a..b], &g[n + a..n + b], &g[2 * n + a..2 * n + b]);
-                        for k in 0..m {
+                        // eight neighbours at a time: their table indices and the keep
+                        // bits in f32x8 arithmetic (the scalar loop's operations in its
+                        // order, so the same indices), the table and the writes per lane
+                        let mut k = 0;
+                        while k + LANES <= m {
+                            let ld = |s: &[f32]| -> f32x8 {
+                                let a: [f32; LANES] = s[k..k + LANES].try_into().unwrap();
+                                f32x8::from(a)
+                            };
+                            let e0 = f32x8::splat(centre[0]) - ld(g0);
+                            let e1 = f32x8::splat(centre[1]) - ld(g1);
+                            let e2 = f32x8::splat(centre[2]) - ld(g2);
+                            let f = (e0 * e0 + e1 * e1 + e2 * e2)
+                                * f32x8::splat(inv2c)
+                                * f32x8::splat(lut_scale);
+                            let keep = f.cmp_lt(f32x8::splat(COLOUR_LUT_SIZE as f32)).move_mask();
+                            // truncated as the scalar loop's `to_int_unchecked` does where
+                            // kept; elsewhere (large, NaN: i32::MIN) clamped into the table
+                            let t = f.trunc_int().to_array();
+                            for l in 0..LANES {
+                                let ti = (t[l] as u32).min(COLOUR_LUT_SIZE as u32 - 1) as usize;
+                                let wt = sp[k + l] * lut[ti];
+                                pu[cnt] = (ru[k + l], wt);
+                                pv[cnt] = (rv[k + l], wt);
+                                cnt += ((keep >> l) & 1) as usize;
+                            }
+                            k += LANES;
+                        }
+                        for k in k..m {
                             let (e0, e1, e2) =
                                 (centre[0] - g0[k], centre[1] - g1[k], centre[2] - g2[k]);
                             let f = (e0 * e0 + e1 * e1 + e2 * e2) * inv2c * lut_scale;
