@@ -80,7 +80,10 @@ pub struct VariationalParams {
     pub inner: usize,
     /// SOR sweeps per fixed-point iteration.
     pub sor_iters: usize,
-    /// SOR relaxation factor.
+    /// SOR relaxation factor. The `laplacian` and `brox` defaults, 10 sweeps at ω = 1.9,
+    /// were measured on Middlebury against the 15 sweeps at ω = 1.8 before them (mean EPE
+    /// 0.2268 against 0.2278; at ω = 1.9, 8 to 15 sweeps gave 0.2266-0.2300 with no trend,
+    /// the solver's remaining error below what the warps and medians change).
     pub omega: f32,
     /// Tikhonov damping of the increment: `damping · α · |dw|²` is added to each warp's
     /// energy (as in Ce Liu's implementation, where it is 0.05). It keeps single pixels with
@@ -126,8 +129,8 @@ impl VariationalParams {
             min_size: 20,
             warps: 5,
             inner: 1,
-            sor_iters: 15,
-            omega: 1.8,
+            sor_iters: 10,
+            omega: 1.9,
             damping: 0.05,
             presmooth: 0.6,
             median: MedianParams::default(),
@@ -156,6 +159,10 @@ impl VariationalParams {
             zeta: 0.0,
             penalty: Penalty::Quadratic,
             normalise: 0.0,
+            // the schedule Horn-Schunck was measured with (0.5021 mean EPE; 10 sweeps at
+            // ω = 1.9: 0.5029)
+            sor_iters: 15,
+            omega: 1.8,
             match_weight: UNNORMALISED_MATCH_WEIGHT,
             median: MedianParams {
                 radius: 0,

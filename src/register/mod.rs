@@ -76,6 +76,9 @@ pub const REGISTER_ZETA: f32 = 0.5;
 pub const REGISTER_WARPS: usize = 4;
 /// SOR sweeps per fixed-point iteration of the registration flow.
 pub const REGISTER_SOR_ITERS: usize = 10;
+/// SOR relaxation factor of the registration flow (the value its weights were measured
+/// with; the Middlebury defaults use 1.9).
+pub const REGISTER_OMEGA: f32 = 1.8;
 
 /// Default pre-alignment of the registration flow. Measured (visible-vertex mean / p95,
 /// mm; docs/results.md, "Registration"): the same on the shipped sample (0.279 / 0.801 without,
@@ -274,6 +277,7 @@ impl RegisterConfig {
         flow.variational.median.plain_from = REGISTER_PLAIN_FROM;
         flow.variational.warps = REGISTER_WARPS;
         flow.variational.sor_iters = REGISTER_SOR_ITERS;
+        flow.variational.omega = REGISTER_OMEGA;
         if method == Method::Laplacian || method == Method::Brox {
             flow.variational.alpha = REGISTER_ALPHA;
             flow.variational.gamma = REGISTER_GAMMA;
