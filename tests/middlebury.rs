@@ -59,8 +59,8 @@ fn classic_methods_are_proper_on_rubberwhale() {
     ignore = "accuracy check: run with cargo test --release"
 )]
 fn the_fast_preset_stays_within_twice_the_default_error() {
-    // Measured: fast 0.212 (RubberWhale) and 0.453 (Venus) against balanced's 0.100 and
-    // 0.291; over the eight pairs 0.415 against 0.228 (1.82×).
+    // Measured: fast 0.210 (RubberWhale) and 0.458 (Venus) against balanced's 0.101 and
+    // 0.289; over the eight pairs 0.418 against 0.227 (1.84×).
     let fast = FlowConfig::preset(Method::Laplacian, Preset::Fast);
     let rw = run_with(&fast, "RubberWhale");
     let venus = run_with(&fast, "Venus");

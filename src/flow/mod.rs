@@ -110,12 +110,15 @@ impl Preset {
             Preset::Balanced => {}
             Preset::Fast => {
                 // measured on Middlebury (tools/tune; instructions on one thread, load
-                // excluded) against the schedules around it: these give mean EPE 0.415
-                // (1.82× balanced's 0.228; 0.441 against 0.239 before the data term's
-                // normalisation) at 1/10.7 of balanced's instructions; the former
-                // schedule (ratio 0.6, one level skipped, two warps of 15 sweeps, 5×5
-                // median) 0.408 at about 1/8; a 5×5 median 0.428 at 1/8.9; one warp of 15
-                // sweeps 0.460 at 1/13
+                // excluded) against the schedules around it: these give mean EPE 0.418
+                // (1.84× balanced's 0.2268; 0.441 against 0.239 before the data term's
+                // normalisation) at 1/10.7 of balanced's instructions when balanced had 15
+                // sweeps (1/8.0 of its time since it has 10, in one process, best of
+                // three); the former schedule (ratio 0.6, one level skipped, two warps of
+                // 15 sweeps, 5×5 median) 0.408 at about 1/8; a 5×5 median 0.428 at 1/8.9;
+                // one warp of 15 sweeps 0.460 at 1/13. One warp of balanced's sweeps and
+                // median gives 0.433 at 1/10.2 of the time, but leaves a 2.5-pixel shift of
+                // a 96×80 image at 1.5 pixels of error (too few levels for one warp each)
                 p.warps = p.warps.min(2);
                 p.sor_iters = p.sor_iters.div_ceil(2);
                 p.median.radius = p.median.radius.min(1);
