@@ -21,7 +21,7 @@ pub struct FlowArgs {
     /// Flow method.
     #[arg(long, value_enum, default_value_t = Method::Laplacian)]
     pub method: Method,
-    /// Speed against accuracy: `fast` (8-18× faster, a preview), `balanced` (the
+    /// Speed against accuracy: `fast` (6-14× faster, a preview), `balanced` (the
     /// defaults) or `accurate` (slower). `lk` ignores it.
     #[arg(long, value_enum, default_value_t = Preset::Balanced)]
     pub preset: Preset,

@@ -79,8 +79,9 @@ pub const DEFAULT_GRID_SPACING: f32 = 10.0;
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
-    /// 8-9.4× faster than `balanced` on Middlebury and 15-18× on a 1024² pair (measured
-    /// through the CLI, each beside `balanced` in one run), at 1.85× its mean EPE on
+    /// 6.4× faster than `balanced` on Middlebury (8× in one process) and 14× on a 1024²
+    /// pair (measured through the CLI, each beside `balanced` in one run, since balanced's
+    /// sweeps were cut to 10; 8-9.6× and 15-20× before), at 1.84× its mean EPE on
     /// Middlebury: the two finest pyramid levels skipped (the flow solved at 0.75² ≈ 0.56
     /// of the resolution, then interpolated), two warps a level, about half the sweeps, a plain 3×3 median only. A
     /// preview.
