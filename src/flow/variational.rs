@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
 use crate::image::{
     deriv_x, deriv_x_row, deriv_y, deriv_y_row, gaussian_blur, gaussian_blur_plane, resize,
-    warp_channel_into, Image, Pyramid,
+    warp_channel_into, warp_into, Image, Pyramid,
 };
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -520,6 +520,12 @@ const MESH_TASK_ROWS: usize = 512;
 /// Fewest pixels one rayon task of a row-wise pass takes.
 const ROW_TASK_PIXELS: usize = 8192;
 
+/// Most memory that warping the target in all its channels at once may add over warping
+/// one channel at a time (the other channels' planes): 32 MiB, a 2048² three-channel level
+/// (instructions of the warp on Middlebury a third lower; a 4096² level warps one channel
+/// at a time, as every level did before).
+const JOINT_WARP_BYTES: usize = 32 << 20;
+
 /// Eight consecutive values of `s` from `at`.
 #[inline(always)]
 fn load8(s: &[f32], at: usize) -> f32x8 {
@@ -870,6 +876,10 @@ struct LevelSolver<'a> {
     /// pre-smoothing buffer, blended image, temporal difference, derivatives); the first
     /// holds the smoothness weights.
     t: [Vec<f32>; 4],
+    /// The target warped in all its channels at once, where those planes are small
+    /// enough ([`JOINT_WARP_BYTES`]): the interpolation weights are then computed once per
+    /// pixel instead of once per channel. Empty where each channel is warped by itself.
+    warped: Image,
     /// Target data weight at this level, and warped by the current flow.
     tmask: Option<&'a [f32]>,
     tmask_w: Vec<f32>,
@@ -937,6 +947,11 @@ impl<'a> LevelSolver<'a> {
             h,
             nc,
             t: [z(), z(), z(), z()],
+            warped: if nc > 1 && (nc - 1) * n * std::mem::size_of::<f32>() <= JOINT_WARP_BYTES {
+                Image::new(w, h, nc)
+            } else {
+                Image::new(0, 0, nc)
+            },
             tmask_w: if tmask.is_some() {
                 vec![1.0; n]
             } else {
@@ -1057,17 +1072,28 @@ impl<'a> LevelSolver<'a> {
         }
         let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
         let [ta, tb, tc, td] = &mut self.t;
+        let joint = self.warped.width == w && self.warped.height == h && w * h > 0;
+        if joint {
+            // every channel at once, the out-of-image flags with them (the same values as
+            // one channel at a time)
+            warp_into(self.i2, u, v, &mut self.warped, Some(&mut self.outside[..]));
+        }
         for c in 0..nc {
             let i1 = self.rl.smooth.plane(c);
-            // the target's channel warped by the flow (td; the out-of-image flags with the
-            // first), pre-smoothed into tb (ta: the blur's buffer)
-            let flags = if c == 0 {
-                Some(&mut self.outside[..])
+            // the target's channel warped by the flow (td, or its plane of the joint warp;
+            // the out-of-image flags with the first), pre-smoothed into tb (ta: the blur's
+            // buffer)
+            if joint {
+                gaussian_blur_plane(self.warped.plane(c), w, h, self.p.presmooth, tb, ta);
             } else {
-                None
-            };
-            warp_channel_into(self.i2, c, u, v, td, flags);
-            gaussian_blur_plane(td, w, h, self.p.presmooth, tb, ta);
+                let flags = if c == 0 {
+                    Some(&mut self.outside[..])
+                } else {
+                    None
+                };
+                warp_channel_into(self.i2, c, u, v, td, flags);
+                gaussian_blur_plane(td, w, h, self.p.presmooth, tb, ta);
+            }
             // blended image for the spatial derivatives (ta), temporal difference (tc)
             let i2w = &*tb;
             ta.par_iter_mut()
