@@ -639,7 +639,7 @@ fn weight_sum(s: &[(f32, f32)]) -> f32 {
 
 /// The weighted median of a short range with `target` weight still to accumulate: the
 /// smallest value whose weight of values at or below it reaches `target` (the largest
-/// value if rounding leaves none), by all pairs' comparisons, without branches on them.
+/// value if rounding leaves none), by comparing every pair with every other (no sorting).
 #[inline]
 fn small_weighted_median(s: &[(f32, f32)], target: f32) -> f32 {
     let mut best = f32::INFINITY;

@@ -522,7 +522,7 @@ const ROW_TASK_PIXELS: usize = 8192;
 
 /// Most memory that warping the target in all its channels at once may add over warping
 /// one channel at a time (the other channels' planes): 32 MiB, a 2048² three-channel level
-/// (instructions of the warp on Middlebury a third lower; a 4096² level warps one channel
+/// (the warp's instructions on Middlebury less than half; a 4096² level warps one channel
 /// at a time, as every level did before).
 const JOINT_WARP_BYTES: usize = 32 << 20;
 
@@ -878,8 +878,8 @@ struct LevelSolver<'a> {
     t: [Vec<f32>; 4],
     /// The target warped in all its channels at once, where those planes are small
     /// enough ([`JOINT_WARP_BYTES`]): the interpolation weights are then computed once per
-    /// pixel instead of once per channel. Empty where each channel is warped by itself.
-    warped: Image,
+    /// pixel instead of once per channel. None where each channel is warped by itself.
+    warped: Option<Image>,
     /// Target data weight at this level, and warped by the current flow.
     tmask: Option<&'a [f32]>,
     tmask_w: Vec<f32>,
@@ -947,11 +947,8 @@ impl<'a> LevelSolver<'a> {
             h,
             nc,
             t: [z(), z(), z(), z()],
-            warped: if nc > 1 && (nc - 1) * n * std::mem::size_of::<f32>() <= JOINT_WARP_BYTES {
-                Image::new(w, h, nc)
-            } else {
-                Image::new(0, 0, nc)
-            },
+            warped: (nc > 1 && (nc - 1) * n * std::mem::size_of::<f32>() <= JOINT_WARP_BYTES)
+                .then(|| Image::new(w, h, nc)),
             tmask_w: if tmask.is_some() {
                 vec![1.0; n]
             } else {
@@ -1072,19 +1069,18 @@ impl<'a> LevelSolver<'a> {
         }
         let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
         let [ta, tb, tc, td] = &mut self.t;
-        let joint = self.warped.width == w && self.warped.height == h && w * h > 0;
-        if joint {
+        if let Some(all) = &mut self.warped {
             // every channel at once, the out-of-image flags with them (the same values as
             // one channel at a time)
-            warp_into(self.i2, u, v, &mut self.warped, Some(&mut self.outside[..]));
+            warp_into(self.i2, u, v, all, Some(&mut self.outside[..]));
         }
         for c in 0..nc {
             let i1 = self.rl.smooth.plane(c);
             // the target's channel warped by the flow (td, or its plane of the joint warp;
             // the out-of-image flags with the first), pre-smoothed into tb (ta: the blur's
             // buffer)
-            if joint {
-                gaussian_blur_plane(self.warped.plane(c), w, h, self.p.presmooth, tb, ta);
+            if let Some(all) = &self.warped {
+                gaussian_blur_plane(all.plane(c), w, h, self.p.presmooth, tb, ta);
             } else {
                 let flags = if c == 0 {
                     Some(&mut self.outside[..])
