@@ -93,7 +93,9 @@ fn median(c: &mut Criterion) {
             |b, &weighted| {
                 b.iter_batched(
                     || (base_u.clone(), base_v.clone()),
-                    |(mut u, mut v)| filter_flow(&mut u, &mut v, &guide, &p, weighted, &mut s),
+                    |(mut u, mut v)| {
+                        filter_flow(&mut u, &mut v, &guide, &p, weighted, None, &mut s)
+                    },
                     criterion::BatchSize::LargeInput,
                 )
             },

@@ -32,12 +32,13 @@ fn run_with(cfg: &FlowConfig, seq: &str) -> f64 {
     ignore = "accuracy check: run with cargo test --release"
 )]
 fn laplacian_meets_its_epe_bound_on_two_middlebury_pairs() {
-    // Measured on the full eight pairs the default `laplacian` scores ≤ 0.25 mean EPE;
-    // on these two it scores about 0.10 (RubberWhale) and 0.32 (Venus).
+    // Measured on the full eight pairs the default `laplacian` scores 0.217 mean EPE; on
+    // these two it scores 0.101 (RubberWhale) and 0.276 (Venus). Without the weighted
+    // median's occlusion weights Venus gives 0.289, above the bound.
     let rw = run(Method::Laplacian, "RubberWhale");
     let venus = run(Method::Laplacian, "Venus");
     assert!(rw < 0.13, "RubberWhale EPE {rw}");
-    assert!(venus < 0.36, "Venus EPE {venus}");
+    assert!(venus < 0.284, "Venus EPE {venus}");
     assert!(0.5 * (rw + venus) < 0.25);
 }
 
@@ -60,7 +61,7 @@ fn classic_methods_are_proper_on_rubberwhale() {
 )]
 fn the_fast_preset_stays_within_twice_the_default_error() {
     // Measured: fast 0.210 (RubberWhale) and 0.458 (Venus) against balanced's 0.101 and
-    // 0.289; over the eight pairs 0.418 against 0.227 (1.84×).
+    // 0.276; over the eight pairs 0.418 against 0.217 (1.93×).
     let fast = FlowConfig::preset(Method::Laplacian, Preset::Fast);
     let rw = run_with(&fast, "RubberWhale");
     let venus = run_with(&fast, "Venus");

@@ -50,6 +50,8 @@ fn main() {
             "ratio" => p.ratio = v.parse().unwrap(),
             "exponent" => p.data_exponent = v.parse().unwrap(),
             "norm" => p.normalise = v.parse().unwrap(),
+            "occe" => p.median.sigma_occ_error = v.parse().unwrap(),
+            "occd" => p.median.sigma_occ_div = v.parse().unwrap(),
             "pfrom" => p.median.plain_from = v.parse().unwrap(),
             "levels" => p.mesh_levels = v.parse().unwrap(),
             "finest" => p.finest_level = v.parse().unwrap(),

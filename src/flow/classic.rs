@@ -162,13 +162,13 @@ pub fn lucas_kanade(
                 // a plain median after each iteration keeps single divergent windows from
                 // spreading to the next iteration and level (0.887 mean EPE on Middlebury
                 // against 1.057 with one median per level only)
-                filter_flow(&mut u, &mut v, a, &median, false, &mut scratch);
+                filter_flow(&mut u, &mut v, a, &median, false, None, &mut scratch);
             }
         }
         let f = fill_unreliable(&mut u, &mut v, &reliable, w, h);
         if p.median_radius > 0 {
             // and once more after the fill, before the level is passed on
-            filter_flow(&mut u, &mut v, a, &median, false, &mut scratch);
+            filter_flow(&mut u, &mut v, a, &median, false, None, &mut scratch);
         }
         if l == 0 {
             filled = f;

@@ -35,6 +35,21 @@ pub struct MedianParams {
     /// sparse matches: unfiltered warps let the matches' outliers through
     /// (tests/sparse.rs).
     pub plain_from: usize,
+    /// σₑ of the occlusion weight's brightness term (intensities in [0, 1]; 0 = no
+    /// occlusion weight). The weighted median's weights are multiplied by each
+    /// neighbour's likelihood of being visible, exp(−e²/2σₑ²)·exp(−d²/2σ_d²), where e² is
+    /// the mean over the channels of the squared difference between the reference and the
+    /// warped target, and d the flow's divergence where negative (Sun, Roth and Black's
+    /// Classic+NL): an occluded pixel's flow is unreliable and should not outvote its
+    /// visible neighbours. The default, 0.04 (10/255) with σ_d 0.3, gives Middlebury mean
+    /// EPE 0.2171 against 0.2268 without, every pair the same or better, for 1.8 % more
+    /// instructions (0.2170 before the weights were floored at 10⁻⁶; σₑ 0.03: 0.2163,
+    /// 0.06: 0.2194; Sun et al.'s 20/255 with their σ_d: 0.2197; the divergence term
+    /// alone 0.2214).
+    pub sigma_occ_error: f32,
+    /// σ_d of the occlusion weight's divergence term, pixels a pixel (0 = no divergence
+    /// term; σ_d 0.2: 0.2192, 0.4: 0.2188 mean EPE).
+    pub sigma_occ_div: f32,
 }
 
 impl Default for MedianParams {
@@ -47,6 +62,8 @@ impl Default for MedianParams {
             boundary_threshold: 0.5,
             weighted_every: 3,
             plain_from: 2,
+            sigma_occ_error: 0.04,
+            sigma_occ_div: 0.3,
         }
     }
 }
@@ -68,6 +85,7 @@ pub fn filter_flow(
     guide: &Image,
     p: &MedianParams,
     weighted: bool,
+    occ: Option<&[f32]>,
     s: &mut MedianScratch,
 ) {
     if p.radius == 0 {
@@ -198,6 +216,7 @@ pub fn filter_flow(
                         let (a, b) = (yy * w + x0, yy * w + x1 + 1);
                         let m = b - a;
                         let sp = &spatial[krow + x0 + wr - x..][..m];
+                        let oc = occ.map(|o| &o[a..b]);
                         let (ru, rv) = (&su[a..b], &sv[a..b]);
                         let g = &guide.data;
                         let (g0, g1, g2) = (&g[a..b], &g[n + a..n + b], &g[2 * n + a..2 * n + b]);
@@ -222,7 +241,10 @@ pub fn filter_flow(
                             let t = f.trunc_int().to_array();
                             for l in 0..LANES {
                                 let ti = (t[l] as u32).min(COLOUR_LUT_SIZE as u32 - 1) as usize;
-                                let wt = sp[k + l] * lut[ti];
+                                let mut wt = sp[k + l] * lut[ti];
+                                if let Some(o) = oc {
+                                    wt *= o[k + l];
+                                }
                                 pu[cnt] = (ru[k + l], wt);
                                 pv[cnt] = (rv[k + l], wt);
                                 cnt += ((keep >> l) & 1) as usize;
@@ -245,7 +267,10 @@ pub fn filter_flow(
                                 f.min((COLOUR_LUT_SIZE - 1) as f32)
                                     .to_int_unchecked::<u32>()
                             } as usize;
-                            let wt = sp[k] * lut[t];
+                            let mut wt = sp[k] * lut[t];
+                            if let Some(o) = oc {
+                                wt *= o[k];
+                            }
                             pu[cnt] = (ru[k], wt);
                             pv[cnt] = (rv[k], wt);
                             cnt += keep as usize;
@@ -268,7 +293,10 @@ pub fn filter_flow(
                         if t >= COLOUR_LUT_SIZE {
                             continue;
                         }
-                        let wt = spatial[ks] * lut[t];
+                        let mut wt = spatial[ks] * lut[t];
+                        if let Some(o) = occ {
+                            wt *= o[j];
+                        }
                         pu[cnt] = (su[j], wt);
                         pv[cnt] = (sv[j], wt);
                         cnt += 1;
@@ -773,6 +801,17 @@ mod tests {
         assert_eq!(weighted_median(&mut p), 5.0);
     }
 
+    /// [`filter_flow`] on a weighted-median warp with fresh scratch.
+    fn filter_weighted(
+        u: &mut [f32],
+        v: &mut [f32],
+        guide: &Image,
+        p: &MedianParams,
+        occ: Option<&[f32]>,
+    ) {
+        filter_flow(u, v, guide, p, true, occ, &mut MedianScratch::default());
+    }
+
     #[test]
     fn plain_median_removes_an_outlier_and_keeps_constants() {
         let (w, h) = (9, 7);
@@ -784,14 +823,7 @@ mod tests {
             weighted_radius: 0,
             ..Default::default()
         };
-        filter_flow(
-            &mut u,
-            &mut v,
-            &guide,
-            &p,
-            true,
-            &mut MedianScratch::default(),
-        );
+        filter_weighted(&mut u, &mut v, &guide, &p, None);
         assert!(u.iter().all(|x| *x == 1.0));
         assert!(v.iter().all(|x| *x == -2.0));
     }
@@ -813,18 +845,37 @@ mod tests {
             }
         }
         let p = MedianParams::default();
-        filter_flow(
-            &mut u,
-            &mut v,
-            &guide,
-            &p,
-            true,
-            &mut MedianScratch::default(),
-        );
+        filter_weighted(&mut u, &mut v, &guide, &p, None);
         for y in 0..h {
             for x in 0..w {
                 let want = if (12..15).contains(&x) { 3.0 } else { 0.0 };
                 assert_eq!(u[y * w + x], want, "({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn occluded_neighbours_do_not_outvote_visible_ones() {
+        // A uniform guide (equal colour weights) and a flow step at column 15: the pixel
+        // at column 16 sees six columns of the right side and three of the left in its
+        // 9×9 window, so it keeps the right side's flow, unless the right side is marked
+        // occluded; then the visible left side decides.
+        let (w, h) = (30, 20);
+        let guide = Image::new(w, h, 3);
+        let step = |x: usize| if x >= 15 { 2.0 } else { 0.0 };
+        let u0: Vec<f32> = (0..w * h).map(|i| step(i % w)).collect();
+        let occ: Vec<f32> = (0..w * h)
+            .map(|i| if i % w >= 15 { 1e-4 } else { 1.0 })
+            .collect();
+        let p = MedianParams::default();
+        for (o, want) in [(None, 2.0), (Some(&occ[..]), 0.0)] {
+            let (mut u, mut v) = (u0.clone(), vec![0.0; w * h]);
+            filter_weighted(&mut u, &mut v, &guide, &p, o);
+            for y in 0..h {
+                assert_eq!(u[y * w + 16], want, "row {y}, occlusion {}", o.is_some());
+                // far from the step, nothing changes
+                assert_eq!(u[y * w + 25], 2.0);
+                assert_eq!(u[y * w + 3], 0.0);
             }
         }
     }

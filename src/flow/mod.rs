@@ -79,12 +79,11 @@ pub const DEFAULT_GRID_SPACING: f32 = 10.0;
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
-    /// 6.4× faster than `balanced` on Middlebury (8× in one process) and 14× on a 1024²
-    /// pair (measured through the CLI, each beside `balanced` in one run, since balanced's
-    /// sweeps were cut to 10; 8-9.6× and 15-20× before), at 1.84× its mean EPE on
-    /// Middlebury: the two finest pyramid levels skipped (the flow solved at 0.75² ≈ 0.56
-    /// of the resolution, then interpolated), two warps a level, about half the sweeps, a plain 3×3 median only. A
-    /// preview.
+    /// 6.5-7.5× faster than `balanced` on Middlebury (8.8-9.5× in one process) and 16-18× on a
+    /// 1024² pair (measured through the CLI, each beside `balanced` in one run), at 1.93× its
+    /// mean EPE on Middlebury (0.418 against 0.217): the two finest pyramid levels skipped
+    /// (the flow solved at 0.75² ≈ 0.56 of the resolution, then interpolated), two warps a
+    /// level, about half the sweeps, a plain 3×3 median only. A preview.
     Fast,
     /// The documented defaults of each method.
     Balanced,
@@ -112,14 +111,20 @@ impl Preset {
             Preset::Fast => {
                 // measured on Middlebury (tools/tune; instructions on one thread, load
                 // excluded) against the schedules around it: these give mean EPE 0.418
-                // (1.84× balanced's 0.2268; 0.441 against 0.239 before the data term's
-                // normalisation) at 1/10.7 of balanced's instructions when balanced had 15
-                // sweeps (1/8.0 of its time since it has 10, in one process, best of
-                // three); the former schedule (ratio 0.6, one level skipped, two warps of
-                // 15 sweeps, 5×5 median) 0.408 at about 1/8; a 5×5 median 0.428 at 1/8.9;
-                // one warp of 15 sweeps 0.460 at 1/13. One warp of balanced's sweeps and
-                // median gives 0.433 at 1/10.2 of the time, but leaves a 2.5-pixel shift of
-                // a 96×80 image at 1.5 pixels of error (too few levels for one warp each)
+                // (1.93× balanced's 0.2170 since its weighted median has occlusion
+                // weights, 1.84× its 0.2268 before; 0.441 against 0.239 before the data
+                // term's normalisation) at 1/10.7 of balanced's instructions when balanced
+                // had 15 sweeps (1/8.0 of its time since it has 10, in one process, best
+                // of three); the former schedule (ratio 0.6, one level skipped, two warps
+                // of 15 sweeps, 5×5 median) 0.408 at about 1/8; a 5×5 median 0.428 at
+                // 1/8.9; one warp of 15 sweeps 0.460 at 1/13. One warp of balanced's
+                // sweeps and median gives 0.433 at 1/10.2 of the time, but leaves a
+                // 2.5-pixel shift of a 96×80 image at 1.5 pixels of error (too few levels
+                // for one warp each). Three levels skipped with the occlusion-weighted 9×9
+                // median on the last warp: 0.416 / 0.418 with 10 / 8 sweeps at 0.95 /
+                // 0.94 of these instructions, 0.408 with a 5×5 plain median at 1.02, 0.440
+                // with a 7×7 weighted median and 8 sweeps at 0.83 (RubberWhale and
+                // Urban2, one thread); three levels skipped alone: 0.492
                 p.warps = p.warps.min(2);
                 p.sor_iters = p.sor_iters.div_ceil(2);
                 p.median.radius = p.median.radius.min(1);

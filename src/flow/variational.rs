@@ -495,7 +495,9 @@ impl Reference {
                 LevelMatches::default()
             };
             let mut solver = LevelSolver::new(rl, i2, tmask, &lm, p);
-            solver.run(&mut u, &mut v);
+            // on a worker of the pool (a no-op when called on one): the level's parallel
+            // loops then fork and join locally, not each injected from outside and waited for
+            rayon::scope(|_| solver.run(&mut u, &mut v));
             (pw, ph) = (w, h);
             progress(nl - l, nl);
         }
@@ -767,6 +769,41 @@ fn tensor_row<const FIRST: bool>(
     }
 }
 
+/// Row `y` of [`LevelSolver::occlusion`]: `e2` the squared data residual summed over the
+/// channels, `ie` = 1/(2σₑ² · channels), `id` = 1/(2σ_d²) (0: no divergence term).
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn occlusion_row(
+    e2: &[f32],
+    u: &[f32],
+    v: &[f32],
+    w: usize,
+    h: usize,
+    y: usize,
+    ie: f32,
+    id: f32,
+    row: &mut [f32],
+) {
+    let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));
+    // central differences, one-sided at the border
+    let sy = 1.0 / (yp - ym).max(1) as f32;
+    let (ur, vm, vp) = (&u[y * w..][..w], &v[ym * w..][..w], &v[yp * w..][..w]);
+    let er = &e2[y * w..][..w];
+    for (x, o) in row.iter_mut().enumerate().take(w) {
+        let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
+        let sx = if xp - xm == 2 { 0.5 } else { 1.0 };
+        let div = (ur[xp] - ur[xm]) * sx + (vp[x] - vm[x]) * sy;
+        let dn = div.min(0.0);
+        // floored: where a whole window is occluded its weighted median stays a weighted
+        // median of its flow (the centre's colour and spatial weights are 1), instead of
+        // the smallest value of weights that all underflowed to 0
+        *o = (-(er[x] * ie) - dn * dn * id).exp().max(MIN_VISIBILITY);
+    }
+}
+
+/// The smallest occlusion weight of [`occlusion_row`].
+const MIN_VISIBILITY: f32 = 1e-6;
+
 /// Row `y` of the smoothness weights α ψ'(|∇(u + du)|² + |∇(v + dv)|²) (forward
 /// differences, zero across the last column and row).
 #[allow(clippy::too_many_arguments)]
@@ -907,6 +944,8 @@ struct LevelSolver<'a> {
     mu: Vec<f32>,
     mv: Vec<f32>,
     median: MedianScratch,
+    /// Occlusion likelihood per pixel for the weighted median (empty when unused).
+    occ: Vec<f32>,
     /// The packed red-black solver of each warp's linear system.
     rb: RedBlack,
     /// Packed indices ([`RedBlack::flat`]) of the mesh operator's columns and support.
@@ -971,6 +1010,7 @@ impl<'a> LevelSolver<'a> {
             mu: Vec::new(),
             mv: Vec::new(),
             median: MedianScratch::default(),
+            occ: Vec::new(),
             rb: RedBlack::new(w, h, rl.mesh.is_some()),
             pcols: Vec::new(),
             psupport: Vec::new(),
@@ -980,7 +1020,13 @@ impl<'a> LevelSolver<'a> {
     fn run(&mut self, u: &mut [f32], v: &mut [f32]) {
         let rl = self.rl;
         for warp in 0..self.p.warps {
-            self.linearise(u, v);
+            let every = self.p.median.weighted_every.max(1);
+            let weighted = warp + 1 == self.p.warps || (warp + 1) % every == 0;
+            let occlusion = weighted
+                && self.p.median.radius > 0
+                && self.p.median.weighted_radius > 0
+                && self.p.median.sigma_occ_error > 0.0;
+            self.linearise(u, v, occlusion);
             let deformed: Option<MeshOperator>;
             let op: Option<&MeshOperator> = match &rl.mesh {
                 Some((mesh, op)) => {
@@ -1038,17 +1084,53 @@ impl<'a> LevelSolver<'a> {
                 u[i] += self.du[i];
                 v[i] += self.dv[i];
             }
-            let every = self.p.median.weighted_every.max(1);
-            let weighted = warp + 1 == self.p.warps || (warp + 1) % every == 0;
             if weighted || warp >= self.p.median.plain_from {
-                filter_flow(u, v, &rl.img, &self.p.median, weighted, &mut self.median);
+                let occ = if occlusion {
+                    self.occlusion(u, v);
+                    Some(&self.occ[..])
+                } else {
+                    None
+                };
+                filter_flow(
+                    u,
+                    v,
+                    &rl.img,
+                    &self.p.median,
+                    weighted,
+                    occ,
+                    &mut self.median,
+                );
             }
         }
     }
 
+    /// The occlusion likelihood of each pixel, in place of the squared residual in
+    /// `self.occ` ([`Self::linearise`]): exp(−e²/2σₑ²) · exp(−d²/2σ_d²), e² the mean over
+    /// the channels of the squared difference between the (pre-smoothed) reference and
+    /// the target warped by this warp's starting flow, d the divergence of the updated
+    /// flow (u, v) (central differences) where negative, else 0.
+    fn occlusion(&mut self, u: &[f32], v: &[f32]) {
+        let (w, h, nc) = (self.w, self.h, self.nc);
+        let mp = &self.p.median;
+        let ie = 1.0 / (2.0 * mp.sigma_occ_error * mp.sigma_occ_error * nc as f32);
+        let id = if mp.sigma_occ_div > 0.0 {
+            1.0 / (2.0 * mp.sigma_occ_div * mp.sigma_occ_div)
+        } else {
+            0.0
+        };
+        // into the free scratch plane (the smoothness weights are rebuilt each warp), then
+        // swapped in
+        let e2 = &self.occ;
+        self.t[0]
+            .par_chunks_mut(w)
+            .enumerate()
+            .for_each(|(y, row)| occlusion_row(e2, u, v, w, h, y, ie, id, row));
+        std::mem::swap(&mut self.occ, &mut self.t[0]);
+    }
+
     /// Warps the target by the current flow and computes the motion tensors, one channel
     /// at a time.
-    fn linearise(&mut self, u: &[f32], v: &[f32]) {
+    fn linearise(&mut self, u: &[f32], v: &[f32], residual: bool) {
         let (w, h, nc, np) = (self.w, self.h, self.nc, self.np);
         if let Some(tm) = &self.tmask {
             self.tmask_w
@@ -1090,16 +1172,31 @@ impl<'a> LevelSolver<'a> {
                 warp_channel_into(self.i2, c, u, v, td, flags);
                 gaussian_blur_plane(td, w, h, self.p.presmooth, tb, ta);
             }
-            // blended image for the spatial derivatives (ta), temporal difference (tc)
+            // blended image for the spatial derivatives (ta), temporal difference (tc); with
+            // `residual`, its square summed over the channels into occ
             let i2w = &*tb;
-            ta.par_iter_mut()
-                .zip(tc.par_iter_mut())
-                .enumerate()
-                .with_min_len(ROW_TASK_PIXELS)
-                .for_each(|(i, (b, z))| {
-                    *b = 0.5 * (i1[i] + i2w[i]);
-                    *z = i2w[i] - i1[i];
-                });
+            let blend = |i: usize, b: &mut f32, z: &mut f32| {
+                *b = 0.5 * (i1[i] + i2w[i]);
+                *z = i2w[i] - i1[i];
+            };
+            if residual {
+                self.occ.resize(w * h, 0.0);
+                ta.par_iter_mut()
+                    .zip(tc.par_iter_mut())
+                    .zip(self.occ.par_iter_mut())
+                    .enumerate()
+                    .with_min_len(ROW_TASK_PIXELS)
+                    .for_each(|(i, ((b, z), e))| {
+                        blend(i, b, z);
+                        *e = if c == 0 { 0.0 } else { *e } + *z * *z;
+                    });
+            } else {
+                ta.par_iter_mut()
+                    .zip(tc.par_iter_mut())
+                    .enumerate()
+                    .with_min_len(ROW_TASK_PIXELS)
+                    .for_each(|(i, (b, z))| blend(i, b, z));
+            }
             // ix into tb, iy into td (both read only above)
             deriv_x(ta, w, tb);
             deriv_y(ta, w, h, td);
@@ -1351,5 +1448,39 @@ impl<'a> LevelSolver<'a> {
                 self.tval[at] = op.vals[e];
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn occlusion_weights_have_their_known_values() {
+        let (w, h) = (6, 4);
+        let (ie, id) = (1.0 / (2.0 * 0.04 * 0.04), 1.0 / (2.0 * 0.3 * 0.3));
+        let zero = vec![0.0f32; w * h];
+        let mut row = vec![0.0f32; w];
+        // no residual, no motion: visible
+        occlusion_row(&zero, &zero, &zero, w, h, 1, ie, id, &mut row);
+        assert!(row.iter().all(|&o| o == 1.0), "{row:?}");
+        // a residual of one σₑ: exp(−1/2)
+        let e2 = vec![0.04f32 * 0.04; w * h];
+        occlusion_row(&e2, &zero, &zero, w, h, 1, ie, id, &mut row);
+        assert!(row.iter().all(|&o| (o - (-0.5f32).exp()).abs() < 1e-5));
+        // a flow converging at one σ_d a pixel, u = −0.3 x: exp(−1/2), at the borders
+        // too (one-sided differences); diverging: visible
+        for (slope, want) in [(-0.3f32, (-0.5f32).exp()), (0.3, 1.0)] {
+            let u: Vec<f32> = (0..w * h).map(|i| slope * (i % w) as f32).collect();
+            occlusion_row(&zero, &u, &zero, w, h, 2, ie, id, &mut row);
+            assert!(
+                row.iter().all(|&o| (o - want).abs() < 1e-5),
+                "{slope}: {row:?}"
+            );
+        }
+        // a residual far beyond σₑ: floored, not 0
+        let big = vec![3.0f32; w * h];
+        occlusion_row(&big, &zero, &zero, w, h, 0, ie, id, &mut row);
+        assert!(row.iter().all(|&o| o == MIN_VISIBILITY));
     }
 }
