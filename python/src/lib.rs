@@ -74,13 +74,15 @@ pub(crate) fn detached<T: Send>(
     })
 }
 
-/// Runs `f` on a rayon pool of `threads` threads, or on the global pool.
+/// Runs `f` on a rayon pool of `threads` threads, or on the global pool: on one of the
+/// pool's workers either way, so that the parallel loops it starts fork and join locally
+/// instead of each being injected from the calling thread and waited for.
 pub(crate) fn in_pool<T: Send>(
     threads: Option<usize>,
     f: impl FnOnce() -> PyResult<T> + Send,
 ) -> PyResult<T> {
     match threads {
-        None => f(),
+        None => rayon::scope(|_| f()),
         Some(0) => Err(PyValueError::new_err("threads must be at least 1")),
         Some(n) => rayon::ThreadPoolBuilder::new()
             .num_threads(n)

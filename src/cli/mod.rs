@@ -56,12 +56,21 @@ pub enum Command {
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
-    if let Some(n) = cli.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n.max(1))
-            .build_global()
-            .ok();
-    }
+    // `--threads` (else one per core), with workers' stacks as large as a main thread's
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(cli.threads.map_or(0, |n| n.max(1)))
+        .stack_size(WORKER_STACK_BYTES)
+        .build_global()
+        .ok();
+    // the command runs on a worker of the pool, so that each parallel loop it starts is a
+    // local fork-join rather than a job injected from outside and waited for
+    rayon::scope(move |_| dispatch(cli))
+}
+
+/// Stack of each pool thread: the command itself runs on one ([`run`]).
+const WORKER_STACK_BYTES: usize = 8 << 20;
+
+fn dispatch(cli: Cli) -> anyhow::Result<ExitCode> {
     let quiet = cli.quiet;
     let limits = Limits {
         max_pixels: cli.max_pixels,
