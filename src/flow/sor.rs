@@ -55,6 +55,7 @@ struct Colour {
 }
 
 impl Colour {
+    /// Every array `len` zeros (the explicit term's only with `explicit`), set in parallel.
     fn resize(&mut self, len: usize, explicit: bool) {
         for v in [
             &mut self.du,
@@ -67,14 +68,10 @@ impl Colour {
             &mut self.b1,
             &mut self.b2,
         ] {
-            v.clear();
-            v.resize(len, 0.0);
+            super::par_resize(v, len, 0.0, true);
         }
         for v in [&mut self.gu, &mut self.gv] {
-            v.clear();
-            if explicit {
-                v.resize(len, 0.0);
-            }
+            super::par_resize(v, if explicit { len } else { 0 }, 0.0, true);
         }
     }
 }
@@ -182,20 +179,32 @@ impl RedBlack {
     /// A solver for `w × h` pixels; `explicit` reserves the per-sweep explicit term
     /// ([`RedBlack::explicit_mut`]).
     pub fn new(w: usize, h: usize, explicit: bool) -> Self {
-        let half = w.div_ceil(2);
-        let stride = half.div_ceil(LANES) * LANES + 2;
+        let mut rb = RedBlack {
+            w: 0,
+            h: 0,
+            stride: 0,
+            cols: [Colour::default(), Colour::default()],
+            explicit,
+        };
+        rb.reset(w, h, explicit);
+        rb
+    }
+
+    /// The solver made a solver for `w × h` pixels, as [`RedBlack::new`] makes it, in the
+    /// buffers it has (a pyramid's levels, coarse to fine, reuse one solver).
+    pub fn reset(&mut self, w: usize, h: usize, explicit: bool) {
+        let stride = Self::stride_for(w);
         let len = (h + 2) * stride;
-        let mut cols = [Colour::default(), Colour::default()];
-        for c in &mut cols {
+        for c in &mut self.cols {
             c.resize(len, explicit);
         }
-        RedBlack {
-            w,
-            h,
-            stride,
-            cols,
-            explicit,
-        }
+        (self.w, self.h, self.stride, self.explicit) = (w, h, stride, explicit);
+    }
+
+    /// Row stride of the packed layout of a `w`-wide level: each colour's ⌈w/2⌉ pixels,
+    /// rounded up to whole lanes, and a pad value at each end.
+    fn stride_for(w: usize) -> usize {
+        w.div_ceil(2).div_ceil(LANES) * LANES + 2
     }
 
     /// Colour and packed index of pixel (x, y).
@@ -293,6 +302,16 @@ impl RedBlack {
         let (c, j) = self.index(x, y);
         debug_assert!(j < FLAT_COLOUR as usize);
         j as u32 | if c == 1 { FLAT_COLOUR } else { 0 }
+    }
+
+    /// [`RedBlack::flat`] of pixel (x, y) of the solver that `RedBlack::new(w, ..)` makes,
+    /// without one: the layout depends on the width alone.
+    #[inline]
+    pub fn flat_for_width(w: usize, x: usize, y: usize) -> u32 {
+        let stride = Self::stride_for(w);
+        let j = (y + 1) * stride + 1 + x / 2;
+        debug_assert!(j < FLAT_COLOUR as usize);
+        j as u32 | if (x + y) & 1 == 1 { FLAT_COLOUR } else { 0 }
     }
 
     /// The increment at a pixel given by [`RedBlack::flat`].

@@ -224,8 +224,77 @@ struct RefLevel {
     smooth: Image,
     /// Data-term weight per pixel (1 everywhere without a mask).
     mask: Option<Vec<f32>>,
-    /// Mesh in this level's texel coordinates, and its rest-pose operator.
-    mesh: Option<(TriMesh2, MeshOperator)>,
+    /// Mesh in this level's texel coordinates, its rest-pose operator, and the operator's
+    /// indexing for the packed solver.
+    mesh: Option<(TriMesh2, MeshOperator, PackedOperator)>,
+}
+
+/// What the mesh term's sweeps need of an operator beyond its rows, fixed by the operator
+/// and the level's width: built once per reference level (not once per warp, as it was:
+/// sequential work of 3-5 ms a warp on a 360×270 level), or per warp for
+/// [`VariationalParams::deformed_weights`], whose operator changes.
+#[derive(Clone, Debug)]
+struct PackedOperator {
+    /// Per entry of the operator: its column's packed index ([`RedBlack::flat`]).
+    pcols: Vec<u32>,
+    /// Packed index of each support pixel.
+    psupport: Vec<u32>,
+    /// The operator's transpose by support pixel (CSR: `tstart`, rows `trow`, values
+    /// `tval`; each pixel's rows increasing).
+    tstart: Vec<u32>,
+    trow: Vec<u32>,
+    tval: Vec<f32>,
+    /// ‖M_k‖₁ per row (the Gershgorin bound of the diagonal).
+    l1: Vec<f32>,
+}
+
+impl PackedOperator {
+    fn new(op: &MeshOperator, w: usize) -> Self {
+        let flat = |c: u32| RedBlack::flat_for_width(w, c as usize % w, c as usize / w);
+        let pcols: Vec<u32> = op.cols.par_iter().map(|&c| flat(c)).collect();
+        let psupport: Vec<u32> = op.support.par_iter().map(|&c| flat(c)).collect();
+        // each entry's position in the support, the operator's sorted, distinct columns
+        let scols: Vec<u32> = op
+            .cols
+            .par_iter()
+            .map(|c| {
+                op.support
+                    .binary_search(c)
+                    .expect("every column of the operator is in its support") as u32
+            })
+            .collect();
+        let ns = op.support.len();
+        let mut tstart = vec![0u32; ns + 1];
+        for &sc in &scols {
+            tstart[sc as usize + 1] += 1;
+        }
+        for s in 0..ns {
+            tstart[s + 1] += tstart[s];
+        }
+        let mut next = tstart[..ns].to_vec();
+        let mut trow = vec![0u32; op.cols.len()];
+        let mut tval = vec![0.0f32; op.cols.len()];
+        for k in 0..op.rows() {
+            for e in op.row_start[k] as usize..op.row_start[k + 1] as usize {
+                let s = scols[e] as usize;
+                let at = next[s] as usize;
+                next[s] += 1;
+                trow[at] = k as u32;
+                tval[at] = op.vals[e];
+            }
+        }
+        let l1 = (0..op.rows())
+            .map(|k| op.row(k).1.iter().map(|x| x.abs()).sum())
+            .collect();
+        PackedOperator {
+            pcols,
+            psupport,
+            tstart,
+            trow,
+            tval,
+            l1,
+        }
+    }
 }
 
 /// The reference frame prepared once (pyramid, mask, mesh operators) and reused for any
@@ -316,7 +385,8 @@ impl Reference {
                         tris: m.tris.clone(),
                     };
                     let op = MeshOperator::new(&lm, &lm.verts, w, h)?;
-                    Some((lm, op))
+                    let packed = PackedOperator::new(&op, w);
+                    Some((lm, op, packed))
                 }
                 _ => None,
             };
@@ -457,6 +527,16 @@ impl Reference {
         let mut v: Vec<f32> = Vec::new();
         let (mut pw, mut ph) = (0usize, 0usize);
         let stop = p.finest_level.min(nl - 1);
+        let mut ws = Workspace::default();
+        let finest = &self.levels[stop].img;
+        ws.reserve(
+            finest.width * finest.height,
+            if p.gamma > 0.0 {
+                FULL_TENSOR
+            } else {
+                COLOUR_TENSOR
+            },
+        );
         for l in (stop..nl).rev() {
             let rl = &self.levels[l];
             let (w, h) = (rl.img.width, rl.img.height);
@@ -494,10 +574,11 @@ impl Reference {
             } else {
                 LevelMatches::default()
             };
-            let mut solver = LevelSolver::new(rl, i2, tmask, &lm, p);
+            let mut solver = LevelSolver::new(rl, i2, tmask, &lm, p, &mut ws);
             // on a worker of the pool (a no-op when called on one): the level's parallel
             // loops then fork and join locally, not each injected from outside and waited for
             rayon::scope(|_| solver.run(&mut u, &mut v));
+            solver.release(&mut ws);
             (pw, ph) = (w, h);
             progress(nl - l, nl);
         }
@@ -899,6 +980,46 @@ fn smoothness_rhs_row(
     }
 }
 
+/// The level solver's buffers, carried from one level to the next by
+/// [`Reference::flow_with`]. The levels are solved coarse to fine, each larger than the
+/// last: with the capacity of the finest reserved ([`Workspace::reserve`]), a buffer grows
+/// by each level's extra pixels only, zeroed by the pool's workers, and keeps the last
+/// level's values in front, which every pass overwrites before it reads them; the packed
+/// solver, whose padding must be zero, is zeroed whole, in parallel. Each level allocated
+/// and zeroed all its planes on one thread before: 4-5 ms of a `fast` 640×480 flow of
+/// 60-70 ms on two threads.
+#[derive(Default)]
+struct Workspace {
+    t: [Vec<f32>; 4],
+    warped: Vec<f32>,
+    tmask_w: Vec<f32>,
+    outside: Vec<u8>,
+    j: Vec<f32>,
+    du: Vec<f32>,
+    dv: Vec<f32>,
+    dm: Vec<f32>,
+    gu: Vec<f32>,
+    gv: Vec<f32>,
+    cm: Vec<f32>,
+    mu: Vec<f32>,
+    mv: Vec<f32>,
+    median: MedianScratch,
+    occ: Vec<f32>,
+    rb: Option<RedBlack>,
+}
+
+impl Workspace {
+    /// Capacity for a level of `n` pixels in the image-sized buffers (untouched memory
+    /// until a level uses it).
+    fn reserve(&mut self, n: usize, np: usize) {
+        for v in self.t.iter_mut().chain([&mut self.du, &mut self.dv]) {
+            v.reserve_exact(n);
+        }
+        self.j.reserve_exact(np * n);
+        self.outside.reserve_exact(n);
+    }
+}
+
 /// Work buffers of one level, allocated once and reused by every warp.
 struct LevelSolver<'a> {
     rl: &'a RefLevel,
@@ -934,13 +1055,7 @@ struct LevelSolver<'a> {
     gu: Vec<f32>,
     gv: Vec<f32>,
     cm: Vec<f32>,
-    /// Per entry of the operator: its column's position in the support.
-    scols: Vec<u32>,
-    /// The operator's transpose by support pixel (CSR: `tstart`, rows `trow`, values
-    /// `tval`), and M (u + du) per operator row.
-    tstart: Vec<u32>,
-    trow: Vec<u32>,
-    tval: Vec<f32>,
+    /// M (u + du) per operator row.
     mu: Vec<f32>,
     mv: Vec<f32>,
     median: MedianScratch,
@@ -948,9 +1063,6 @@ struct LevelSolver<'a> {
     occ: Vec<f32>,
     /// The packed red-black solver of each warp's linear system.
     rb: RedBlack,
-    /// Packed indices ([`RedBlack::flat`]) of the mesh operator's columns and support.
-    pcols: Vec<u32>,
-    psupport: Vec<u32>,
 }
 
 #[inline]
@@ -962,20 +1074,50 @@ fn psi_deriv(s2: f32, eps2: f32, penalty: Penalty) -> f32 {
 }
 
 impl<'a> LevelSolver<'a> {
+    /// The solver of level `rl`, in the buffers of `ws` (given back by
+    /// [`LevelSolver::release`]).
     fn new(
         rl: &'a RefLevel,
         i2: &'a Image,
         tmask: Option<&'a [f32]>,
         matches: &'a LevelMatches,
         p: &'a VariationalParams,
+        ws: &mut Workspace,
     ) -> Self {
         let (w, h, nc) = (rl.img.width, rl.img.height, rl.img.channels);
         let n = w * h;
-        let z = || vec![0.0f32; n];
         let np = if p.gamma > 0.0 {
             FULL_TENSOR
         } else {
             COLOUR_TENSOR
+        };
+        let take = |v: &mut Vec<f32>, len: usize| {
+            let mut b = std::mem::take(v);
+            crate::flow::par_resize(&mut b, len, 0.0, false);
+            b
+        };
+        let [t0, t1, t2, t3] = &mut ws.t;
+        let t = [take(t0, n), take(t1, n), take(t2, n), take(t3, n)];
+        let joint = nc > 1 && (nc - 1) * n * std::mem::size_of::<f32>() <= JOINT_WARP_BYTES;
+        let warped = joint.then(|| Image::from_planes(w, h, nc, take(&mut ws.warped, nc * n)));
+        let j = take(&mut ws.j, np * n);
+        let (du, dv) = (take(&mut ws.du, n), take(&mut ws.dv, n));
+        let tmask_w = if tmask.is_some() {
+            let mut b = std::mem::take(&mut ws.tmask_w);
+            crate::flow::par_resize(&mut b, n, 1.0, true);
+            b
+        } else {
+            Vec::new()
+        };
+        let mut outside = std::mem::take(&mut ws.outside);
+        crate::flow::par_resize(&mut outside, n, 0, false);
+        let explicit = rl.mesh.is_some();
+        let rb = match ws.rb.take() {
+            Some(mut rb) => {
+                rb.reset(w, h, explicit);
+                rb
+            }
+            None => RedBlack::new(w, h, explicit),
         };
         LevelSolver {
             rl,
@@ -985,36 +1127,47 @@ impl<'a> LevelSolver<'a> {
             w,
             h,
             nc,
-            t: [z(), z(), z(), z()],
-            warped: (nc > 1 && (nc - 1) * n * std::mem::size_of::<f32>() <= JOINT_WARP_BYTES)
-                .then(|| Image::new(w, h, nc)),
-            tmask_w: if tmask.is_some() {
-                vec![1.0; n]
-            } else {
-                Vec::new()
-            },
+            t,
+            warped,
+            tmask_w,
             tmask,
-            outside: vec![0; n],
-            j: vec![0.0; np * n],
+            outside,
+            j,
             np,
-            du: z(),
-            dv: z(),
-            dm: Vec::new(),
-            gu: Vec::new(),
-            gv: Vec::new(),
-            cm: Vec::new(),
-            scols: Vec::new(),
-            tstart: Vec::new(),
-            trow: Vec::new(),
-            tval: Vec::new(),
-            mu: Vec::new(),
-            mv: Vec::new(),
-            median: MedianScratch::default(),
-            occ: Vec::new(),
-            rb: RedBlack::new(w, h, rl.mesh.is_some()),
-            pcols: Vec::new(),
-            psupport: Vec::new(),
+            du,
+            dv,
+            dm: std::mem::take(&mut ws.dm),
+            gu: std::mem::take(&mut ws.gu),
+            gv: std::mem::take(&mut ws.gv),
+            cm: std::mem::take(&mut ws.cm),
+            mu: std::mem::take(&mut ws.mu),
+            mv: std::mem::take(&mut ws.mv),
+            median: std::mem::take(&mut ws.median),
+            occ: std::mem::take(&mut ws.occ),
+            rb,
         }
+    }
+
+    /// The buffers given back to `ws` for the next level.
+    fn release(self, ws: &mut Workspace) {
+        ws.t = self.t;
+        if let Some(img) = self.warped {
+            ws.warped = img.data;
+        }
+        ws.tmask_w = self.tmask_w;
+        ws.outside = self.outside;
+        ws.j = self.j;
+        ws.du = self.du;
+        ws.dv = self.dv;
+        ws.dm = self.dm;
+        ws.gu = self.gu;
+        ws.gv = self.gv;
+        ws.cm = self.cm;
+        ws.mu = self.mu;
+        ws.mv = self.mv;
+        ws.median = self.median;
+        ws.occ = self.occ;
+        ws.rb = Some(self.rb);
     }
 
     fn run(&mut self, u: &mut [f32], v: &mut [f32]) {
@@ -1027,9 +1180,9 @@ impl<'a> LevelSolver<'a> {
                 && self.p.median.weighted_radius > 0
                 && self.p.median.sigma_occ_error > 0.0;
             self.linearise(u, v, occlusion);
-            let deformed: Option<MeshOperator>;
-            let op: Option<&MeshOperator> = match &rl.mesh {
-                Some((mesh, op)) => {
+            let deformed: Option<(MeshOperator, PackedOperator)>;
+            let op: Option<(&MeshOperator, &PackedOperator)> = match &rl.mesh {
+                Some((mesh, op, packed)) => {
                     if self.p.deformed_weights {
                         let pos: Vec<[f32; 2]> = mesh
                             .verts
@@ -1046,24 +1199,25 @@ impl<'a> LevelSolver<'a> {
                             })
                             .collect();
                         // fall back to rest weights if the operator cannot be built
-                        deformed = MeshOperator::new(mesh, &pos, self.w, self.h).ok();
-                        Some(deformed.as_ref().unwrap_or(op))
+                        deformed = MeshOperator::new(mesh, &pos, self.w, self.h).ok().map(|d| {
+                            let pd = PackedOperator::new(&d, self.w);
+                            (d, pd)
+                        });
+                        Some(deformed.as_ref().map_or((op, packed), |(d, pd)| (d, pd)))
                     } else {
-                        Some(op)
+                        Some((op, packed))
                     }
                 }
                 None => None,
             };
-            self.du.iter_mut().for_each(|x| *x = 0.0);
-            self.dv.iter_mut().for_each(|x| *x = 0.0);
-            if let Some(op) = op {
-                self.pack_operator(op);
+            for d in [&mut self.du, &mut self.dv] {
+                d.par_chunks_mut(ROW_TASK_PIXELS).for_each(|c| c.fill(0.0));
             }
             for _ in 0..self.p.inner {
                 self.build_system(u, v, op);
                 for _ in 0..self.p.sor_iters {
                     if let Some(op) = op {
-                        self.mesh_residual(u, v, op);
+                        self.mesh_residual(u, v, op.0, op.1);
                     }
                     self.rb.half_sweep(0, self.p.omega);
                     self.rb.half_sweep(1, self.p.omega);
@@ -1221,44 +1375,54 @@ impl<'a> LevelSolver<'a> {
 
     /// Robust weights from the current iterate and the per-pixel 2×2 systems, packed into
     /// the red-black solver row by row (no image-sized planes of the system).
-    fn build_system(&mut self, u: &[f32], v: &[f32], op: Option<&MeshOperator>) {
+    fn build_system(&mut self, u: &[f32], v: &[f32], op: Option<(&MeshOperator, &PackedOperator)>) {
         let (w, h) = (self.w, self.h);
         let p = self.p;
         let eps2 = p.epsilon * p.epsilon;
         // mesh term: robust weights per vertex row and the diagonal of Mᵀ C M (per support
         // pixel)
-        if let Some(op) = op {
+        if let Some((op, pk)) = op {
             let (du, dv) = (&self.du, &self.dv);
-            let rows = op.rows();
-            self.cm.resize(rows, 0.0);
-            for k in 0..rows {
-                self.cm[k] = 0.0;
-                if !op.active[k] {
-                    continue;
-                }
-                let (cols, vals) = op.row(k);
-                let (mut mu, mut mv) = (0.0f32, 0.0f32);
-                for (&c, &x) in cols.iter().zip(vals) {
-                    let c = c as usize;
-                    mu += x * (u[c] + du[c]);
-                    mv += x * (v[c] + dv[c]);
-                }
-                self.cm[k] =
-                    p.zeta * op.areas[k] * psi_deriv(mu * mu + mv * mv, eps2, Penalty::Charbonnier);
-            }
-            self.dm.clear();
-            self.dm.resize(op.support.len(), 0.0);
+            self.cm.resize(op.rows(), 0.0);
+            self.cm
+                .par_iter_mut()
+                .enumerate()
+                .with_min_len(MESH_TASK_ROWS)
+                .for_each(|(k, cm)| {
+                    *cm = 0.0;
+                    if !op.active[k] {
+                        return;
+                    }
+                    let (cols, vals) = op.row(k);
+                    let (mut mu, mut mv) = (0.0f32, 0.0f32);
+                    for (&c, &x) in cols.iter().zip(vals) {
+                        let c = c as usize;
+                        mu += x * (u[c] + du[c]);
+                        mv += x * (v[c] + dv[c]);
+                    }
+                    *cm = p.zeta
+                        * op.areas[k]
+                        * psi_deriv(mu * mu + mv * mv, eps2, Penalty::Charbonnier);
+                });
             // Gershgorin bound of Mᵀ C M: dm_i = Σ_k c_k |M_ki| ‖M_k‖₁ ≥ Σ_j |(MᵀCM)_ij|, so
             // the splitting (rest + diag(dm)) − (diag(dm) − MᵀCM) has a positive
-            // semi-definite explicit part and the iteration converges.
-            for k in 0..rows {
-                let (a, b) = (op.row_start[k] as usize, op.row_start[k + 1] as usize);
-                let vals = &op.vals[a..b];
-                let l1: f32 = vals.iter().map(|x| x.abs()).sum();
-                for (&sc, &x) in self.scols[a..b].iter().zip(vals) {
-                    self.dm[sc as usize] += self.cm[k] * x.abs() * l1;
-                }
-            }
+            // semi-definite explicit part and the iteration converges. Gathered per support
+            // pixel through the transpose, whose rows increase: the sums of a scatter over
+            // the rows, in the same order.
+            let cm = &self.cm;
+            self.dm.resize(op.support.len(), 0.0);
+            self.dm
+                .par_iter_mut()
+                .enumerate()
+                .with_min_len(MESH_TASK_ROWS)
+                .for_each(|(s, dm)| {
+                    let mut acc = 0.0f32;
+                    for e in pk.tstart[s] as usize..pk.tstart[s + 1] as usize {
+                        let k = pk.trow[e] as usize;
+                        acc += cm[k] * pk.tval[e].abs() * pk.l1[k];
+                    }
+                    *dm = acc;
+                });
         }
         // smoothness weights: α ψ'(|∇(u+du)|² + |∇(v+dv)|²) per pixel (forward differences),
         // averaged onto the edges to the right and below as each row is packed
@@ -1292,7 +1456,7 @@ impl<'a> LevelSolver<'a> {
         let (du, dv) = (&self.du, &self.dv);
         let lm = self.matches;
         let (beta, me2) = (p.match_weight, p.match_epsilon * p.match_epsilon);
-        let support = op.map(|o| &o.support[..]);
+        let support = op.map(|o| &o.0.support[..]);
         let dm = &self.dm;
         self.rb
             .load_rows(p.damping * p.alpha, du, dv, |y, row: &mut SystemRow| {
@@ -1348,7 +1512,7 @@ impl<'a> LevelSolver<'a> {
     /// gu, gv = Mᵀ C M (u + du) minus the diagonal part, for the current du (Jacobi
     /// treatment of the mesh coupling inside each SOR sweep), into the packed solver's
     /// explicit term.
-    fn mesh_residual(&mut self, u: &[f32], v: &[f32], op: &MeshOperator) {
+    fn mesh_residual(&mut self, u: &[f32], v: &[f32], op: &MeshOperator, pk: &PackedOperator) {
         // (M (u + du))_k per operator row, then (Mᵀ C M (u + du))_s per support pixel
         // through the transpose (its entries in increasing k: the sums in the same order as
         // a scatter over the rows would make them)
@@ -1357,7 +1521,7 @@ impl<'a> LevelSolver<'a> {
         self.mv.resize(rows, 0.0);
         self.gu.resize(op.support.len(), 0.0);
         self.gv.resize(op.support.len(), 0.0);
-        let (rb, pcols, cm) = (&self.rb, &self.pcols, &self.cm);
+        let (rb, pcols, cm) = (&self.rb, &pk.pcols, &self.cm);
         self.mu
             .par_iter_mut()
             .zip(self.mv.par_iter_mut())
@@ -1378,7 +1542,7 @@ impl<'a> LevelSolver<'a> {
                 }
             });
         let (mu, mv, dm) = (&self.mu, &self.mv, &self.dm);
-        let (tstart, trow, tval, psupport) = (&self.tstart, &self.trow, &self.tval, &self.psupport);
+        let (tstart, trow, tval, psupport) = (&pk.tstart, &pk.trow, &pk.tval, &pk.psupport);
         self.gu
             .par_iter_mut()
             .zip(self.gv.par_iter_mut())
@@ -1399,54 +1563,8 @@ impl<'a> LevelSolver<'a> {
                 let (du, dv) = rb.get_flat(psupport[s]);
                 (*gu, *gv) = (su - dm[s] * du, sv - dm[s] * dv);
             });
-        for (s, &f) in self.psupport.iter().enumerate() {
+        for (s, &f) in pk.psupport.iter().enumerate() {
             self.rb.set_explicit_flat(f, self.gu[s], self.gv[s]);
-        }
-    }
-
-    /// The packed indices of the mesh operator's columns and support.
-    fn pack_operator(&mut self, op: &MeshOperator) {
-        let (w, rb) = (self.w, &self.rb);
-        self.pcols.clear();
-        self.pcols.extend(
-            op.cols
-                .iter()
-                .map(|&c| rb.flat(c as usize % w, c as usize / w)),
-        );
-        self.psupport.clear();
-        self.psupport.extend(
-            op.support
-                .iter()
-                .map(|&c| rb.flat(c as usize % w, c as usize / w)),
-        );
-        // the support is the operator's sorted, distinct columns
-        self.scols.clear();
-        self.scols.extend(op.cols.iter().map(|c| {
-            op.support
-                .binary_search(c)
-                .expect("every column of the operator is in its support") as u32
-        }));
-        // the transpose: per support pixel, its entries' rows and values, rows increasing
-        let ns = op.support.len();
-        self.tstart.clear();
-        self.tstart.resize(ns + 1, 0);
-        for &sc in &self.scols {
-            self.tstart[sc as usize + 1] += 1;
-        }
-        for s in 0..ns {
-            self.tstart[s + 1] += self.tstart[s];
-        }
-        let mut next = self.tstart[..ns].to_vec();
-        self.trow.resize(op.cols.len(), 0);
-        self.tval.resize(op.cols.len(), 0.0);
-        for k in 0..op.rows() {
-            for e in op.row_start[k] as usize..op.row_start[k + 1] as usize {
-                let s = self.scols[e] as usize;
-                let at = next[s] as usize;
-                next[s] += 1;
-                self.trow[at] = k as u32;
-                self.tval[at] = op.vals[e];
-            }
         }
     }
 }
