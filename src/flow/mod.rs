@@ -269,8 +269,15 @@ pub(crate) fn par_resize<T: Copy + Send + Sync>(v: &mut Vec<T>, n: usize, fill: 
         v.reserve_exact(n);
     }
     let missing = n - v.len();
-    v.par_extend(rayon::iter::repeat_n(fill, missing));
+    if missing < PAR_FILL_MIN {
+        v.resize(n, fill);
+    } else {
+        v.par_extend(rayon::iter::repeat_n(fill, missing));
+    }
 }
+
+/// Fewest values [`par_resize`] sets in parallel: fewer are set by the calling thread.
+const PAR_FILL_MIN: usize = 1 << 15;
 
 #[cfg(test)]
 mod tests {

@@ -574,11 +574,13 @@ impl Reference {
             } else {
                 LevelMatches::default()
             };
-            let mut solver = LevelSolver::new(rl, i2, tmask, &lm, p, &mut ws);
             // on a worker of the pool (a no-op when called on one): the level's parallel
             // loops then fork and join locally, not each injected from outside and waited for
-            rayon::scope(|_| solver.run(&mut u, &mut v));
-            solver.release(&mut ws);
+            rayon::scope(|_| {
+                let mut solver = LevelSolver::new(rl, i2, tmask, &lm, p, &mut ws);
+                solver.run(&mut u, &mut v);
+                solver.release(&mut ws);
+            });
             (pw, ph) = (w, h);
             progress(nl - l, nl);
         }
