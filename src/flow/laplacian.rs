@@ -14,6 +14,7 @@
 
 use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
+use rayon::prelude::*;
 
 /// Cotangent weights `w_kj = ½ (cot α + cot β)` per undirected edge and the Voronoi areas.
 #[derive(Clone, Debug)]
@@ -57,32 +58,38 @@ impl Cotan {
             }
         }
         let mut areas = vec![0.0f32; n];
-        for (k, ring) in rings.iter_mut().enumerate() {
-            ring.sort_by_key(|e| e.0);
-            // merge duplicates (each interior edge appears once per adjacent triangle)
-            let mut merged: Vec<(u32, f32)> = Vec::with_capacity(ring.len() / 2 + 1);
-            for &(j, c) in ring.iter() {
-                match merged.last_mut() {
-                    Some(last) if last.0 == j => last.1 += c,
-                    _ => merged.push((j, c)),
+        // each vertex by itself: in parallel
+        rings
+            .par_iter_mut()
+            .zip(areas.par_iter_mut())
+            .enumerate()
+            .with_min_len(256)
+            .for_each(|(k, (ring, area))| {
+                ring.sort_by_key(|e| e.0);
+                // merge duplicates (each interior edge appears once per adjacent triangle)
+                let mut merged: Vec<(u32, f32)> = Vec::with_capacity(ring.len() / 2 + 1);
+                for &(j, c) in ring.iter() {
+                    match merged.last_mut() {
+                        Some(last) if last.0 == j => last.1 += c,
+                        _ => merged.push((j, c)),
+                    }
                 }
-            }
-            let vk = pos[k];
-            let vor: f32 = merged
-                .iter()
-                .map(|&(j, c)| {
-                    let d = [vk[0] - pos[j as usize][0], vk[1] - pos[j as usize][1]];
-                    // ⅛ (cot α + cot β) |d|² = ¼ w |d|²
-                    0.25 * c * (d[0] * d[0] + d[1] * d[1])
-                })
-                .sum();
-            areas[k] = if vor > 1e-6 * bary[k].max(1e-12) && vor > 0.0 {
-                vor
-            } else {
-                bary[k]
-            };
-            *ring = merged;
-        }
+                let vk = pos[k];
+                let vor: f32 = merged
+                    .iter()
+                    .map(|&(j, c)| {
+                        let d = [vk[0] - pos[j as usize][0], vk[1] - pos[j as usize][1]];
+                        // ⅛ (cot α + cot β) |d|² = ¼ w |d|²
+                        0.25 * c * (d[0] * d[0] + d[1] * d[1])
+                    })
+                    .sum();
+                *area = if vor > 1e-6 * bary[k].max(1e-12) && vor > 0.0 {
+                    vor
+                } else {
+                    bary[k]
+                };
+                *ring = merged;
+            });
         Cotan { rings, areas }
     }
 
@@ -144,43 +151,60 @@ impl MeshOperator {
             .iter()
             .map(|p| bilinear_stencil(p[0], p[1], width, height))
             .collect();
+        // each row's entries by itself (in parallel, in chunks of rows), then concatenated
+        let chunks: Vec<(Vec<u32>, Vec<f32>, Vec<u32>)> = (0..n)
+            .into_par_iter()
+            .chunks(256)
+            .map(|ks| {
+                let (mut cols, mut vals, mut ends) = (Vec::new(), Vec::new(), Vec::new());
+                let mut scratch: Vec<(u32, f32)> = Vec::new();
+                for k in ks {
+                    let ring = &cot.rings[k];
+                    let a = cot.areas[k];
+                    if !ring.is_empty() && a > 0.0 {
+                        scratch.clear();
+                        let wsum: f32 = ring.iter().map(|e| e.1).sum();
+                        for &(p, b) in &stencils[k] {
+                            scratch.push((p, wsum * b / a));
+                        }
+                        for &(j, c) in ring {
+                            for &(p, b) in &stencils[j as usize] {
+                                scratch.push((p, -c * b / a));
+                            }
+                        }
+                        scratch.sort_by_key(|e| e.0);
+                        let mut last: Option<u32> = None;
+                        for &(p, v) in &scratch {
+                            if last == Some(p) {
+                                *vals.last_mut().unwrap() += v;
+                            } else {
+                                cols.push(p);
+                                vals.push(v);
+                                last = Some(p);
+                            }
+                        }
+                    }
+                    ends.push(cols.len() as u32);
+                }
+                (cols, vals, ends)
+            })
+            .collect();
+        let total: usize = chunks.iter().map(|c| c.0.len()).sum();
         let mut row_start = Vec::with_capacity(n + 1);
-        let mut cols = Vec::new();
-        let mut vals = Vec::new();
-        let mut active = vec![false; n];
-        let mut scratch: Vec<(u32, f32)> = Vec::new();
+        let mut cols = Vec::with_capacity(total);
+        let mut vals = Vec::with_capacity(total);
         row_start.push(0u32);
-        for k in 0..n {
-            let ring = &cot.rings[k];
-            let a = cot.areas[k];
-            if !ring.is_empty() && a > 0.0 {
-                active[k] = true;
-                scratch.clear();
-                let wsum: f32 = ring.iter().map(|e| e.1).sum();
-                for &(p, b) in &stencils[k] {
-                    scratch.push((p, wsum * b / a));
-                }
-                for &(j, c) in ring {
-                    for &(p, b) in &stencils[j as usize] {
-                        scratch.push((p, -c * b / a));
-                    }
-                }
-                scratch.sort_by_key(|e| e.0);
-                let mut last: Option<u32> = None;
-                for &(p, v) in &scratch {
-                    if last == Some(p) {
-                        *vals.last_mut().unwrap() += v;
-                    } else {
-                        cols.push(p);
-                        vals.push(v);
-                        last = Some(p);
-                    }
-                }
-            }
-            row_start.push(cols.len() as u32);
+        for (c, v, ends) in chunks {
+            let base = cols.len() as u32;
+            row_start.extend(ends.iter().map(|e| base + e));
+            cols.extend_from_slice(&c);
+            vals.extend_from_slice(&v);
         }
+        let active: Vec<bool> = (0..n)
+            .map(|k| !cot.rings[k].is_empty() && cot.areas[k] > 0.0)
+            .collect();
         let mut support = cols.clone();
-        support.sort_unstable();
+        support.par_sort_unstable();
         support.dedup();
         Ok(MeshOperator {
             support,

@@ -34,7 +34,6 @@ pub use variational::{Penalty, Reference, VariationalParams};
 use crate::error::Result;
 use crate::geom::TriMesh2;
 use crate::image::Image;
-use rayon::prelude::*;
 
 /// The flow methods.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -250,34 +249,6 @@ pub fn estimate(
         filled: None,
     })
 }
-
-/// `v` brought to length `n` for a buffer that is overwritten before it is read: its
-/// values up to `n` are kept (stale), the rest cut, or the missing ones set to `fill` by
-/// the pool's workers in parallel; where the capacity is short, the old values are dropped
-/// (not copied) and all `n` are `fill`. With `clear`, every value is `fill`.
-pub(crate) fn par_resize<T: Copy + Send + Sync>(v: &mut Vec<T>, n: usize, fill: T, clear: bool) {
-    if clear || v.capacity() < n {
-        v.clear();
-    }
-    if v.len() >= n {
-        v.truncate(n);
-        return;
-    }
-    if v.capacity() < n {
-        // the old allocation freed before the new one is made
-        *v = Vec::new();
-        v.reserve_exact(n);
-    }
-    let missing = n - v.len();
-    if missing < PAR_FILL_MIN {
-        v.resize(n, fill);
-    } else {
-        v.par_extend(rayon::iter::repeat_n(fill, missing));
-    }
-}
-
-/// Fewest values [`par_resize`] sets in parallel: fewer are set by the calling thread.
-const PAR_FILL_MIN: usize = 1 << 15;
 
 #[cfg(test)]
 mod tests {

@@ -68,10 +68,10 @@ impl Colour {
             &mut self.b1,
             &mut self.b2,
         ] {
-            super::par_resize(v, len, 0.0, true);
+            crate::image::par_resize(v, len, 0.0, true);
         }
         for v in [&mut self.gu, &mut self.gv] {
-            super::par_resize(v, if explicit { len } else { 0 }, 0.0, true);
+            crate::image::par_resize(v, if explicit { len } else { 0 }, 0.0, true);
         }
     }
 }

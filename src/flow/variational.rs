@@ -1095,7 +1095,7 @@ impl<'a> LevelSolver<'a> {
         };
         let take = |v: &mut Vec<f32>, len: usize| {
             let mut b = std::mem::take(v);
-            crate::flow::par_resize(&mut b, len, 0.0, false);
+            crate::image::par_resize(&mut b, len, 0.0, false);
             b
         };
         let [t0, t1, t2, t3] = &mut ws.t;
@@ -1106,13 +1106,13 @@ impl<'a> LevelSolver<'a> {
         let (du, dv) = (take(&mut ws.du, n), take(&mut ws.dv, n));
         let tmask_w = if tmask.is_some() {
             let mut b = std::mem::take(&mut ws.tmask_w);
-            crate::flow::par_resize(&mut b, n, 1.0, true);
+            crate::image::par_resize(&mut b, n, 1.0, true);
             b
         } else {
             Vec::new()
         };
         let mut outside = std::mem::take(&mut ws.outside);
-        crate::flow::par_resize(&mut outside, n, 0, false);
+        crate::image::par_resize(&mut outside, n, 0, false);
         let explicit = rl.mesh.is_some();
         let rb = match ws.rb.take() {
             Some(mut rb) => {

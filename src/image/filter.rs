@@ -1,6 +1,6 @@
 //! Separable filtering, derivatives and Gaussian pyramids.
 
-use super::{resize, Image};
+use super::{resize_plane, Image};
 use rayon::prelude::*;
 
 /// A normalised 1-D Gaussian kernel of radius ceil(3σ).
@@ -217,6 +217,12 @@ impl Pyramid {
         let sigma = 0.6 * (1.0 / (ratio * ratio) - 1.0).sqrt();
         let mut levels: Vec<Image> = Vec::new();
         let mut scales = Vec::new();
+        // one plane of the blur and one of its horizontal pass, reused by every channel
+        // and level (each smaller than the last): the values of `resize(gaussian_blur(..))`
+        // without a blurred image of every level (at the finest, fresh pages of its whole
+        // size: 2.3-3.3 ms of a 640×480 colour pyramid of 4.2-6.8 ms, and up to 16 ms when
+        // the pages were new to the process)
+        let (mut blurred, mut tmp) = (Vec::new(), Vec::new());
         while levels.len() + 1 < max_levels {
             let prev = levels.last().unwrap_or(img);
             let s = scales.last().copied().unwrap_or(1.0f32) * ratio;
@@ -225,8 +231,15 @@ impl Pyramid {
             if nw < min_size || nh < min_size {
                 break;
             }
-            let blurred = gaussian_blur(prev, sigma);
-            levels.push(resize(&blurred, nw, nh));
+            let (pw, ph) = (prev.width, prev.height);
+            super::par_resize(&mut blurred, pw * ph, 0.0, false);
+            super::par_resize(&mut tmp, pw * ph, 0.0, false);
+            let mut out = Image::new(nw, nh, prev.channels);
+            for c in 0..prev.channels {
+                gaussian_blur_plane(prev.plane(c), pw, ph, sigma, &mut blurred, &mut tmp);
+                resize_plane(&blurred, pw, ph, nw, nh, out.plane_mut(c));
+            }
+            levels.push(out);
             scales.push(nw as f32 / img.width as f32);
         }
         (levels, scales)

@@ -3,6 +3,8 @@
 //! Coordinates are `texel` space: x to the right, y down, the centre of pixel (i, j) at
 //! (i, j). Intensities are scaled to [0, 1].
 
+use rayon::prelude::*;
+
 mod fill;
 mod filter;
 mod io;
@@ -22,7 +24,8 @@ pub use normalize::{
 };
 pub(crate) use sample::RowWriter;
 pub use sample::{
-    bilinear_stencil, resize, sample_bicubic, sample_bilinear, warp, warp_channel_into, warp_into,
+    bilinear_stencil, resize, resize_plane, sample_bicubic, sample_bilinear, warp,
+    warp_channel_into, warp_into,
 };
 
 /// A planar f32 image: `channels` planes of `width × height`, row-major within a plane.
@@ -106,3 +109,31 @@ impl Image {
         self.data.iter().all(|v| v.is_finite())
     }
 }
+
+/// `v` brought to length `n` for a buffer that is overwritten before it is read: its
+/// values up to `n` are kept (stale), the rest cut, or the missing ones set to `fill` by
+/// the pool's workers in parallel; where the capacity is short, the old values are dropped
+/// (not copied) and all `n` are `fill`. With `clear`, every value is `fill`.
+pub(crate) fn par_resize<T: Copy + Send + Sync>(v: &mut Vec<T>, n: usize, fill: T, clear: bool) {
+    if clear || v.capacity() < n {
+        v.clear();
+    }
+    if v.len() >= n {
+        v.truncate(n);
+        return;
+    }
+    if v.capacity() < n {
+        // the old allocation freed before the new one is made
+        *v = Vec::new();
+        v.reserve_exact(n);
+    }
+    let missing = n - v.len();
+    if missing < PAR_FILL_MIN {
+        v.resize(n, fill);
+    } else {
+        v.par_extend(rayon::iter::repeat_n(fill, missing));
+    }
+}
+
+/// Fewest values [`par_resize`] sets in parallel: fewer are set by the calling thread.
+const PAR_FILL_MIN: usize = 1 << 15;

@@ -75,9 +75,21 @@ fn stencil_sum(columns: [f32; 4], wx: &[f32; 4]) -> f32 {
 pub fn resize(img: &Image, nw: usize, nh: usize) -> Image {
     let mut out = Image::new(nw, nh, img.channels);
     let (w, h) = (img.width, img.height);
+    for c in 0..img.channels {
+        resize_plane(img.plane(c), w, h, nw, nh, out.plane_mut(c));
+    }
+    out
+}
+
+/// [`resize`] of one `w × h` plane into the `nw × nh` plane `dst`.
+pub fn resize_plane(src: &[f32], w: usize, h: usize, nw: usize, nh: usize, dst: &mut [f32]) {
+    assert_eq!(src.len(), w * h);
+    assert_eq!(dst.len(), nw * nh);
+    if nw == 0 || nh == 0 {
+        return;
+    }
     let sx = w as f32 / nw as f32;
     let sy = h as f32 / nh as f32;
-    let n = img.len();
     // the axis terms of bilinear_stencil: the lower and upper sample and the fraction
     let axis = |t: f32, len: usize| -> (usize, usize, f32) {
         let t = t.clamp(0.0, (len - 1) as f32);
@@ -87,28 +99,21 @@ pub fn resize(img: &Image, nw: usize, nh: usize) -> Image {
     let cols: Vec<(usize, usize, f32)> = (0..nw)
         .map(|x| axis((x as f32 + 0.5) * sx - 0.5, w))
         .collect();
-    out.data
-        .par_chunks_mut(nw)
-        .enumerate()
-        .for_each(|(row, dst)| {
-            let c = row / nh;
-            let y = row % nh;
-            let plane = &img.data[c * n..(c + 1) * n];
-            let (y0, y1, fy) = axis((y as f32 + 0.5) * sy - 0.5, h);
-            let (r0, r1) = (&plane[y0 * w..(y0 + 1) * w], &plane[y1 * w..(y1 + 1) * w]);
-            for (d, &(x0, x1, fx)) in dst.iter_mut().zip(&cols) {
-                // the four terms summed as sample_bilinear sums them
-                *d = [
-                    (1.0 - fx) * (1.0 - fy) * r0[x0],
-                    fx * (1.0 - fy) * r0[x1],
-                    (1.0 - fx) * fy * r1[x0],
-                    fx * fy * r1[x1],
-                ]
-                .iter()
-                .sum();
-            }
-        });
-    out
+    dst.par_chunks_mut(nw).enumerate().for_each(|(y, dst)| {
+        let (y0, y1, fy) = axis((y as f32 + 0.5) * sy - 0.5, h);
+        let (r0, r1) = (&src[y0 * w..(y0 + 1) * w], &src[y1 * w..(y1 + 1) * w]);
+        for (d, &(x0, x1, fx)) in dst.iter_mut().zip(&cols) {
+            // the four terms summed as sample_bilinear sums them
+            *d = [
+                (1.0 - fx) * (1.0 - fy) * r0[x0],
+                fx * (1.0 - fy) * r0[x1],
+                (1.0 - fx) * fy * r1[x0],
+                fx * fy * r1[x1],
+            ]
+            .iter()
+            .sum();
+        }
+    });
 }
 
 /// Backward warp: `out(x) = img(x + w(x))` with bicubic interpolation.
