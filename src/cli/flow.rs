@@ -5,7 +5,7 @@ use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
-use uvtrack::flow::{estimate, FlowConfig, MeshSpec, Method, Preset};
+use uvtrack::flow::{estimate_shared, FlowConfig, MeshSpec, Method, Preset};
 use uvtrack::fsutil::ensure_not_input;
 use uvtrack::image;
 
@@ -80,7 +80,8 @@ pub fn run(a: FlowArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<Ex
     }
     let pb = super::progress_bar(1, &format!("flow ({})", a.method.name()), quiet);
     let t = Instant::now();
-    let out = estimate(&i1, &i2, &cfg, &mut |done, total| {
+    let (width, height) = (i1.width, i1.height);
+    let out = estimate_shared(std::sync::Arc::new(i1), &i2, &cfg, &mut |done, total| {
         pb.set_length(total as u64);
         pb.set_position(done as u64);
     })
@@ -96,8 +97,8 @@ pub fn run(a: FlowArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<Ex
         let j = serde_json::json!({
             "method": a.method.name(),
             "preset": a.preset.name(),
-            "width": i1.width,
-            "height": i1.height,
+            "width": width,
+            "height": height,
             "levels": out.levels,
             "seconds": secs,
             "max_magnitude": maxm,
@@ -113,8 +114,8 @@ pub fn run(a: FlowArgs, quiet: bool, limits: super::Limits) -> anyhow::Result<Ex
         eprintln!(
             "{}: {}×{}, {} levels, max |w| {:.2} px, {:.2} s{} -> {}",
             a.method.name(),
-            i1.width,
-            i1.height,
+            width,
+            height,
             out.levels,
             maxm,
             secs,

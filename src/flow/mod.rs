@@ -241,7 +241,26 @@ pub fn estimate(
             filled: Some(r.filled),
         });
     }
-    let reference = prepare_reference(i1, None, cfg)?;
+    estimate_shared(std::sync::Arc::new(i1.clone()), i2, cfg, progress)
+}
+
+/// [`estimate`] keeping `i1` itself as the finest level of the reference (no copy of it,
+/// as [`prepare_reference_shared`]).
+pub fn estimate_shared(
+    i1: std::sync::Arc<Image>,
+    i2: &Image,
+    cfg: &FlowConfig,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<FlowOutput> {
+    if cfg.method == Method::Lk {
+        let r = lucas_kanade(&i1, i2, &cfg.lk, progress)?;
+        return Ok(FlowOutput {
+            flow: r.flow,
+            levels: r.levels,
+            filled: Some(r.filled),
+        });
+    }
+    let reference = prepare_reference_shared(i1, None, cfg)?;
     let flow = reference.flow_to(i2, None, progress)?;
     Ok(FlowOutput {
         flow,

@@ -13,7 +13,7 @@ use super::sparse::{validate_matches, LevelMatches, Match};
 use crate::error::{Error, Result};
 use crate::geom::TriMesh2;
 use crate::image::{
-    deriv_x, deriv_x_row, deriv_y, deriv_y_row, gaussian_blur, gaussian_blur_plane, resize,
+    deriv_x, deriv_x_row, deriv_y, deriv_y_row, gaussian_blur_plane, gaussian_blur_with, resize,
     warp_channel_into, warp_into, Image, Pyramid,
 };
 use rayon::prelude::*;
@@ -353,6 +353,8 @@ impl Reference {
         let mask_img = mask.map(|m| Image::from_planes(img.width, img.height, 1, m.to_vec()));
         // the levels finer than `finest_level` are never solved: only their size is kept
         let solved = params.finest_level.min(nl - 1);
+        // the pre-smoothing's horizontal pass, one buffer for every level (finest first)
+        let mut blur_tmp = Vec::new();
         for (l, level) in pyr_levels.into_iter().enumerate() {
             let (w, h) = (level.width, level.height);
             if l < solved {
@@ -390,7 +392,8 @@ impl Reference {
                 }
                 _ => None,
             };
-            let smooth = gaussian_blur(&level, params.presmooth);
+            let mut smooth = Image::new(w, h, level.channels);
+            gaussian_blur_with(&level, params.presmooth, &mut smooth, &mut blur_tmp);
             levels.push(RefLevel {
                 smooth,
                 img: level,
