@@ -2,6 +2,7 @@
 
 use crate::error::{Error, Result};
 use crate::fsutil;
+use rayon::prelude::*;
 use std::io::Write;
 use std::path::Path;
 
@@ -134,19 +135,21 @@ impl Flow {
             width as f32 / self.width as f32,
             height as f32 / self.height as f32,
         );
+        // each component resized and scaled in parallel, the two at once (no copy of the
+        // input, no serial pass)
         let plane = |p: &[f32], s: f32| -> Vec<f32> {
-            let img = crate::image::Image::from_planes(self.width, self.height, 1, p.to_vec());
-            crate::image::resize(&img, width, height)
-                .data
-                .into_iter()
-                .map(|x| x * s)
-                .collect()
+            let mut out = vec![0.0f32; width * height];
+            crate::image::resize_plane(p, self.width, self.height, width, height, &mut out);
+            out.par_chunks_mut(8192)
+                .for_each(|c| c.iter_mut().for_each(|x| *x *= s));
+            out
         };
+        let (u, v) = rayon::join(|| plane(&self.u, sx), || plane(&self.v, sy));
         Flow {
             width,
             height,
-            u: plane(&self.u, sx),
-            v: plane(&self.v, sy),
+            u,
+            v,
         }
     }
 

@@ -203,9 +203,20 @@ impl MeshOperator {
         let active: Vec<bool> = (0..n)
             .map(|k| !cot.rings[k].is_empty() && cot.areas[k] > 0.0)
             .collect();
-        let mut support = cols.clone();
-        support.par_sort_unstable();
-        support.dedup();
+        // the sorted distinct columns, from a bit per pixel (a sort of the columns was 11M of
+        // the 27M instructions of a 3 185-vertex operator)
+        let mut bits = vec![0u64; (width * height).div_ceil(64)];
+        for &c in &cols {
+            bits[c as usize / 64] |= 1 << (c % 64);
+        }
+        let mut support = Vec::with_capacity(cols.len() / 2);
+        for (i, &word) in bits.iter().enumerate() {
+            let mut b = word;
+            while b != 0 {
+                support.push((i * 64) as u32 + b.trailing_zeros());
+                b &= b - 1;
+            }
+        }
         Ok(MeshOperator {
             support,
             width,

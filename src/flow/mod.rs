@@ -260,8 +260,15 @@ pub fn estimate_shared(
             filled: Some(r.filled),
         });
     }
-    let reference = prepare_reference_shared(i1, None, cfg)?;
-    let flow = reference.flow_to(i2, None, progress)?;
+    // the reference and the target's pyramid at the same time: each one's serial parts
+    // (allocations, the mesh operator's scatter, the small levels) overlap the other's
+    // parallel loops
+    let (reference, coarse) = rayon::join(
+        || prepare_reference_shared(i1, None, cfg),
+        || Reference::target_pyramid(i2, &cfg.variational),
+    );
+    let reference = reference?;
+    let flow = reference.flow_to_pyramid(i2, coarse, progress)?;
     Ok(FlowOutput {
         flow,
         levels: reference.num_levels(),

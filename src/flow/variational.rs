@@ -253,16 +253,14 @@ impl PackedOperator {
         let flat = |c: u32| RedBlack::flat_for_width(w, c as usize % w, c as usize / w);
         let pcols: Vec<u32> = op.cols.par_iter().map(|&c| flat(c)).collect();
         let psupport: Vec<u32> = op.support.par_iter().map(|&c| flat(c)).collect();
-        // each entry's position in the support, the operator's sorted, distinct columns
-        let scols: Vec<u32> = op
-            .cols
-            .par_iter()
-            .map(|c| {
-                op.support
-                    .binary_search(c)
-                    .expect("every column of the operator is in its support") as u32
-            })
-            .collect();
+        // each entry's position in the support, the operator's sorted, distinct columns,
+        // through a table by pixel
+        let mut at = vec![u32::MAX; op.width * op.height];
+        for (i, &c) in op.support.iter().enumerate() {
+            at[c as usize] = i as u32;
+        }
+        let scols: Vec<u32> = op.cols.par_iter().map(|&c| at[c as usize]).collect();
+        debug_assert!(scols.iter().all(|&s| s != u32::MAX));
         let ns = op.support.len();
         let mut tstart = vec![0u32; ns + 1];
         for &sc in &scols {
@@ -344,7 +342,7 @@ impl Reference {
             &img,
             params.ratio,
             params.min_size.min(img.width.min(img.height)),
-            64,
+            MAX_LEVELS,
         );
         let mut pyr_levels = vec![img.clone()];
         pyr_levels.extend(coarse.into_iter().map(Arc::new));
@@ -460,6 +458,38 @@ impl Reference {
         matches: &[Match],
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Flow> {
+        self.flow_with_pyramid(target, None, target_mask, init, matches, progress)
+    }
+
+    /// [`Reference::flow_to`] with the target's coarser levels already made, as
+    /// [`Reference::target_pyramid`] makes them (a caller that prepares the reference can
+    /// make them at the same time: [`super::estimate_shared`]).
+    pub(crate) fn flow_to_pyramid(
+        &self,
+        target: &Image,
+        coarse: Vec<Image>,
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<Flow> {
+        self.flow_with_pyramid(target, Some(coarse), None, None, &[], progress)
+    }
+
+    /// The coarser levels of `target` (finest first, the finest itself excluded), as the
+    /// flow of a reference of its size made with `params` needs them; a pure function of
+    /// the image and the parameters, so it can be made before the reference is.
+    pub(crate) fn target_pyramid(target: &Image, params: &VariationalParams) -> Vec<Image> {
+        let min = params.min_size.min(target.width.min(target.height));
+        Pyramid::coarse_levels(target, params.ratio, min, MAX_LEVELS).0
+    }
+
+    fn flow_with_pyramid(
+        &self,
+        target: &Image,
+        coarse: Option<Vec<Image>>,
+        target_mask: Option<&[f32]>,
+        init: Option<&Flow>,
+        matches: &[Match],
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<Flow> {
         validate_matches(matches, self.size().0, self.size().1)?;
         let use_matches = self.params.match_weight > 0.0 && matches.iter().any(|m| m.weight > 0.0);
         let (w0, h0) = self.size();
@@ -508,8 +538,10 @@ impl Reference {
         let nl = self.levels.len();
         // the target's coarser levels and data weights, each dropped once its level is done
         // (the finest level is the caller's target and mask, not copied)
-        let (mut coarse, _) =
-            Pyramid::coarse_levels(target, p.ratio, p.min_size.min(w0.min(h0)), nl);
+        let mut coarse = match coarse {
+            Some(c) => c,
+            None => Pyramid::coarse_levels(target, p.ratio, p.min_size.min(w0.min(h0)), nl).0,
+        };
         if coarse.len() + 1 != nl {
             return Err(Error::invalid(format!(
                 "the target's pyramid has {} levels, the reference's {nl}",
@@ -601,6 +633,9 @@ impl Reference {
         })
     }
 }
+
+/// Most pyramid levels of a reference, the finest included.
+const MAX_LEVELS: usize = 64;
 
 /// Fewest operator rows (or support pixels) one rayon task of the mesh term takes.
 const MESH_TASK_ROWS: usize = 512;
