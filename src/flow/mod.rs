@@ -318,6 +318,52 @@ mod tests {
     }
 
     #[test]
+    fn estimate_is_the_reference_flow_bit_for_bit() {
+        // estimate makes the reference and the target's pyramid at the same time, and the
+        // solver carries its buffers from level to level: the same flow, to the bit, as a
+        // reference prepared first and a target flowed to after it, twice over (the second
+        // flow reuses nothing of the first)
+        let (a, b) = shifted_pair(61, 47, 1.5, -0.75);
+        let mut b3 = Image::new(61, 47, 3);
+        for c in 0..3 {
+            for (i, v) in b3.plane_mut(c).iter_mut().enumerate() {
+                *v = b.data[i] * (0.6 + 0.2 * c as f32);
+            }
+        }
+        let mut a3 = b3.clone();
+        for c in 0..3 {
+            for (i, v) in a3.plane_mut(c).iter_mut().enumerate() {
+                *v = a.data[i] * (0.6 + 0.2 * c as f32);
+            }
+        }
+        for preset in [Preset::Fast, Preset::Balanced] {
+            let cfg = FlowConfig::preset(Method::Laplacian, preset);
+            let out = estimate(&a3, &b3, &cfg, &mut |_, _| {}).unwrap();
+            let reference = prepare_reference(&a3, None, &cfg).unwrap();
+            for _ in 0..2 {
+                let f = reference.flow_to(&b3, None, &mut |_, _| {}).unwrap();
+                assert!(f
+                    .u
+                    .iter()
+                    .zip(&out.flow.u)
+                    .all(|(x, y)| x.to_bits() == y.to_bits()));
+                assert!(f
+                    .v
+                    .iter()
+                    .zip(&out.flow.v)
+                    .all(|(x, y)| x.to_bits() == y.to_bits()));
+            }
+            let mean = out.flow.u.iter().sum::<f32>() / out.flow.u.len() as f32;
+            assert!((mean - 1.5).abs() < 0.3, "{}: mean u {mean}", preset.name());
+        }
+        // a target of another size is still refused
+        let cfg = FlowConfig::new(Method::Laplacian);
+        let small = Image::new(60, 47, 3);
+        let e = estimate(&a3, &small, &cfg, &mut |_, _| {}).unwrap_err();
+        assert!(e.to_string().contains("sizes differ"), "{e}");
+    }
+
+    #[test]
     fn balanced_is_the_default_and_fast_skips_the_two_finest_levels() {
         for m in [Method::Laplacian, Method::Brox, Method::Hs] {
             let d = FlowConfig::new(m).variational;

@@ -609,6 +609,64 @@ mod tests {
     }
 
     #[test]
+    fn a_reset_solver_sweeps_as_a_new_one() {
+        // a solver reused for another size (larger, then smaller, with stale values from
+        // the last system) gives the new solver's values to the bit
+        let sys_of = |w: usize, h: usize, seed: u32| {
+            let n = w * h;
+            let a11 = random(n, seed, 0.5, 2.0);
+            let a22 = random(n, seed + 1, 0.5, 2.0);
+            let a12 = random(n, seed + 2, -0.2, 0.2);
+            let mut wx = random(n, seed + 3, 0.01, 1.0);
+            let mut wy = random(n, seed + 4, 0.01, 1.0);
+            for y in 0..h {
+                wx[y * w + w - 1] = 0.0;
+            }
+            for x in 0..w {
+                wy[(h - 1) * w + x] = 0.0;
+            }
+            let b1 = random(n, seed + 5, -1.0, 1.0);
+            let b2 = random(n, seed + 6, -1.0, 1.0);
+            (a11, a12, a22, b1, b2, wx, wy, vec![0.0f32; n])
+        };
+        let solve = |rb: &mut RedBlack, w: usize, h: usize, seed: u32| {
+            let (a11, a12, a22, b1, b2, wx, wy, z) = sys_of(w, h, seed);
+            rb.load(&System {
+                a11: &a11,
+                a12: &a12,
+                a22: &a22,
+                b1: &b1,
+                b2: &b2,
+                wx: &wx,
+                wy: &wy,
+                damp: 0.01,
+                diag: None,
+                du: &z,
+                dv: &z,
+            });
+            for _ in 0..4 {
+                rb.half_sweep(0, 1.8);
+                rb.half_sweep(1, 1.8);
+            }
+            let (mut u, mut v) = (vec![0.0; w * h], vec![0.0; w * h]);
+            rb.unpack(&mut u, &mut v);
+            (u, v)
+        };
+        let mut reused = RedBlack::new(40, 31, true);
+        solve(&mut reused, 40, 31, 11);
+        for (w, h) in [(23, 17), (57, 44), (9, 5)] {
+            reused.reset(w, h, false);
+            let mut fresh = RedBlack::new(w, h, false);
+            assert_eq!(
+                solve(&mut reused, w, h, 3),
+                solve(&mut fresh, w, h, 3),
+                "{w}×{h}"
+            );
+            assert_eq!(reused.cols[0].du.len(), fresh.cols[0].du.len());
+        }
+    }
+
+    #[test]
     fn the_sweeps_solve_a_known_system() {
         // data term only at the centre pixel, smoothness elsewhere: the solution is the
         // constant field the centre pixel's data term asks for.

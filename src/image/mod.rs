@@ -137,3 +137,31 @@ pub(crate) fn par_resize<T: Copy + Send + Sync>(v: &mut Vec<T>, n: usize, fill: 
 
 /// Fewest values [`par_resize`] sets in parallel: fewer are set by the calling thread.
 const PAR_FILL_MIN: usize = 1 << 15;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn par_resize_keeps_the_prefix_and_fills_the_rest() {
+        // short: the values kept, the new ones filled (in parallel past PAR_FILL_MIN)
+        for n in [10, PAR_FILL_MIN + 5000] {
+            let mut v: Vec<f32> = Vec::with_capacity(n);
+            v.extend([1.0, 2.0, 3.0]);
+            par_resize(&mut v, n, 7.0, false);
+            assert_eq!(v.len(), n);
+            assert_eq!(&v[..3], &[1.0, 2.0, 3.0]);
+            assert!(v[3..].iter().all(|&x| x == 7.0));
+            // longer: cut; with clear: every value the fill
+            par_resize(&mut v, 2, 0.0, false);
+            assert_eq!(v, vec![1.0, 2.0]);
+            par_resize(&mut v, n, 5.0, true);
+            assert!(v.len() == n && v.iter().all(|&x| x == 5.0));
+        }
+        // too little capacity: a new allocation, every value the fill
+        let mut w = vec![9u8; 4];
+        w.shrink_to_fit();
+        par_resize(&mut w, 100, 0, false);
+        assert!(w.len() == 100 && w.iter().all(|&x| x == 0));
+    }
+}
