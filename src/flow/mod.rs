@@ -79,8 +79,8 @@ pub const DEFAULT_GRID_SPACING: f32 = 10.0;
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Preset {
-    /// 9.5-9.9× faster than `balanced` on Middlebury and 19.5× on a 1024² pair (measured
-    /// through the CLI, each beside `balanced` in one run), at 1.93× its mean EPE on
+    /// 10.8-11.0× faster than `balanced` on Middlebury and 31× on a 1024² pair (measured
+    /// through the CLI, each beside `balanced` in one run, best of five), at 1.93× its mean EPE on
     /// Middlebury (0.418 against 0.217): the two finest pyramid levels skipped
     /// (the flow solved at 0.75² ≈ 0.56 of the resolution, then interpolated), two warps a
     /// level, about half the sweeps, a plain 3×3 median only. A preview.
