@@ -295,19 +295,11 @@ impl RedBlack {
             );
     }
 
-    /// One number for the colour (the top bit) and packed index of pixel (x, y), for
+    /// One number for the colour (the top bit) and packed index of pixel (x, y) of a solver
+    /// `w` wide ([`RedBlack::index`]; the layout depends on the width alone), for
     /// [`RedBlack::get_flat`] and [`RedBlack::set_explicit_flat`].
     #[inline]
-    pub fn flat(&self, x: usize, y: usize) -> u32 {
-        let (c, j) = self.index(x, y);
-        debug_assert!(j < FLAT_COLOUR as usize);
-        j as u32 | if c == 1 { FLAT_COLOUR } else { 0 }
-    }
-
-    /// [`RedBlack::flat`] of pixel (x, y) of the solver that `RedBlack::new(w, ..)` makes,
-    /// without one: the layout depends on the width alone.
-    #[inline]
-    pub fn flat_for_width(w: usize, x: usize, y: usize) -> u32 {
+    pub fn flat(w: usize, x: usize, y: usize) -> u32 {
         let stride = Self::stride_for(w);
         let j = (y + 1) * stride + 1 + x / 2;
         debug_assert!(j < FLAT_COLOUR as usize);

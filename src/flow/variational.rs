@@ -250,7 +250,7 @@ struct PackedOperator {
 
 impl PackedOperator {
     fn new(op: &MeshOperator, w: usize) -> Self {
-        let flat = |c: u32| RedBlack::flat_for_width(w, c as usize % w, c as usize / w);
+        let flat = |c: u32| RedBlack::flat(w, c as usize % w, c as usize / w);
         let pcols: Vec<u32> = op.cols.par_iter().map(|&c| flat(c)).collect();
         let psupport: Vec<u32> = op.support.par_iter().map(|&c| flat(c)).collect();
         // each entry's position in the support, the operator's sorted, distinct columns,
@@ -564,14 +564,7 @@ impl Reference {
         let stop = p.finest_level.min(nl - 1);
         let mut ws = Workspace::default();
         let finest = &self.levels[stop].img;
-        ws.reserve(
-            finest.width * finest.height,
-            if p.gamma > 0.0 {
-                FULL_TENSOR
-            } else {
-                COLOUR_TENSOR
-            },
-        );
+        ws.reserve(finest.width * finest.height, tensor_planes(p));
         for l in (stop..nl).rev() {
             let rl = &self.levels[l];
             let (w, h) = (rl.img.width, rl.img.height);
@@ -663,6 +656,15 @@ const COLOUR_TENSOR: usize = 6;
 /// Planes with the gradient-constancy tensor too: the same six sums of the residuals
 /// (ixz + ixx du + ixy dv, iyz + ixy du + iyy dv).
 const FULL_TENSOR: usize = 12;
+
+/// The tensor planes a data term of `p` needs.
+fn tensor_planes(p: &VariationalParams) -> usize {
+    if p.gamma > 0.0 {
+        FULL_TENSOR
+    } else {
+        COLOUR_TENSOR
+    }
+}
 
 /// The data term's inputs: the motion tensors and robust-penalty parameters.
 ///
@@ -1126,11 +1128,7 @@ impl<'a> LevelSolver<'a> {
     ) -> Self {
         let (w, h, nc) = (rl.img.width, rl.img.height, rl.img.channels);
         let n = w * h;
-        let np = if p.gamma > 0.0 {
-            FULL_TENSOR
-        } else {
-            COLOUR_TENSOR
-        };
+        let np = tensor_planes(p);
         let take = |v: &mut Vec<f32>, len: usize| {
             let mut b = std::mem::take(v);
             crate::image::par_resize(&mut b, len, 0.0, false);
