@@ -3,7 +3,9 @@
 
 use std::path::{Path, PathBuf};
 use uvtrack::mesh::{load_scan, read_obj, write_glb, write_obj, LoadOptions, Scan, ScanParts};
-use uvtrack::uv::{analyse_flips, coverage_count, rasterise, uv_islands, FlipParams, UvLocator};
+use uvtrack::uv::{
+    analyse_flips, behind_in_part, coverage_count, rasterise, uv_islands, FlipParams, UvLocator,
+};
 
 fn repo(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
@@ -270,6 +272,54 @@ fn two_overlapping_islands_overlap_area() {
         c.iter().all(|&k| k == 1),
         "watertight grid covers each texel once"
     );
+}
+
+#[test]
+fn behind_in_part_finds_what_a_nearer_triangle_hides() {
+    // a watertight 4×4 grid over [0.1, 0.5]² at depth 1 (cells 0.1 wide); a triangle in
+    // front of it (depth 2) over u, v >= 0.3, u + v <= 1.2; one far from both; and a
+    // sliver at depth 1.5 under the front triangle, a quarter texel wide at 256²
+    let (mut uvs, mut tris) = grid(4, 0.1, 0.4);
+    let grid_tris = tris.len();
+    let mut depth = vec![[1.0f32; 3]; grid_tris];
+    let b = uvs.len() as u32;
+    uvs.extend([[0.3, 0.3], [0.9, 0.3], [0.3, 0.9]]);
+    tris.push([b, b + 1, b + 2]);
+    depth.push([2.0; 3]);
+    uvs.extend([[0.8, 0.05], [0.95, 0.05], [0.8, 0.2]]);
+    tris.push([b + 3, b + 4, b + 5]);
+    depth.push([0.5; 3]);
+    let w = 0.25 / 256.0;
+    uvs.extend([[0.35, 0.31], [0.35 + w, 0.31], [0.35, 0.6]]);
+    tris.push([b + 6, b + 7, b + 8]);
+    depth.push([1.5; 3]);
+    let (front, lone, sliver) = (grid_tris, grid_tris + 1, grid_tris + 2);
+    let all: Vec<u32> = (0..tris.len() as u32).collect();
+    for res in [256, 1000] {
+        let hidden = behind_in_part(&uvs, &tris, &all, &depth, res, res).unwrap();
+        // the cells with u, v >= 0.3 lie under the front triangle; the others at most
+        // share an edge with it, which covers no texel centre twice
+        let mut under = 0;
+        for (f, t) in tris.iter().enumerate().take(grid_tris) {
+            let hi = |k: usize| t.iter().map(|&v| uvs[v as usize][k]).fold(0.0f32, f32::max);
+            let expect = hi(0) > 0.31 && hi(1) > 0.31;
+            under += expect as usize;
+            assert_eq!(hidden[f], expect, "grid triangle {f} at {res}²");
+        }
+        assert_eq!(under, 8, "four cells, two triangles each");
+        assert!(!hidden[front], "the front triangle is behind nothing");
+        assert!(!hidden[lone], "the lone triangle is behind nothing");
+        // at 1000² the sliver (0.98 texel wide at its base) covers texel centres, all of
+        // them under the front triangle
+        if res == 1000 {
+            assert!(hidden[sliver], "the sliver is behind the front triangle");
+        }
+        // of a subset without the front triangle and the sliver: nothing (a watertight
+        // grid hides nothing of itself)
+        let some: Vec<u32> = (0..grid_tris as u32).chain([lone as u32]).collect();
+        let hidden = behind_in_part(&uvs, &tris, &some, &depth, res, res).unwrap();
+        assert!(hidden.iter().all(|&h| !h), "{res}²");
+    }
 }
 
 #[test]

@@ -234,13 +234,7 @@ pub(crate) fn for_each_covered<T, F>(
     T: Send,
     F: Fn(&Prep, usize, usize, &mut T) + Sync,
 {
-    let nbands = height.div_ceil(BAND);
-    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); nbands];
-    for (i, p) in preps.iter().enumerate() {
-        for band in bins.iter_mut().take(p.y1 / BAND + 1).skip(p.y0 / BAND) {
-            band.push(i as u32);
-        }
-    }
+    let bins = band_bins(preps, height);
     out.par_chunks_mut(BAND * width)
         .zip(bins.par_iter())
         .enumerate()
@@ -254,6 +248,18 @@ pub(crate) fn for_each_covered<T, F>(
                 });
             }
         });
+}
+
+/// Per band of [`BAND`] rows: the indices into `preps` of the triangles whose rows meet it,
+/// ascending.
+fn band_bins(preps: &[Prep], height: usize) -> Vec<Vec<u32>> {
+    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); height.div_ceil(BAND)];
+    for (i, p) in preps.iter().enumerate() {
+        for band in bins.iter_mut().take(p.y1 / BAND + 1).skip(p.y0 / BAND) {
+            band.push(i as u32);
+        }
+    }
+    bins
 }
 
 fn check_size(width: usize, height: usize) -> Result<()> {
@@ -415,18 +421,46 @@ pub fn behind_in_part(
         let d = depth[p.id as usize];
         b[0] * d[0] + b[1] * d[1] + b[2] * d[2]
     };
-    let mut front = vec![(f32::NEG_INFINITY, u32::MAX); width * height];
-    for_each_covered(&preps, width, height, &mut front, |p, x, y, c| {
-        let d = at(p, x, y);
-        if c.1 == u32::MAX || d > c.0 || (d == c.0 && p.id < c.1) {
-            *c = (d, p.id);
-        }
-    });
+    // band by band, each with its own buffer (a few rows, in cache: the whole raster's
+    // would be 67 MB at 4096 × 2048, faulted in and written once). Per texel: the
+    // triangle frontmost so far and its depth, computed only once a second triangle
+    // covers the texel (most texels have one). Every comparison marks its loser: a
+    // triangle is behind another at some texel exactly when it loses there, on arrival or
+    // when displaced (it covers each texel once, so it cannot win back a texel it lost).
     let behind: Vec<AtomicBool> = (0..tris.len()).map(|_| AtomicBool::new(false)).collect();
-    for_each_covered(&preps, width, height, &mut front, |p, _, _, c| {
-        if c.1 != p.id {
-            behind[p.id as usize].store(true, Ordering::Relaxed);
-        }
-    });
+    const EMPTY: (f32, u32, bool) = (0.0, u32::MAX, false);
+    band_bins(&preps, height)
+        .par_iter()
+        .enumerate()
+        .for_each_init(
+            || vec![EMPTY; BAND * width],
+            |front, (b, bin)| {
+                let ylo = b * BAND;
+                let yhi = (ylo + BAND).min(height);
+                front.fill(EMPTY);
+                for &i in bin {
+                    let p = &preps[i as usize];
+                    p.for_each(ylo, yhi, |x, y| {
+                        let c = &mut front[(y - ylo) * width + x];
+                        if c.1 == u32::MAX {
+                            *c = (0.0, i, false);
+                            return;
+                        }
+                        let held = &preps[c.1 as usize];
+                        if !c.2 {
+                            *c = (at(held, x, y), c.1, true);
+                        }
+                        let d = at(p, x, y);
+                        // the largest depth wins, ties to the lower index (NaN never wins)
+                        if d > c.0 || (d == c.0 && p.id < held.id) {
+                            behind[held.id as usize].store(true, Ordering::Relaxed);
+                            *c = (d, i, true);
+                        } else {
+                            behind[p.id as usize].store(true, Ordering::Relaxed);
+                        }
+                    });
+                }
+            },
+        );
     Ok(behind.into_iter().map(AtomicBool::into_inner).collect())
 }
