@@ -286,6 +286,12 @@ pub fn align_rigid(
         .step_by(back_step)
         .map(|p| p.map(f64::from))
         .collect();
+    // the moving mesh's surface, indexed once for every start's reverse score
+    let moving_surface = if back.is_empty() {
+        None
+    } else {
+        Surface::from_mesh(moving).ok()
+    };
     for (start, t0) in &starts {
         let run = ctx.run(&coarse, *t0, params.coarse_iterations, &mut pairs);
         let (fwd, frac) = ctx.score(&coarse, &run.transform, &mut pairs);
@@ -293,7 +299,7 @@ pub fn align_rigid(
         // slid along it) leaves the rest of the scan far from the reference, which the
         // one-sided score, over the reference's samples, cannot see when the scan shows
         // less than the reference
-        let rev = reverse_score(moving, &run.transform, &back, inlier);
+        let rev = reverse_score(moving_surface.as_ref(), &run.transform, &back, inlier);
         let score = (0.5 * (fwd * fwd + rev * rev)).sqrt();
         scored.push(StartScore {
             start: *start,
@@ -597,23 +603,27 @@ impl Ctx<'_> {
 }
 
 /// The truncated RMS distance (at `cap`) from the points `back` (of the fixed surface) to
-/// the moving mesh under `t`: the reverse half of a start's score.
-fn reverse_score(moving: MeshRef, t: &Similarity, back: &[[f64; 3]], cap: f64) -> f64 {
+/// the moving mesh (its `surface`, unmoved) under `t`: the reverse half of a start's score.
+/// Distances scale with a similarity, d(p, t(M)) = s · d(t⁻¹(p), M), so one index of the
+/// unmoved mesh serves every start (it was built per start, of the moved mesh: a tenth of
+/// a second a scan).
+fn reverse_score(surface: Option<&Surface>, t: &Similarity, back: &[[f64; 3]], cap: f64) -> f64 {
     if back.is_empty() {
         return 0.0;
     }
-    let moved: Vec<[f32; 3]> = moving.positions.iter().map(|p| t.apply(*p)).collect();
-    let Ok(m) = MeshRef::new(&moved, moving.tris) else {
+    let Some(surface) = surface else {
         return cap;
     };
-    let Ok(surface) = Surface::from_mesh(m) else {
+    if !t.is_finite() || !(t.scale > 0.0) {
         return cap;
-    };
+    }
+    let inv = t.inverse();
     let sum: f64 = back
         .par_iter()
         .map(|p| {
-            let (_, _, d) = surface.closest(*p);
-            d.min(cap).powi(2)
+            let q = inv.scale * (inv.rotation * Vector3::new(p[0], p[1], p[2])) + inv.translation;
+            let (_, _, d) = surface.closest([q.x, q.y, q.z]);
+            (t.scale * d).min(cap).powi(2)
         })
         .sum();
     (sum / back.len() as f64).sqrt()

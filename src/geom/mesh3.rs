@@ -174,35 +174,31 @@ pub fn edges_with_counts(mesh: MeshRef) -> Vec<([u32; 2], u32)> {
 pub fn boundary_flags(mesh: MeshRef, weld: &[u32]) -> (Vec<u8>, Vec<bool>) {
     let w = |k: u32| weld[k as usize];
     let welded: Vec<[u32; 3]> = mesh.tris.iter().map(|t| t.map(w)).collect();
-    let mut e: Vec<[u32; 2]> = Vec::with_capacity(mesh.tris.len() * 3);
+    // every proper triangle's edges by their welded ends, sorted: an edge is a run of
+    // equal keys, a boundary where the run is not two long
+    let mut e: Vec<(u64, u32)> = Vec::with_capacity(mesh.tris.len() * 3);
     for (f, t) in welded.iter().enumerate() {
         if !is_proper(*t, mesh.corners(f)) {
             continue;
         }
         for k in 0..3 {
             let (a, b) = (t[(k + 1) % 3], t[(k + 2) % 3]);
-            e.push([a.min(b), a.max(b)]);
+            let key = ((a.min(b) as u64) << 32) | a.max(b) as u64;
+            e.push((key, (3 * f + k) as u32));
         }
     }
-    e.sort_unstable();
-    let count = |x: [u32; 2]| {
-        let lo = e.partition_point(|y| *y < x);
-        let hi = e.partition_point(|y| *y <= x);
-        hi - lo
-    };
+    e.sort_unstable_by_key(|x| x.0);
     let mut tri_flags = vec![0u8; mesh.tris.len()];
     let mut vert = vec![false; mesh.positions.len()];
-    for (f, t) in welded.iter().enumerate() {
-        if !is_proper(*t, mesh.corners(f)) {
+    for run in e.chunk_by(|x, y| x.0 == y.0) {
+        if run.len() == 2 {
             continue;
         }
-        for k in 0..3 {
-            let (a, b) = (t[(k + 1) % 3], t[(k + 2) % 3]);
-            if count([a.min(b), a.max(b)]) != 2 {
-                tri_flags[f] |= 1 << k;
-                vert[a as usize] = true;
-                vert[b as usize] = true;
-            }
+        let key = run[0].0;
+        vert[(key >> 32) as usize] = true;
+        vert[(key & 0xffff_ffff) as usize] = true;
+        for &(_, c) in run {
+            tri_flags[(c / 3) as usize] |= 1 << (c % 3);
         }
     }
     // the flags were set on the welded representatives; copy them to every vertex
