@@ -295,12 +295,38 @@ pub fn bake(
             }
         })
         .collect();
+    // per triangle of the slow path: whether all of it lies beyond `max_distance` of the
+    // scan (a part of the head that the scan does not show), so that its texels need no
+    // closest-point query each: every point of it is within `r` of its centroid `c`, so
+    // its distance is at least d(c) - r (with a margin for the f32 queries)
+    let beyond: Vec<bool> = tris
+        .par_iter()
+        .zip(fast.par_iter())
+        .map(|(t, f)| {
+            if f.is_some() {
+                return false;
+            }
+            let [a, b, cc] = t.map(|k| pos[k as usize].map(f64::from));
+            let c = [0, 1, 2].map(|i| (a[i] + b[i] + cc[i]) / 3.0);
+            let r = [a, b, cc]
+                .iter()
+                .map(|p| {
+                    ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt()
+                })
+                .fold(0.0, f64::max);
+            let margin =
+                1e-3 * params.max_distance + 1e-5 * (c[0].abs() + c[1].abs() + c[2].abs() + r);
+            let reach = params.max_distance + r + margin;
+            source.surface.box_distance(c) > reach || source.surface.closest(c).2 > reach
+        })
+        .collect();
     Ok(colour_texels(source, raster, |hit| {
         let bary = hit.bary.map(|v| v as f64);
         let q = match &fast[hit.tri as usize] {
             Some(uv) => {
                 [0, 1].map(|i| bary[0] * uv[0][i] + bary[1] * uv[1][i] + bary[2] * uv[2][i])
             }
+            None if beyond[hit.tri as usize] => return None,
             None => {
                 let t = tris[hit.tri as usize];
                 let [a, b, cc] = t.map(|k| pos[k as usize].map(f64::from));
