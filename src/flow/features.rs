@@ -146,8 +146,11 @@ struct Octave {
     w: usize,
     h: usize,
     smooth: Image,
-    gx: Vec<f32>,
-    gy: Vec<f32>,
+    /// Per pixel: the gradient's magnitude, and its direction in the descriptor's eight
+    /// orientation bins ([0, 8)). Once per pixel, not per descriptor window that holds it
+    /// (the windows of a map's thousands of corners hold each pixel five times over).
+    mag: Vec<f32>,
+    bin: Vec<f32>,
     /// 1 where the descriptor window lies inside the mask and the image.
     valid: Vec<bool>,
     response: Vec<f32>,
@@ -185,12 +188,23 @@ fn octave(grey: &Image, mask: Option<&[f32]>, p: &FeatureParams) -> Octave {
     // descriptor window radius (plus one pixel for the sub-pixel shift)
     let r = (2.0 * p.descriptor_cell * std::f32::consts::SQRT_2).ceil() as usize + 1;
     let valid = window_inside(mask, w, h, r);
+    let (mag, bin): (Vec<f32>, Vec<f32>) = gx
+        .par_iter()
+        .zip(gy.par_iter())
+        .map(|(&gx, &gy)| {
+            let ang = gy.atan2(gx);
+            (
+                (gx * gx + gy * gy).sqrt(),
+                (ang * (8.0 / std::f32::consts::TAU)).rem_euclid(8.0),
+            )
+        })
+        .unzip();
     Octave {
         w,
         h,
         smooth: s,
-        gx,
-        gy,
+        mag,
+        bin,
         valid,
         response,
     }
@@ -323,13 +337,11 @@ fn describe(o: &Octave, p: [f32; 2], c: f32) -> [f32; DESC] {
                 continue;
             }
             let i = y as usize * w + x as usize;
-            let (gx, gy) = (o.gx[i], o.gy[i]);
-            let mag = (gx * gx + gy * gy).sqrt() * (-(dx * dx + dy * dy) * inv_2s2).exp();
+            let mag = o.mag[i] * (-(dx * dx + dy * dy) * inv_2s2).exp();
             if mag == 0.0 {
                 continue;
             }
-            let ang = gy.atan2(gx);
-            let bo = (ang * (8.0 / std::f32::consts::TAU)).rem_euclid(8.0);
+            let bo = o.bin[i];
             let (x0, y0, o0) = (bx.floor(), by.floor(), bo.floor());
             let (fx, fy, fo) = (bx - x0, by - y0, bo - o0);
             let (x0, y0, o0) = (x0 as i64, y0 as i64, o0 as usize);
