@@ -273,7 +273,12 @@ fn the_whole_sample_meets_the_accuracy_bounds_far_below_the_no_flow_baseline() {
 fn the_fast_preset_stays_within_twice_the_default_error() {
     let truth = Truth::read(&sample("truth.json")).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let (_, report) = register_whole_sample(&truth, &["--preset", "fast"], dir.path());
+    let truth_path = sample("truth.json");
+    let (_, report) = register_whole_sample(
+        &truth,
+        &["--preset", "fast", "--truth", truth_path.to_str().unwrap()],
+        dir.path(),
+    );
     assert_eq!(report["run"]["preset"], "fast", "{}", report["run"]);
     let (mut mean, mut p95, mut folds) = (0.0, 0.0, 0u64);
     for (k, name) in SAMPLE_SCANS.iter().enumerate() {
@@ -288,8 +293,22 @@ fn the_fast_preset_stays_within_twice_the_default_error() {
         folds += report["scans"][k]["folds"].as_u64().unwrap();
     }
     eprintln!("fast preset: visible mean {mean:.3} mm, p95 {p95:.3} mm, folds {folds}");
-    // measured 0.094 / 0.31 mm (pooled) against the default's 0.083 / 0.256: the bounds
-    // are twice the default's measured error
+    // the report's figures against the truth (--truth) are the ones computed here from
+    // the written meshes
+    let t = &report["run"]["truth"];
+    assert_eq!(
+        t["scans"].as_array().unwrap().len(),
+        SAMPLE_SCANS.len(),
+        "{t}"
+    );
+    assert_eq!(t["units"], "mm");
+    let close = |k: &str, v: f64| (t[k].as_f64().unwrap() - v).abs() < 1e-4;
+    assert!(
+        close("visible_mean", mean) && close("visible_p95", p95),
+        "{t}"
+    );
+    // measured 0.090 / 0.293 mm (mean per scan) against the default's 0.083 / 0.259: the
+    // bounds are twice the default's measured error
     assert!(mean <= 0.17, "mean vertex error {mean}");
     assert!(p95 <= 0.52, "p95 vertex error {p95}");
     assert_eq!(folds, 0, "folds");

@@ -313,6 +313,17 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
             info.seconds,
             a.out.join("report.html").display()
         );
+        if let Some(t) = &info.truth {
+            eprintln!(
+                "against the ground truth ({} scans, mean per scan, {}): visible vertices {:.3} (p95 {:.3}), all vertices {:.3} (p95 {:.3})",
+                t.scans.len(),
+                t.units,
+                t.visible_mean,
+                t.visible_p95,
+                t.all_mean,
+                t.all_p95
+            );
+        }
     }
     Ok(if failed > 0 {
         ExitCode::from(1)

@@ -312,11 +312,12 @@ impl RegisterConfig {
     /// The defaults of `method` ([`RegisterConfig::new`], which is `balanced`) with a
     /// speed/accuracy preset applied. Only the schedule changes, never the energy's weights
     /// or the gates:
-    /// - `fast` (a preview on a capture day): the flow's finest level skipped, the plain
-    ///   median only, three warps a level and a pyramid factor of 0.7, a three-step stiffness schedule of the non-rigid fit with two
-    ///   steps each, half the rigid alignment's samples, and no backward flow in the
-    ///   confidence (its other cues stay). The maps keep their size: maps of half the width
-    ///   were measured worse (shipped sample 0.219 mm visible against 0.113) for little time;
+    /// - `fast` (a preview on a capture day): the flow's finest level skipped (the rest of
+    ///   its schedule is balanced's), a three-step stiffness schedule of the non-rigid fit
+    ///   with two steps each, half the rigid alignment's samples, and no backward flow in
+    ///   the confidence (its other cues stay). The maps keep their size: maps of half the
+    ///   width were measured worse (shipped sample 0.219 mm visible against 0.113) for
+    ///   little time;
     /// - `accurate` (the final run): the flow's `accurate` schedule (pyramid factor 0.8, a
     ///   warp and a third of the sweeps more).
     pub fn preset(method: Method, preset: Preset) -> Self {
@@ -329,14 +330,14 @@ impl RegisterConfig {
             Preset::Balanced | Preset::Accurate => {}
             Preset::Fast => {
                 if method != Method::Lk {
-                    // its own schedule, not the flow's fast: the finest level skipped
-                    // (the flow's fast skips two), three warps a level and a pyramid
-                    // factor of 0.7 (an extreme jaw drop needs them: hard sample 0.430 ->
-                    // 0.356 mm visible against two warps and 0.6, at 4 % more time), the
-                    // sweeps and the 5×5 plain median of balanced, no weighted median
+                    // its own schedule, not the flow's fast: balanced's with the finest
+                    // level skipped (the flow's fast skips two). The factor and the warps
+                    // stay balanced's (0.75, four): an extreme jaw drop and a wide smile
+                    // need them (hard sample visible 0.360 / p95 2.165 mm with 0.7 and
+                    // three warps, one scan at 1.05 mm; 0.186 / 0.499 with 0.75 and four,
+                    // at 12 % more time; 0.8 or three warps at 0.75 left that scan at
+                    // 0.4-0.8 mm)
                     let v = &mut c.flow.variational;
-                    v.ratio = 0.7;
-                    v.warps = 3;
                     v.median.weighted_radius = 0;
                     v.finest_level = 1;
                     v.mesh_levels = v.mesh_levels.max(v.finest_level + 1);
@@ -1277,8 +1278,10 @@ mod tests {
         assert_eq!(b.geometry.nonrigid.stiffness, n.geometry.nonrigid.stiffness);
         let f = RegisterConfig::preset(Method::Laplacian, Preset::Fast);
         assert_eq!(f.preset, Preset::Fast);
-        assert!(f.flow.variational.warps < n.flow.variational.warps);
+        assert_eq!(f.flow.variational.warps, n.flow.variational.warps);
+        assert_eq!(f.flow.variational.ratio, n.flow.variational.ratio);
         assert_eq!(f.flow.variational.finest_level, 1);
+        assert_eq!(n.flow.variational.finest_level, 0);
         assert!(f.geometry.nonrigid.stiffness.len() < n.geometry.nonrigid.stiffness.len());
         assert!(!f.confidence.as_ref().unwrap().backward);
         let a = RegisterConfig::preset(Method::Laplacian, Preset::Accurate);

@@ -34,6 +34,60 @@ pub struct RunInfo {
     /// Seconds preparing the reference (once per run).
     pub reference_seconds: f64,
     pub seconds: f64,
+    /// The registered scans against the ground truth, where one was given (`--truth`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub truth: Option<TruthErrors>,
+}
+
+/// One registered scan against its ground truth ([`super::truth::Truth::evaluate`]): over
+/// the vertices visible in both meshes, and over every reference vertex.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ScanTruthError {
+    pub name: String,
+    pub visible: super::VertexError,
+    pub all: super::VertexError,
+}
+
+/// The registered scans of a run against a ground truth: per scan, and each figure's mean
+/// over the scans (as the results tables give them), in the truth's `units`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TruthErrors {
+    pub units: String,
+    pub visible_mean: f64,
+    pub visible_p95: f64,
+    pub all_mean: f64,
+    pub all_p95: f64,
+    pub scans: Vec<ScanTruthError>,
+}
+
+/// The registered scans of `results` (those with positions and an entry in `truth`)
+/// against `truth`; `None` when there is none to compare.
+pub fn truth_errors(truth: &super::truth::Truth, results: &[ScanResult]) -> Option<TruthErrors> {
+    let scans: Vec<ScanTruthError> = results
+        .iter()
+        .filter_map(|r| {
+            let p = r.positions.as_ref()?;
+            let (visible, all) = truth.evaluate(&r.name, p).ok()?;
+            Some(ScanTruthError {
+                name: r.name.clone(),
+                visible,
+                all,
+            })
+        })
+        .collect();
+    if scans.is_empty() {
+        return None;
+    }
+    let mean =
+        |f: &dyn Fn(&ScanTruthError) -> f64| scans.iter().map(f).sum::<f64>() / scans.len() as f64;
+    Some(TruthErrors {
+        units: truth.units.clone(),
+        visible_mean: mean(&|s| s.visible.mean),
+        visible_p95: mean(&|s| s.visible.p95),
+        all_mean: mean(&|s| s.all.mean),
+        all_p95: mean(&|s| s.all.p95),
+        scans,
+    })
 }
 
 /// Writes DIR/report.json; with `views`, their frames (GLB files and sizes, distances to
@@ -273,6 +327,7 @@ pub fn write_run_reports(
         space_frame: reg.space.space.frame,
         reference_seconds: reg.seconds,
         seconds: settings.started.elapsed().as_secs_f64(),
+        truth: truth.and_then(|t| truth_errors(t, results)),
     };
     let views = super::report3d::write_views(
         out_dir,
