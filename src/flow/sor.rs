@@ -166,6 +166,8 @@ impl PackedRows {
 }
 
 /// The packed red-black solver of one pyramid level; buffers are reused by every warp.
+/// The default is a solver of no pixels, to be [`RedBlack::reset`].
+#[derive(Default)]
 pub struct RedBlack {
     w: usize,
     h: usize,
@@ -179,13 +181,7 @@ impl RedBlack {
     /// A solver for `w × h` pixels; `explicit` reserves the per-sweep explicit term
     /// ([`RedBlack::explicit_mut`]).
     pub fn new(w: usize, h: usize, explicit: bool) -> Self {
-        let mut rb = RedBlack {
-            w: 0,
-            h: 0,
-            stride: 0,
-            cols: [Colour::default(), Colour::default()],
-            explicit,
-        };
+        let mut rb = RedBlack::default();
         rb.reset(w, h, explicit);
         rb
     }

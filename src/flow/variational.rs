@@ -605,9 +605,9 @@ impl Reference {
             // on a worker of the pool (a no-op when called on one): the level's parallel
             // loops then fork and join locally, not each injected from outside and waited for
             rayon::scope(|_| {
-                let mut solver = LevelSolver::new(rl, i2, tmask, &lm, p, &mut ws);
+                let mut solver = LevelSolver::new(rl, i2, tmask, &lm, p, std::mem::take(&mut ws));
                 solver.run(&mut u, &mut v);
-                solver.release(&mut ws);
+                ws = solver.into_workspace();
             });
             (pw, ph) = (w, h);
             progress(nl - l, nl);
@@ -1032,22 +1032,36 @@ fn smoothness_rhs_row(
 /// 60-70 ms on two threads.
 #[derive(Default)]
 struct Workspace {
+    /// Four planes of scratch for one channel at a time (the warped channel, the
+    /// pre-smoothing buffer, blended image, temporal difference, derivatives); the first
+    /// holds the smoothness weights.
     t: [Vec<f32>; 4],
-    warped: Vec<f32>,
+    /// The target warped in all its channels at once, where those planes are small
+    /// enough ([`JOINT_WARP_BYTES`]): the interpolation weights are then computed once per
+    /// pixel instead of once per channel. None where each channel is warped by itself.
+    warped: Option<Image>,
+    /// Target data weight at this level, warped by the current flow (empty without one).
     tmask_w: Vec<f32>,
     outside: Vec<u8>,
+    /// Motion tensors ([`DataTerm`]), row-interleaved.
     j: Vec<f32>,
+    /// The increment (natural layout) between the packed solver's sweeps.
     du: Vec<f32>,
     dv: Vec<f32>,
+    // mesh term, per pixel of the operator's support (in its order): the implicit
+    // diagonal and the explicit coupling; per operator row: the robust weight
     dm: Vec<f32>,
     gu: Vec<f32>,
     gv: Vec<f32>,
     cm: Vec<f32>,
+    /// M (u + du) per operator row.
     mu: Vec<f32>,
     mv: Vec<f32>,
     median: MedianScratch,
+    /// Occlusion likelihood per pixel for the weighted median (empty when unused).
     occ: Vec<f32>,
-    rb: Option<RedBlack>,
+    /// The packed red-black solver of each warp's linear system.
+    rb: RedBlack,
 }
 
 impl Workspace {
@@ -1072,39 +1086,12 @@ struct LevelSolver<'a> {
     w: usize,
     h: usize,
     nc: usize,
-    /// Four planes of scratch for one channel at a time (the warped channel, the
-    /// pre-smoothing buffer, blended image, temporal difference, derivatives); the first
-    /// holds the smoothness weights.
-    t: [Vec<f32>; 4],
-    /// The target warped in all its channels at once, where those planes are small
-    /// enough ([`JOINT_WARP_BYTES`]): the interpolation weights are then computed once per
-    /// pixel instead of once per channel. None where each channel is warped by itself.
-    warped: Option<Image>,
-    /// Target data weight at this level, and warped by the current flow.
+    /// Target data weight at this level (warped into `ws.tmask_w`).
     tmask: Option<&'a [f32]>,
-    tmask_w: Vec<f32>,
-    outside: Vec<u8>,
-    /// Motion tensors ([`DataTerm`]), row-interleaved.
-    j: Vec<f32>,
     /// Tensor planes: [`FULL_TENSOR`] with the gradient term, else [`COLOUR_TENSOR`].
     np: usize,
-    /// The increment (natural layout) between the packed solver's sweeps.
-    du: Vec<f32>,
-    dv: Vec<f32>,
-    // mesh term, per pixel of the operator's support (in its order): the implicit
-    // diagonal and the explicit coupling; per operator row: the robust weight
-    dm: Vec<f32>,
-    gu: Vec<f32>,
-    gv: Vec<f32>,
-    cm: Vec<f32>,
-    /// M (u + du) per operator row.
-    mu: Vec<f32>,
-    mv: Vec<f32>,
-    median: MedianScratch,
-    /// Occlusion likelihood per pixel for the weighted median (empty when unused).
-    occ: Vec<f32>,
-    /// The packed red-black solver of each warp's linear system.
-    rb: RedBlack,
+    /// The buffers, sized for this level.
+    ws: Workspace,
 }
 
 #[inline]
@@ -1117,46 +1104,36 @@ fn psi_deriv(s2: f32, eps2: f32, penalty: Penalty) -> f32 {
 
 impl<'a> LevelSolver<'a> {
     /// The solver of level `rl`, in the buffers of `ws` (given back by
-    /// [`LevelSolver::release`]).
+    /// [`LevelSolver::into_workspace`]).
     fn new(
         rl: &'a RefLevel,
         i2: &'a Image,
         tmask: Option<&'a [f32]>,
         matches: &'a LevelMatches,
         p: &'a VariationalParams,
-        ws: &mut Workspace,
+        mut ws: Workspace,
     ) -> Self {
+        use crate::image::par_resize;
         let (w, h, nc) = (rl.img.width, rl.img.height, rl.img.channels);
         let n = w * h;
         let np = tensor_planes(p);
-        let take = |v: &mut Vec<f32>, len: usize| {
-            let mut b = std::mem::take(v);
-            crate::image::par_resize(&mut b, len, 0.0, false);
-            b
-        };
-        let [t0, t1, t2, t3] = &mut ws.t;
-        let t = [take(t0, n), take(t1, n), take(t2, n), take(t3, n)];
+        for b in ws.t.iter_mut().chain([&mut ws.du, &mut ws.dv]) {
+            par_resize(b, n, 0.0, false);
+        }
         let joint = nc > 1 && (nc - 1) * n * std::mem::size_of::<f32>() <= JOINT_WARP_BYTES;
-        let warped = joint.then(|| Image::from_planes(w, h, nc, take(&mut ws.warped, nc * n)));
-        let j = take(&mut ws.j, np * n);
-        let (du, dv) = (take(&mut ws.du, n), take(&mut ws.dv, n));
-        let tmask_w = if tmask.is_some() {
-            let mut b = std::mem::take(&mut ws.tmask_w);
-            crate::image::par_resize(&mut b, n, 1.0, true);
-            b
+        ws.warped = joint.then(|| {
+            let mut d = ws.warped.take().map(|img| img.data).unwrap_or_default();
+            par_resize(&mut d, nc * n, 0.0, false);
+            Image::from_planes(w, h, nc, d)
+        });
+        par_resize(&mut ws.j, np * n, 0.0, false);
+        if tmask.is_some() {
+            par_resize(&mut ws.tmask_w, n, 1.0, true);
         } else {
-            Vec::new()
-        };
-        let mut outside = std::mem::take(&mut ws.outside);
-        crate::image::par_resize(&mut outside, n, 0, false);
-        let explicit = rl.mesh.is_some();
-        let rb = match ws.rb.take() {
-            Some(mut rb) => {
-                rb.reset(w, h, explicit);
-                rb
-            }
-            None => RedBlack::new(w, h, explicit),
-        };
+            ws.tmask_w.clear();
+        }
+        par_resize(&mut ws.outside, n, 0, false);
+        ws.rb.reset(w, h, rl.mesh.is_some());
         LevelSolver {
             rl,
             i2,
@@ -1165,47 +1142,15 @@ impl<'a> LevelSolver<'a> {
             w,
             h,
             nc,
-            t,
-            warped,
-            tmask_w,
             tmask,
-            outside,
-            j,
             np,
-            du,
-            dv,
-            dm: std::mem::take(&mut ws.dm),
-            gu: std::mem::take(&mut ws.gu),
-            gv: std::mem::take(&mut ws.gv),
-            cm: std::mem::take(&mut ws.cm),
-            mu: std::mem::take(&mut ws.mu),
-            mv: std::mem::take(&mut ws.mv),
-            median: std::mem::take(&mut ws.median),
-            occ: std::mem::take(&mut ws.occ),
-            rb,
+            ws,
         }
     }
 
-    /// The buffers given back to `ws` for the next level.
-    fn release(self, ws: &mut Workspace) {
-        ws.t = self.t;
-        if let Some(img) = self.warped {
-            ws.warped = img.data;
-        }
-        ws.tmask_w = self.tmask_w;
-        ws.outside = self.outside;
-        ws.j = self.j;
-        ws.du = self.du;
-        ws.dv = self.dv;
-        ws.dm = self.dm;
-        ws.gu = self.gu;
-        ws.gv = self.gv;
-        ws.cm = self.cm;
-        ws.mu = self.mu;
-        ws.mv = self.mv;
-        ws.median = self.median;
-        ws.occ = self.occ;
-        ws.rb = Some(self.rb);
+    /// The buffers, for the next level.
+    fn into_workspace(self) -> Workspace {
+        self.ws
     }
 
     fn run(&mut self, u: &mut [f32], v: &mut [f32]) {
@@ -1248,7 +1193,7 @@ impl<'a> LevelSolver<'a> {
                 }
                 None => None,
             };
-            for d in [&mut self.du, &mut self.dv] {
+            for d in [&mut self.ws.du, &mut self.ws.dv] {
                 d.par_chunks_mut(ROW_TASK_PIXELS).for_each(|c| c.fill(0.0));
             }
             for _ in 0..self.p.inner {
@@ -1257,29 +1202,29 @@ impl<'a> LevelSolver<'a> {
                     if let Some(op) = op {
                         self.mesh_residual(u, v, op.0, op.1);
                     }
-                    self.rb.half_sweep(0, self.p.omega);
-                    self.rb.half_sweep(1, self.p.omega);
+                    self.ws.rb.half_sweep(0, self.p.omega);
+                    self.ws.rb.half_sweep(1, self.p.omega);
                 }
-                self.rb.unpack(&mut self.du, &mut self.dv);
+                self.ws.rb.unpack(&mut self.ws.du, &mut self.ws.dv);
             }
             if std::env::var("UVT_DEBUG").is_ok() {
-                let m = self.du.iter().fold(0.0f32, |a, b| a.max(b.abs()));
-                let g = self.gu.iter().fold(0.0f32, |a, b| a.max(b.abs()));
-                let d = self.dm.iter().fold(0.0f32, |a, b| a.max(b.abs()));
-                let c = self.cm.iter().fold(0.0f32, |a, b| a.max(b.abs()));
+                let m = self.ws.du.iter().fold(0.0f32, |a, b| a.max(b.abs()));
+                let g = self.ws.gu.iter().fold(0.0f32, |a, b| a.max(b.abs()));
+                let d = self.ws.dm.iter().fold(0.0f32, |a, b| a.max(b.abs()));
+                let c = self.ws.cm.iter().fold(0.0f32, |a, b| a.max(b.abs()));
                 eprintln!(
                     "level {}x{} max du {m} gu {g} dm {d} cm {c}",
                     self.w, self.h
                 );
             }
             for i in 0..u.len() {
-                u[i] += self.du[i];
-                v[i] += self.dv[i];
+                u[i] += self.ws.du[i];
+                v[i] += self.ws.dv[i];
             }
             if weighted || warp >= self.p.median.plain_from {
                 let occ = if occlusion {
                     self.occlusion(u, v);
-                    Some(&self.occ[..])
+                    Some(&self.ws.occ[..])
                 } else {
                     None
                 };
@@ -1290,14 +1235,14 @@ impl<'a> LevelSolver<'a> {
                     &self.p.median,
                     weighted,
                     occ,
-                    &mut self.median,
+                    &mut self.ws.median,
                 );
             }
         }
     }
 
     /// The occlusion likelihood of each pixel, in place of the squared residual in
-    /// `self.occ` ([`Self::linearise`]): exp(−e²/2σₑ²) · exp(−d²/2σ_d²), e² the mean over
+    /// `self.ws.occ` ([`Self::linearise`]): exp(−e²/2σₑ²) · exp(−d²/2σ_d²), e² the mean over
     /// the channels of the squared difference between the (pre-smoothed) reference and
     /// the target warped by this warp's starting flow, d the divergence of the updated
     /// flow (u, v) (central differences) where negative, else 0.
@@ -1312,12 +1257,12 @@ impl<'a> LevelSolver<'a> {
         };
         // into the free scratch plane (the smoothness weights are rebuilt each warp), then
         // swapped in
-        let e2 = &self.occ;
-        self.t[0]
+        let e2 = &self.ws.occ;
+        self.ws.t[0]
             .par_chunks_mut(w)
             .enumerate()
             .for_each(|(y, row)| occlusion_row(e2, u, v, w, h, y, ie, id, row));
-        std::mem::swap(&mut self.occ, &mut self.t[0]);
+        std::mem::swap(&mut self.ws.occ, &mut self.ws.t[0]);
     }
 
     /// Warps the target by the current flow and computes the motion tensors, one channel
@@ -1325,7 +1270,8 @@ impl<'a> LevelSolver<'a> {
     fn linearise(&mut self, u: &[f32], v: &[f32], residual: bool) {
         let (w, h, nc, np) = (self.w, self.h, self.nc, self.np);
         if let Some(tm) = &self.tmask {
-            self.tmask_w
+            self.ws
+                .tmask_w
                 .par_chunks_mut(w)
                 .enumerate()
                 .for_each(|(y, row)| {
@@ -1342,22 +1288,22 @@ impl<'a> LevelSolver<'a> {
                 });
         }
         let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
-        let [ta, tb, tc, td] = &mut self.t;
-        if let Some(all) = &mut self.warped {
+        let [ta, tb, tc, td] = &mut self.ws.t;
+        if let Some(all) = &mut self.ws.warped {
             // every channel at once, the out-of-image flags with them (the same values as
             // one channel at a time)
-            warp_into(self.i2, u, v, all, Some(&mut self.outside[..]));
+            warp_into(self.i2, u, v, all, Some(&mut self.ws.outside[..]));
         }
         for c in 0..nc {
             let i1 = self.rl.smooth.plane(c);
             // the target's channel warped by the flow (td, or its plane of the joint warp;
             // the out-of-image flags with the first), pre-smoothed into tb (ta: the blur's
             // buffer)
-            if let Some(all) = &self.warped {
+            if let Some(all) = &self.ws.warped {
                 gaussian_blur_plane(all.plane(c), w, h, self.p.presmooth, tb, ta);
             } else {
                 let flags = if c == 0 {
-                    Some(&mut self.outside[..])
+                    Some(&mut self.ws.outside[..])
                 } else {
                     None
                 };
@@ -1372,10 +1318,10 @@ impl<'a> LevelSolver<'a> {
                 *z = i2w[i] - i1[i];
             };
             if residual {
-                self.occ.resize(w * h, 0.0);
+                self.ws.occ.resize(w * h, 0.0);
                 ta.par_iter_mut()
                     .zip(tc.par_iter_mut())
-                    .zip(self.occ.par_iter_mut())
+                    .zip(self.ws.occ.par_iter_mut())
                     .enumerate()
                     .with_min_len(ROW_TASK_PIXELS)
                     .for_each(|(i, ((b, z), e))| {
@@ -1394,7 +1340,8 @@ impl<'a> LevelSolver<'a> {
             deriv_y(ta, w, h, td);
             let (ix, iy, iz) = (&*tb, &*td, &*tc);
             let z2 = self.p.normalise * self.p.normalise;
-            self.j
+            self.ws
+                .j
                 .par_chunks_mut(np * w)
                 .enumerate()
                 .with_min_len(rows)
@@ -1420,9 +1367,10 @@ impl<'a> LevelSolver<'a> {
         // mesh term: robust weights per vertex row and the diagonal of Mᵀ C M (per support
         // pixel)
         if let Some((op, pk)) = op {
-            let (du, dv) = (&self.du, &self.dv);
-            self.cm.resize(op.rows(), 0.0);
-            self.cm
+            let (du, dv) = (&self.ws.du, &self.ws.dv);
+            self.ws.cm.resize(op.rows(), 0.0);
+            self.ws
+                .cm
                 .par_iter_mut()
                 .enumerate()
                 .with_min_len(MESH_TASK_ROWS)
@@ -1447,9 +1395,10 @@ impl<'a> LevelSolver<'a> {
             // semi-definite explicit part and the iteration converges. Gathered per support
             // pixel through the transpose, whose rows increase: the sums of a scatter over
             // the rows, in the same order.
-            let cm = &self.cm;
-            self.dm.resize(op.support.len(), 0.0);
-            self.dm
+            let cm = &self.ws.cm;
+            self.ws.dm.resize(op.support.len(), 0.0);
+            self.ws
+                .dm
                 .par_iter_mut()
                 .enumerate()
                 .with_min_len(MESH_TASK_ROWS)
@@ -1467,8 +1416,8 @@ impl<'a> LevelSolver<'a> {
         let (alpha, penalty) = (p.alpha, p.penalty);
         let rows = (ROW_TASK_PIXELS / w.max(1)).max(1);
         {
-            let (du, dv) = (&self.du, &self.dv);
-            self.t[0]
+            let (du, dv) = (&self.ws.du, &self.ws.dv);
+            self.ws.t[0]
                 .par_chunks_mut(w)
                 .enumerate()
                 .with_min_len(rows)
@@ -1477,26 +1426,27 @@ impl<'a> LevelSolver<'a> {
                 });
         }
         let dt = DataTerm {
-            j: &self.j,
+            j: &self.ws.j,
             np: self.np,
             w,
-            du: &self.du,
-            dv: &self.dv,
-            outside: &self.outside,
+            du: &self.ws.du,
+            dv: &self.ws.dv,
+            outside: &self.ws.outside,
             mask: self.rl.mask.as_deref(),
-            tmask: self.tmask.map(|_| &self.tmask_w[..]),
+            tmask: self.tmask.map(|_| &self.ws.tmask_w[..]),
             gamma: p.gamma,
             eps2,
             penalty,
             exponent: p.data_exponent,
         };
-        let phi = &self.t[0];
-        let (du, dv) = (&self.du, &self.dv);
+        let phi = &self.ws.t[0];
+        let (du, dv) = (&self.ws.du, &self.ws.dv);
         let lm = self.matches;
         let (beta, me2) = (p.match_weight, p.match_epsilon * p.match_epsilon);
         let support = op.map(|o| &o.0.support[..]);
-        let dm = &self.dm;
-        self.rb
+        let dm = &self.ws.dm;
+        self.ws
+            .rb
             .load_rows(p.damping * p.alpha, du, dv, |y, row: &mut SystemRow| {
                 // data term
                 dt.row(
@@ -1555,14 +1505,15 @@ impl<'a> LevelSolver<'a> {
         // through the transpose (its entries in increasing k: the sums in the same order as
         // a scatter over the rows would make them)
         let rows = op.rows();
-        self.mu.resize(rows, 0.0);
-        self.mv.resize(rows, 0.0);
-        self.gu.resize(op.support.len(), 0.0);
-        self.gv.resize(op.support.len(), 0.0);
-        let (rb, pcols, cm) = (&self.rb, &pk.pcols, &self.cm);
-        self.mu
+        self.ws.mu.resize(rows, 0.0);
+        self.ws.mv.resize(rows, 0.0);
+        self.ws.gu.resize(op.support.len(), 0.0);
+        self.ws.gv.resize(op.support.len(), 0.0);
+        let (rb, pcols, cm) = (&self.ws.rb, &pk.pcols, &self.ws.cm);
+        self.ws
+            .mu
             .par_iter_mut()
-            .zip(self.mv.par_iter_mut())
+            .zip(self.ws.mv.par_iter_mut())
             .enumerate()
             .with_min_len(MESH_TASK_ROWS)
             .for_each(|(k, (mu, mv))| {
@@ -1579,11 +1530,12 @@ impl<'a> LevelSolver<'a> {
                     *mv += x * (v[c] + dv);
                 }
             });
-        let (mu, mv, dm) = (&self.mu, &self.mv, &self.dm);
+        let (mu, mv, dm) = (&self.ws.mu, &self.ws.mv, &self.ws.dm);
         let (tstart, trow, tval, psupport) = (&pk.tstart, &pk.trow, &pk.tval, &pk.psupport);
-        self.gu
+        self.ws
+            .gu
             .par_iter_mut()
-            .zip(self.gv.par_iter_mut())
+            .zip(self.ws.gv.par_iter_mut())
             .enumerate()
             .with_min_len(MESH_TASK_ROWS)
             .for_each(|(s, (gu, gv))| {
@@ -1602,7 +1554,9 @@ impl<'a> LevelSolver<'a> {
                 (*gu, *gv) = (su - dm[s] * du, sv - dm[s] * dv);
             });
         for (s, &f) in pk.psupport.iter().enumerate() {
-            self.rb.set_explicit_flat(f, self.gu[s], self.gv[s]);
+            self.ws
+                .rb
+                .set_explicit_flat(f, self.ws.gu[s], self.ws.gv[s]);
         }
     }
 }
