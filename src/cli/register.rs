@@ -40,8 +40,8 @@ pub struct RegisterArgs {
     /// geometry-only baseline).
     #[arg(long, value_enum, default_value_t = RegisterMethod::Laplacian)]
     pub method: RegisterMethod,
-    /// Speed against accuracy: `fast` (a preview: the flow's fast schedule with three warps
-    /// a level, a shorter non-rigid fit, no backward flow), `balanced` (the defaults),
+    /// Speed against accuracy: `fast` (a preview: the flow's finest level skipped, a
+    /// shorter non-rigid fit, no backward flow), `balanced` (the defaults),
     /// `accurate` (a finer pyramid, more warps and sweeps).
     // the values' own descriptions are the flow's presets' (`uvtrack flow --preset`); the
     // text above says what each does here
