@@ -298,7 +298,8 @@ pub fn bake(
     // per triangle of the slow path: whether all of it lies beyond `max_distance` of the
     // scan (a part of the head that the scan does not show), so that its texels need no
     // closest-point query each: every point of it is within `r` of its centroid `c`, so
-    // its distance is at least d(c) - r (with a margin for the f32 queries)
+    // its distance is at least d(c) - r (r a hundredth larger: the raster's barycentric
+    // coordinates stray ~1e-3 past the edges; and a margin for the f32 queries)
     let beyond: Vec<bool> = tris
         .par_iter()
         .zip(fast.par_iter())
@@ -316,7 +317,7 @@ pub fn bake(
                 .fold(0.0, f64::max);
             let margin =
                 1e-3 * params.max_distance + 1e-5 * (c[0].abs() + c[1].abs() + c[2].abs() + r);
-            let reach = params.max_distance + r + margin;
+            let reach = params.max_distance + 1.01 * r + margin;
             source.surface.box_distance(c) > reach || source.surface.closest(c).2 > reach
         })
         .collect();
