@@ -640,3 +640,92 @@ fn step_size(step: &Similarity, pairs: &[Pair]) -> f64 {
         })
         .fold(0.0, f64::max)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A bumpy open sheet of n×n squares (z a smooth function of x and y).
+    fn sheet(n: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        let mut p = Vec::new();
+        for j in 0..=n {
+            for i in 0..=n {
+                let (x, y) = (i as f32, j as f32);
+                p.push([x, y, (0.5 * x).sin() * (0.3 * y).cos()]);
+            }
+        }
+        let id = |i: usize, j: usize| (j * (n + 1) + i) as u32;
+        let mut t = Vec::new();
+        for j in 0..n {
+            for i in 0..n {
+                t.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+                t.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+            }
+        }
+        (p, t)
+    }
+
+    #[test]
+    fn reverse_score_from_the_unmoved_index_is_the_moved_mesh_s() {
+        let (p, t) = sheet(12);
+        let mesh = MeshRef::new(&p, &t).unwrap();
+        let unmoved = Surface::from_mesh(mesh).unwrap();
+        // points around the sheet, some beyond the cap
+        let back: Vec<[f64; 3]> = (0..200)
+            .map(|k| {
+                let k = k as f64;
+                [
+                    (k * 0.37) % 16.0 - 2.0,
+                    (k * 0.61) % 15.0 - 1.0,
+                    (k * 0.23).sin() * 3.0,
+                ]
+            })
+            .collect();
+        let cap = 2.0;
+        for (deg, axis, scale, shift) in [
+            (0.0, [0.0, 0.0, 1.0], 1.0, [0.0, 0.0, 0.0]),
+            (25.0, [0.3, 1.0, 0.2], 1.0, [1.5, -0.5, 0.7]),
+            (-40.0, [1.0, 0.0, 0.4], 0.8, [-2.0, 3.0, 0.0]),
+            (10.0, [0.0, 1.0, 0.0], 1.25, [0.0, 0.0, -1.0]),
+        ] {
+            let r = Rotation3::from_axis_angle(
+                &nalgebra::Unit::new_normalize(Vector3::from(axis)),
+                f64::to_radians(deg),
+            );
+            let s = Similarity {
+                scale,
+                rotation: *r.matrix(),
+                translation: Vector3::from(shift),
+            };
+            let moved: Vec<[f32; 3]> = p.iter().map(|q| s.apply(*q)).collect();
+            let direct = Surface::from_mesh(MeshRef::new(&moved, &t).unwrap()).unwrap();
+            let expect = {
+                let sum: f64 = back
+                    .iter()
+                    .map(|q| direct.closest(*q).2.min(cap).powi(2))
+                    .sum();
+                (sum / back.len() as f64).sqrt()
+            };
+            let got = reverse_score(Some(&unmoved), &s, &back, cap);
+            assert!(
+                (got - expect).abs() < 1e-4 * expect.max(1.0),
+                "{deg}° ×{scale}: {got} against {expect}"
+            );
+            assert!(got > 0.05, "the points are off the sheet: {got}");
+        }
+        // no index: the cap; no points: zero; a degenerate similarity: the cap
+        assert_eq!(
+            reverse_score(None, &Similarity::identity(), &back, cap),
+            cap
+        );
+        assert_eq!(
+            reverse_score(Some(&unmoved), &Similarity::identity(), &[], cap),
+            0.0
+        );
+        let flat = Similarity {
+            scale: 0.0,
+            ..Similarity::identity()
+        };
+        assert_eq!(reverse_score(Some(&unmoved), &flat, &back, cap), cap);
+    }
+}

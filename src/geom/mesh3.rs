@@ -298,6 +298,29 @@ mod tests {
     }
 
     #[test]
+    fn a_closed_surface_has_no_boundary_and_a_third_user_makes_one() {
+        let p = vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [0.5, -1.0, -1.0],
+        ];
+        let tet = vec![[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]];
+        let weld = weld_by_position(&p);
+        let (tf, vf) = boundary_flags(MeshRef::new(&p, &tet).unwrap(), &weld);
+        assert_eq!(tf, vec![0; 4]);
+        assert!(vf.iter().all(|b| !b));
+        // a fin on edge (0, 1): that edge has three users, a boundary of each; the fin's
+        // other edges have one
+        let mut fin = tet.clone();
+        fin.push([0, 1, 4]);
+        let (tf, vf) = boundary_flags(MeshRef::new(&p, &fin).unwrap(), &weld);
+        assert_eq!(tf, vec![0b100, 0b010, 0, 0, 0b111]);
+        assert_eq!(vf, vec![true, true, false, false, true]);
+    }
+
+    #[test]
     fn degenerate_triangles_are_skipped() {
         let p = vec![
             [0.0, 0.0, 0.0],
