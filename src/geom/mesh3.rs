@@ -259,6 +259,26 @@ pub fn used_diagonal(mesh: MeshRef) -> f64 {
     norm([hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]])
 }
 
+/// For tests: the triangles of a grid of `nx × ny` vertices (row-major), two per cell,
+/// split along the diagonal from the cell's first corner (`[a, a+1, a+nx+1]` and
+/// `[a, a+nx+1, a+nx]`), without the cells `(x, y)` listed in `holes`.
+#[cfg(test)]
+pub(crate) fn grid_tris(nx: usize, ny: usize, holes: &[(usize, usize)]) -> Vec<[u32; 3]> {
+    let mut t = Vec::new();
+    for y in 0..ny.saturating_sub(1) {
+        for x in 0..nx.saturating_sub(1) {
+            if holes.contains(&(x, y)) {
+                continue;
+            }
+            let a = (y * nx + x) as u32;
+            let n = nx as u32;
+            t.push([a, a + 1, a + n + 1]);
+            t.push([a, a + n + 1, a + n]);
+        }
+    }
+    t
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -317,18 +317,7 @@ mod tests {
                 p.push([i as f32, j as f32, 0.0]);
             }
         }
-        let id = |i: usize, j: usize| (j * (n + 1) + i) as u32;
-        let mut t = Vec::new();
-        for j in 0..n {
-            for i in 0..n {
-                if holes.contains(&(i, j)) {
-                    continue;
-                }
-                t.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
-                t.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
-            }
-        }
-        (p, t)
+        (p, mesh3::grid_tris(n + 1, n + 1, holes))
     }
 
     #[test]

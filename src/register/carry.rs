@@ -250,16 +250,7 @@ mod tests {
                 p.push([x as f32, y as f32, 0.0]);
             }
         }
-        let mut t = Vec::new();
-        for y in 0..ny - 1 {
-            for x in 0..nx - 1 {
-                let i = (y * nx + x) as u32;
-                let n = nx as u32;
-                t.push([i, i + 1, i + n + 1]);
-                t.push([i, i + n + 1, i + n]);
-            }
-        }
-        (p, t)
+        (p, crate::geom::mesh3::grid_tris(nx, ny, &[]))
     }
 
     #[test]

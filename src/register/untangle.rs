@@ -531,16 +531,7 @@ mod tests {
 
     /// The two triangles per cell of an n×n vertex grid (row-major vertices).
     fn grid_tris(n: usize) -> Vec<[u32; 3]> {
-        let mut tris = Vec::new();
-        for y in 0..n - 1 {
-            for x in 0..n - 1 {
-                let a = (y * n + x) as u32;
-                let (b, c, d) = (a + 1, a + n as u32, a + n as u32 + 1);
-                tris.push([a, b, d]);
-                tris.push([a, d, c]);
-            }
-        }
-        tris
+        crate::geom::mesh3::grid_tris(n, n, &[])
     }
 
     /// A 6×6 vertex grid over the unit square with its two triangles per cell.
