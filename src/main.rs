@@ -18,11 +18,18 @@ mod cli;
 #[global_allocator]
 static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 
-/// jemalloc's options (`malloc_conf`, read at its first allocation, before `main`):
-/// MADV_HUGEPAGE on its arenas and on its own metadata.
+/// jemalloc's options (`malloc_conf`, read at its first allocation, before `main`;
+/// `_RJEM_MALLOC_CONF` in the environment overrides them): MADV_HUGEPAGE on its arenas and
+/// on its own metadata; and allocations up to 32 MiB kept in the ordinary arenas, whose
+/// freed pages are reused, rather than in the arena for large ones, which returns them at
+/// once (jemalloc's default above 8 MiB: a 1024×640 map's three planes, the motion
+/// tensors). The shipped sample's registration: 34-42k page faults -> 6-7k, about 4 % less
+/// wall time; a 1024² scan 9.8k -> 2.6k faults, system time 0.21 -> 0.07 s. No threshold
+/// at all kept the 4096² scan's freed textures too: its peak 904 MB -> 1.18 GB; 64 MiB 973
+/// MB; 32 MiB 916 MB.
 #[cfg(target_os = "linux")]
 #[export_name = "_rjem_malloc_conf"]
-pub static MALLOC_CONF: &[u8; 31] = b"thp:always,metadata_thp:always\0";
+pub static MALLOC_CONF: &[u8; 59] = b"thp:always,metadata_thp:always,oversize_threshold:33554432\0";
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
