@@ -35,7 +35,7 @@ const SIGNAL_POLL: Duration = Duration::from_millis(50);
 /// Largest side of the report pictures (as the CLI writes them).
 const PICTURE_SIZE: usize = 512;
 
-const KNOWN: &str = "preset, resolution, prealign, lighting, matches, confidence, mask, untangle, seam_continuation, landmark_weight, alpha, gamma, zeta, warps, sor_iters, max_pixels, max_vertices, force, shard, temporal_smooth, scan_landmarks, threads, uv_space, space_layout, scale";
+const KNOWN: &str = "preset, resolution, prealign, lighting, matches, confidence, mask, untangle, seam_continuation, landmark_weight, alpha, gamma, zeta, warps, sor_iters, max_pixels, max_vertices, force, shard, temporal_smooth, scan_landmarks, threads, uv_space, space_layout, scale, truth";
 
 /// The settings of one run, from the arguments and `**options`.
 struct Settings {
@@ -47,6 +47,7 @@ struct Settings {
     scan_landmarks: Option<PathBuf>,
     threads: Option<usize>,
     mask: Option<PathBuf>,
+    truth: Option<PathBuf>,
 }
 
 fn mode(name: &str) -> PyResult<Mode> {
@@ -149,6 +150,7 @@ impl Settings {
             scan_landmarks: None,
             threads: None,
             mask: None,
+            truth: None,
         };
         let mut unknown = Vec::new();
         let cfg = &mut s.cfg;
@@ -170,6 +172,7 @@ impl Settings {
                     }
                 }
                 "mask" => s.mask = option::<Option<PathBuf>>(&key, &v)?,
+                "truth" => s.truth = option::<Option<PathBuf>>(&key, &v)?,
                 "untangle" => cfg.untangle = b()?,
                 "seam_continuation" => cfg.seam_continuation = b()?,
                 "landmark_weight" => cfg.landmark_weight = f()?,
@@ -291,7 +294,16 @@ fn run(
         // chaining composes flows between the scans' own layouts
         cfg.uv_space = uvtrack::register::UvSpace::Scan;
     }
+    // a bad truth file stops the run before any scan
+    let truth = match &s.truth {
+        Some(p) => Some(uvtrack::register::truth::Truth::read(p).map_err(py_err)?),
+        None => None,
+    };
     let reg = Registration::new(reference, &cfg).map_err(py_err)?;
+    if let (Some(t), Some(p)) = (&truth, &s.truth) {
+        t.check_vertices(reg.reference.positions().len(), p, reference)
+            .map_err(py_err)?;
+    }
     // without `out`, a temporary folder (removed when `tmp` drops) takes the outputs
     let (out_dir, tmp) = match out {
         Some(o) => (o.to_path_buf(), None),
@@ -376,7 +388,7 @@ fn run(
                 started: t0,
             },
             &results,
-            None,
+            truth.as_ref(),
         )
         .map_err(py_err)?;
     }

@@ -127,6 +127,26 @@ def test_options(tmp_path):
     assert fast[0].status == "ok" and fast[0].vertices.shape == (8844, 3)
 
 
+def test_truth_figures_in_the_report(tmp_path, truth):
+    out = tmp_path / "out"
+    regs = uvtrack.register(
+        REFERENCE, SCANS[:1], out=out, resolution=128, truth=SAMPLE / "truth.json", progress=False
+    )
+    t = json.loads((out / "report.json").read_text())["run"]["truth"]
+    assert t["units"] == "mm" and [s["name"] for s in t["scans"]] == ["scan_01"]
+    mean, _ = visible_error(truth, "scan_01", regs[0].vertices)
+    assert abs(t["visible_mean"] - mean) < 1e-4, (t, mean)
+    assert t["scans"][0]["visible"]["p95"] >= t["visible_mean"] > 0
+    assert t["all_mean"] >= t["visible_mean"]
+    # without a truth, no figures; a truth of another reference is refused before any scan
+    uvtrack.register(REFERENCE, SCANS[:1], out=tmp_path / "plain", resolution=128, progress=False)
+    assert "truth" not in json.loads((tmp_path / "plain" / "report.json").read_text())["run"]
+    bad = tmp_path / "short.json"
+    bad.write_text('{"units": "mm", "scans": {"scan_01": [[0, 0, 0]]}}')
+    with pytest.raises(uvtrack.Error, match="short.json.*1 positions"):
+        uvtrack.register(REFERENCE, SCANS[:1], out=tmp_path / "bad", truth=bad, progress=False)
+
+
 def test_a_failing_scan_does_not_stop_the_others(tmp_path):
     regs = uvtrack.register(
         REFERENCE,

@@ -219,7 +219,9 @@ def register(
             ((I, N) or "I/N"), temporal_smooth (sigma in frames), scan_landmarks (folder),
             threads (default: all cores), uv_space ("auto" (default), "scan",
             "registration"), space_layout ("auto", "own", "cylindrical"), scale (bool: a
-            similarity alignment, for scans in other units). Unknown names raise TypeError.
+            similarity alignment, for scans in other units), truth (a truth.json as
+            make_sample writes it: each scan's error against it in report.json's
+            run.truth, with ``out``). Unknown names raise TypeError.
 
     Returns:
         A list of :class:`Registration`, one per scan (of the shard), in order. A scan

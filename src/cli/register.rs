@@ -244,15 +244,7 @@ pub fn run(a: RegisterArgs, quiet: bool, limits: super::Limits) -> anyhow::Resul
     }
     let reg = Registration::new(&a.reference, &cfg)?;
     if let (Some(t), Some(tp)) = (&truth, &a.truth) {
-        let nv = reg.reference.positions().len();
-        if let Some((name, p)) = t.scans.iter().find(|(_, p)| p.len() != nv) {
-            anyhow::bail!(
-                "{}: scan {name} has {} positions, the reference {} has {nv} vertices",
-                tp.display(),
-                p.len(),
-                a.reference.display()
-            );
-        }
+        t.check_vertices(reg.reference.positions().len(), tp, &a.reference)?;
         let stems = a
             .scans
             .iter()

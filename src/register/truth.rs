@@ -53,6 +53,23 @@ impl Truth {
         Ok(t)
     }
 
+    /// Checks that every scan's truth holds one position per vertex of the reference
+    /// (`vertices` of them, read from `reference`); `path` names the truth file in the
+    /// error.
+    pub fn check_vertices(&self, vertices: usize, path: &Path, reference: &Path) -> Result<()> {
+        match self.scans.iter().find(|(_, p)| p.len() != vertices) {
+            Some((name, p)) => Err(Error::format(
+                path,
+                format!(
+                    "scan {name} has {} positions, the reference {} has {vertices} vertices",
+                    p.len(),
+                    reference.display()
+                ),
+            )),
+            None => Ok(()),
+        }
+    }
+
     /// The scan files of a sample folder `dir`, in the truth's (sorted) scan order: each
     /// `NAME.obj`, or `NAME.glb` where there is no OBJ (the generator writes some scans as
     /// binary glTF).
