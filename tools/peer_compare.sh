@@ -29,16 +29,9 @@ if [ -z "$DATA" ]; then
 fi
 [ -d "$DATA" ] || { echo "peer_compare: $DATA is not a directory" >&2; exit 2; }
 
-if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c 'import cv2, numpy; cv2.optflow' 2>/dev/null; then
-    echo "creating the peer venv in $VENV (numpy, opencv-contrib-python-headless)" >&2
-    python3 -m venv "$VENV"
-    "$VENV/bin/pip" install -q numpy opencv-contrib-python-headless
-fi
-PY="$VENV/bin/python"
-if [ -z "${UVTRACK:-}" ]; then
-    cargo build --release --quiet --bin uvtrack
-    UVTRACK=target/release/uvtrack
-fi
+# the venv (PY) and the binary (UVTRACK)
+# shellcheck source=tools/peer_env.sh
+. tools/peer_env.sh
 TMP="$(mktemp -d)"
 trap 'rm -rf "$TMP"' EXIT
 PRESET_ARGS=()

@@ -24,16 +24,9 @@ SIZES=("$@")
 for s in "${SIZES[@]}"; do
     [[ "$s" =~ ^[0-9]+$ ]] && [ "$s" -ge 16 ] || { echo "scaling: size $s is not a whole number of at least 16" >&2; exit 2; }
 done
-if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c 'import cv2, numpy' 2>/dev/null; then
-    echo "creating the venv in $VENV (numpy, opencv-contrib-python-headless)" >&2
-    python3 -m venv "$VENV"
-    "$VENV/bin/pip" install -q numpy opencv-contrib-python-headless
-fi
-PY="$VENV/bin/python"
-if [ -z "${UVTRACK:-}" ]; then
-    cargo build --release --quiet --bin uvtrack
-    UVTRACK=target/release/uvtrack
-fi
+# the venv (PY) and the binary (UVTRACK)
+# shellcheck source=tools/peer_env.sh
+. tools/peer_env.sh
 SRC=meshes/sample
 echo "machine: $(lscpu | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores; threads: $THREADS; $("$UVTRACK" --version)"
 echo
