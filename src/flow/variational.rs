@@ -538,10 +538,7 @@ impl Reference {
         let nl = self.levels.len();
         // the target's coarser levels and data weights, each dropped once its level is done
         // (the finest level is the caller's target and mask, not copied)
-        let mut coarse = match coarse {
-            Some(c) => c,
-            None => Pyramid::coarse_levels(target, p.ratio, p.min_size.min(w0.min(h0)), nl).0,
-        };
+        let mut coarse = coarse.unwrap_or_else(|| Self::target_pyramid(target, p));
         if coarse.len() + 1 != nl {
             return Err(Error::invalid(format!(
                 "the target's pyramid has {} levels, the reference's {nl}",
